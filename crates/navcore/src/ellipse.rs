@@ -1,0 +1,93 @@
+//! The error ellipse of one survey AUV (paper, section II-A, eqs. 2–4).
+
+use crate::geometry::{self, Vec2};
+
+/// The planner's model of one survey AUV's position error: a 2-D Gaussian with standard deviation `ε`
+/// along the bearing from the beacon (the direction a range fixes) and `ε̄` across it.
+///
+/// Variances are stored rather than deviations because every update works on squares, and the direction
+/// θ is stored as a unit vector so that the change of bearing γ comes from a dot and a cross product,
+/// without trigonometry.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ErrorEllipse {
+    /// ε², the variance along [`Self::axis`] (m²).
+    pub eps_sq_m2: f64,
+    /// ε̄², the variance across [`Self::axis`] (m²).
+    pub epsbar_sq_m2: f64,
+    /// Unit vector of θ, the direction of the smallest error (the bearing from the beacon at the last range).
+    pub axis: Vec2,
+}
+
+impl ErrorEllipse {
+    /// A circle of radius `error_m` in every direction, with θ = 0 (paper, eqs. 9–10).
+    pub fn circle(error_m: f64) -> Self {
+        let var = error_m * error_m;
+        Self {
+            eps_sq_m2: var,
+            epsbar_sq_m2: var,
+            axis: Vec2::new(1.0, 0.0),
+        }
+    }
+
+    /// An ellipse from its deviations and direction (e.g. decoded from an error report).
+    pub fn from_parts(eps_m: f64, epsbar_m: f64, theta_rad: f64) -> Self {
+        Self {
+            eps_sq_m2: eps_m * eps_m,
+            epsbar_sq_m2: epsbar_m * epsbar_m,
+            axis: geometry::unit(theta_rad),
+        }
+    }
+
+    /// ε, in metres.
+    pub fn eps_m(&self) -> f64 {
+        self.eps_sq_m2.sqrt()
+    }
+
+    /// ε̄, in metres.
+    pub fn epsbar_m(&self) -> f64 {
+        self.epsbar_sq_m2.sqrt()
+    }
+
+    /// θ, in radians from east.
+    pub fn theta_rad(&self) -> f64 {
+        geometry::angle(self.axis)
+    }
+
+    /// ε² + ε̄², this AUV's term of the planner's cost (m²).
+    #[inline]
+    pub fn cost_m2(&self) -> f64 {
+        self.eps_sq_m2 + self.epsbar_sq_m2
+    }
+
+    /// The reported error, sqrt(ε² + ε̄²) (m).
+    pub fn error_m(&self) -> f64 {
+        self.cost_m2().sqrt()
+    }
+
+    /// The ellipse after a range received along the unit bearing `axis` (beacon to AUV), eqs. 2–4:
+    /// θ becomes the new bearing, ε becomes σ, and the information across the new bearing is what the old
+    /// ellipse held in that direction, plus the dead-reckoning growth ατ:
+    ///
+    /// ε̄'² = (ε ε̄)² / ((ε cos γ)² + (ε̄ sin γ)²) + ατ, with cos γ = θ·θ' and sin γ = θ×θ'.
+    #[inline]
+    pub fn after_range(&self, axis: Vec2, sigma_sq_m2: f64, alpha_tau_m2: f64) -> Self {
+        let cos = self.axis.dot(&axis);
+        let sin = self.axis.perp(&axis);
+        let denom = self.eps_sq_m2 * cos * cos + self.epsbar_sq_m2 * sin * sin;
+        Self {
+            eps_sq_m2: sigma_sq_m2,
+            epsbar_sq_m2: self.eps_sq_m2 * self.epsbar_sq_m2 / denom + alpha_tau_m2,
+            axis,
+        }
+    }
+
+    /// The ellipse after a period without a range (a dropout, or out of range): both axes grow by ατ.
+    #[inline]
+    pub fn after_no_range(&self, alpha_tau_m2: f64) -> Self {
+        Self {
+            eps_sq_m2: self.eps_sq_m2 + alpha_tau_m2,
+            epsbar_sq_m2: self.epsbar_sq_m2 + alpha_tau_m2,
+            axis: self.axis,
+        }
+    }
+}

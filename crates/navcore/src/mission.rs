@@ -1,0 +1,570 @@
+//! The mission file (DESIGN.md 5.3): TOML parsed with unknown keys rejected, then validated into typed
+//! values. Errors name the key, the bad value and what was expected; the caller adds the file name.
+
+use serde::Deserialize;
+
+use crate::beacon::BeaconState;
+use crate::ellipse::ErrorEllipse;
+use crate::geometry::Vec2;
+use crate::planner::Strategy;
+use crate::scenario::{Scenario, ScenarioParams};
+use crate::survey::{Lawnmower, StepSide, SurveyPath};
+
+/// What is wrong with a mission file.
+#[derive(Clone, Debug, PartialEq, thiserror::Error)]
+pub enum MissionError {
+    /// The text is not TOML, or does not have the mission's shape (an unknown key, a wrong type, a missing
+    /// required key).
+    #[error("{}{}: {message}", line.map(|l| format!("line {l}, ")).unwrap_or_default(), key.as_deref().map(|k| format!("key `{k}`")).unwrap_or_else(|| "syntax".into()))]
+    Syntax {
+        /// The dotted path of the key at fault, where known.
+        key: Option<String>,
+        /// The 1-based line of the fault, where known.
+        line: Option<usize>,
+        /// What the parser expected.
+        message: String,
+    },
+    /// A key holds a value outside what the mission can use.
+    #[error("key `{key}`: {problem}")]
+    Invalid {
+        /// The dotted path of the key at fault.
+        key: String,
+        /// The bad value and what was expected.
+        problem: String,
+    },
+}
+
+impl MissionError {
+    /// The dotted path of the key at fault, where known.
+    pub fn key(&self) -> Option<&str> {
+        match self {
+            MissionError::Syntax { key, .. } => key.as_deref(),
+            MissionError::Invalid { key, .. } => Some(key),
+        }
+    }
+}
+
+/// How the beacon planner runs in `navstack run`.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Mode {
+    /// Decide step by step, correcting the model with the AUVs' error reports.
+    Online,
+    /// Plan the whole path before the mission, then follow it.
+    Offline,
+}
+
+/// The planner's error model (the paper's Table I).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ModelParams {
+    /// τ, the ping and decision period (s).
+    pub tau_s: f64,
+    /// T, the mission length in steps.
+    pub steps: usize,
+    /// σ, the standard deviation of a range (m).
+    pub range_sigma_m: f64,
+    /// α, the growth of dead-reckoning variance (m²/s).
+    pub alpha_m2_per_s: f64,
+    /// ε0, the initial error in both axes (m).
+    pub initial_error_m: f64,
+}
+
+/// The beacon vehicle.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct BeaconParams {
+    /// Where it starts (m).
+    pub start_m: Vec2,
+    /// Its initial heading, radians from east.
+    pub heading_rad: f64,
+    /// s_B (m/s).
+    pub speed_mps: f64,
+    /// φ̇max (rad/s).
+    pub max_turn_rate_rad_per_s: f64,
+}
+
+/// The beacon's path planner.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PlannerParams {
+    /// Greedy or LA-L.
+    pub strategy: Strategy,
+    /// A, the number of turn angles.
+    pub actions: usize,
+    /// Dmin (m).
+    pub min_range_m: f64,
+    /// Dmax (m).
+    pub max_range_m: f64,
+    /// Online or offline.
+    pub mode: Mode,
+}
+
+/// The acoustic channel the emulator reproduces.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ChannelParams {
+    /// c (m/s).
+    pub sound_speed_mps: f64,
+    /// Fixed latency added to every frame (s).
+    pub latency_s: f64,
+    /// Gaussian σ of a measured range (m).
+    pub range_noise_m: f64,
+    /// Probability that a range is an outlier.
+    pub outlier_probability: f64,
+    /// Probability that a frame is lost, per frame and receiver.
+    pub dropout_probability: f64,
+    /// Beyond this range nothing is heard (m).
+    pub max_range_m: f64,
+}
+
+/// One survey AUV.
+#[derive(Clone, Debug, PartialEq)]
+pub struct AuvSpec {
+    /// Unique name, used in key expressions.
+    pub id: String,
+    /// Its planned path.
+    pub path: SurveyPath,
+}
+
+/// A validated mission.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mission {
+    /// Used in key expressions and run directory names.
+    pub name: String,
+    /// Every random stream derives from it.
+    pub seed: u64,
+    /// The planner's error model.
+    pub model: ModelParams,
+    /// The beacon vehicle.
+    pub beacon: BeaconParams,
+    /// The beacon's planner.
+    pub planner: PlannerParams,
+    /// The acoustic channel.
+    pub channel: ChannelParams,
+    /// The survey AUVs, at least one.
+    pub auvs: Vec<AuvSpec>,
+}
+
+impl Mission {
+    /// Parses and validates a mission file's text. `default_name` names the mission when the file has
+    /// no `name` key (callers pass the file's stem).
+    pub fn parse(text: &str, default_name: &str) -> Result<Self, MissionError> {
+        let raw: RawMission = parse_raw(text)?;
+        raw.validate(default_name)
+    }
+
+    /// The planning problem of this mission.
+    pub fn scenario(&self) -> Scenario {
+        let paths: Vec<SurveyPath> = self.auvs.iter().map(|a| a.path.clone()).collect();
+        Scenario::new(self.scenario_params(), &paths)
+    }
+
+    /// The numbers of [`Self::scenario`].
+    pub fn scenario_params(&self) -> ScenarioParams {
+        ScenarioParams {
+            tau_s: self.model.tau_s,
+            steps: self.model.steps,
+            range_sigma_m: self.model.range_sigma_m,
+            alpha_m2_per_s: self.model.alpha_m2_per_s,
+            beacon_speed_mps: self.beacon.speed_mps,
+            max_turn_rate_rad_per_s: self.beacon.max_turn_rate_rad_per_s,
+            actions: self.planner.actions,
+            min_range_m: self.planner.min_range_m,
+            max_range_m: self.planner.max_range_m,
+        }
+    }
+
+    /// The beacon at step 0.
+    pub fn beacon_start(&self) -> BeaconState {
+        BeaconState::new(self.beacon.start_m, self.beacon.heading_rad)
+    }
+
+    /// Every AUV's ellipse at step 0: a circle of radius ε0.
+    pub fn initial_ellipses(&self) -> Vec<ErrorEllipse> {
+        vec![ErrorEllipse::circle(self.model.initial_error_m); self.auvs.len()]
+    }
+}
+
+fn parse_raw(text: &str) -> Result<RawMission, MissionError> {
+    let line_of = |span: Option<std::ops::Range<usize>>| {
+        span.map(|s| text[..s.start.min(text.len())].matches('\n').count() + 1)
+    };
+    let de = toml::Deserializer::parse(text).map_err(|e| MissionError::Syntax {
+        key: None,
+        line: line_of(e.span()),
+        message: e.message().to_owned(),
+    })?;
+    serde_path_to_error::deserialize(de).map_err(|e| {
+        let path = e.path().to_string();
+        let inner = e.into_inner();
+        MissionError::Syntax {
+            key: (path != ".").then_some(path),
+            line: line_of(inner.span()),
+            message: inner.message().to_owned(),
+        }
+    })
+}
+
+// The file's shape. Defaults are the paper's Table I where it gives one.
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawMission {
+    name: Option<String>,
+    #[serde(default = "defaults::seed")]
+    seed: u64,
+    #[serde(default)]
+    model: RawModel,
+    beacon: RawBeacon,
+    #[serde(default)]
+    planner: RawPlanner,
+    #[serde(default)]
+    channel: RawChannel,
+    #[serde(default)]
+    auv: Vec<RawAuv>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RawModel {
+    tau_s: f64,
+    steps: i64,
+    range_sigma_m: f64,
+    alpha_m2_per_s: f64,
+    initial_error_m: f64,
+}
+
+impl Default for RawModel {
+    fn default() -> Self {
+        Self {
+            tau_s: 10.0,
+            steps: 720,
+            range_sigma_m: 1.0,
+            alpha_m2_per_s: 0.1,
+            initial_error_m: 1.0,
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawBeacon {
+    start_m: [f64; 2],
+    #[serde(default)]
+    heading_rad: f64,
+    #[serde(default = "defaults::speed_mps")]
+    speed_mps: f64,
+    #[serde(default = "defaults::max_turn_rate")]
+    max_turn_rate_rad_per_s: f64,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RawPlanner {
+    strategy: String,
+    actions: i64,
+    min_range_m: f64,
+    max_range_m: f64,
+    mode: Mode,
+}
+
+impl Default for RawPlanner {
+    fn default() -> Self {
+        Self {
+            strategy: "la4".into(),
+            actions: 3,
+            min_range_m: 100.0,
+            max_range_m: 1000.0,
+            mode: Mode::Online,
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RawChannel {
+    sound_speed_mps: f64,
+    latency_s: f64,
+    range_noise_m: f64,
+    outlier_probability: f64,
+    dropout_probability: f64,
+    max_range_m: f64,
+}
+
+impl Default for RawChannel {
+    fn default() -> Self {
+        Self {
+            sound_speed_mps: 1500.0,
+            latency_s: 0.0,
+            range_noise_m: 1.0,
+            outlier_probability: 0.0,
+            dropout_probability: 0.0,
+            max_range_m: 3000.0,
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawAuv {
+    id: String,
+    #[serde(default = "defaults::speed_mps")]
+    speed_mps: f64,
+    waypoints_m: Option<Vec<[f64; 2]>>,
+    lawnmower: Option<RawLawnmower>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawLawnmower {
+    origin_m: [f64; 2],
+    leg_m: f64,
+    spacing_m: f64,
+    legs: i64,
+    #[serde(default)]
+    leg_heading_rad: f64,
+    #[serde(default = "defaults::step_side")]
+    step_side: String,
+}
+
+mod defaults {
+    pub fn seed() -> u64 {
+        1
+    }
+    pub fn speed_mps() -> f64 {
+        1.5
+    }
+    pub fn max_turn_rate() -> f64 {
+        0.07
+    }
+    pub fn step_side() -> String {
+        "left".into()
+    }
+}
+
+fn invalid(key: impl Into<String>, problem: impl Into<String>) -> MissionError {
+    MissionError::Invalid {
+        key: key.into(),
+        problem: problem.into(),
+    }
+}
+
+fn positive(key: &str, value: f64, unit: &str) -> Result<f64, MissionError> {
+    if value.is_finite() && value > 0.0 {
+        Ok(value)
+    } else {
+        Err(invalid(
+            key,
+            format!("expected a positive number ({unit}), got {value}"),
+        ))
+    }
+}
+
+fn non_negative(key: &str, value: f64, unit: &str) -> Result<f64, MissionError> {
+    if value.is_finite() && value >= 0.0 {
+        Ok(value)
+    } else {
+        Err(invalid(
+            key,
+            format!("expected a number ≥ 0 ({unit}), got {value}"),
+        ))
+    }
+}
+
+fn finite(key: &str, value: f64, unit: &str) -> Result<f64, MissionError> {
+    if value.is_finite() {
+        Ok(value)
+    } else {
+        Err(invalid(
+            key,
+            format!("expected a finite number ({unit}), got {value}"),
+        ))
+    }
+}
+
+fn probability(key: &str, value: f64) -> Result<f64, MissionError> {
+    if (0.0..=1.0).contains(&value) {
+        Ok(value)
+    } else {
+        Err(invalid(
+            key,
+            format!("expected a probability in [0, 1], got {value}"),
+        ))
+    }
+}
+
+fn count(key: &str, value: i64, what: &str) -> Result<usize, MissionError> {
+    match usize::try_from(value) {
+        Ok(n) if n >= 1 => Ok(n),
+        _ => Err(invalid(
+            key,
+            format!("expected a whole number ≥ 1 ({what}), got {value}"),
+        )),
+    }
+}
+
+fn point(key: &str, p: [f64; 2]) -> Result<Vec2, MissionError> {
+    if p.iter().all(|c| c.is_finite()) {
+        Ok(Vec2::new(p[0], p[1]))
+    } else {
+        Err(invalid(
+            key,
+            format!("expected a finite [x, y] in metres, got {p:?}"),
+        ))
+    }
+}
+
+/// Names appear in Zenoh key expressions and directory names: keep them to a safe alphabet.
+fn safe_name(key: &str, value: &str) -> Result<String, MissionError> {
+    let ok = !value.is_empty()
+        && value.len() <= 64
+        && value
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_');
+    if ok {
+        Ok(value.to_owned())
+    } else {
+        Err(invalid(
+            key,
+            format!("expected 1 to 64 ASCII letters, digits, '-' or '_', got {value:?}"),
+        ))
+    }
+}
+
+impl RawMission {
+    fn validate(self, default_name: &str) -> Result<Mission, MissionError> {
+        let name = match &self.name {
+            Some(n) => safe_name("name", n)?,
+            None => safe_name("name", default_name).map_err(|_| {
+                invalid(
+                    "name",
+                    format!("missing, and the file name {default_name:?} is not a usable name"),
+                )
+            })?,
+        };
+        let m = &self.model;
+        let model = ModelParams {
+            tau_s: positive("model.tau_s", m.tau_s, "seconds")?,
+            steps: count("model.steps", m.steps, "steps")?,
+            range_sigma_m: positive("model.range_sigma_m", m.range_sigma_m, "metres")?,
+            alpha_m2_per_s: non_negative("model.alpha_m2_per_s", m.alpha_m2_per_s, "m²/s")?,
+            initial_error_m: positive("model.initial_error_m", m.initial_error_m, "metres")?,
+        };
+        let b = &self.beacon;
+        let beacon = BeaconParams {
+            start_m: point("beacon.start_m", b.start_m)?,
+            heading_rad: finite("beacon.heading_rad", b.heading_rad, "radians")?,
+            speed_mps: positive("beacon.speed_mps", b.speed_mps, "m/s")?,
+            max_turn_rate_rad_per_s: non_negative(
+                "beacon.max_turn_rate_rad_per_s",
+                b.max_turn_rate_rad_per_s,
+                "rad/s",
+            )?,
+        };
+        let p = &self.planner;
+        let strategy: Strategy =
+            p.strategy
+                .parse()
+                .map_err(|e: crate::planner::StrategyParseError| {
+                    invalid("planner.strategy", e.to_string())
+                })?;
+        let min_range_m = non_negative("planner.min_range_m", p.min_range_m, "metres")?;
+        let max_range_m = positive("planner.max_range_m", p.max_range_m, "metres")?;
+        if min_range_m >= max_range_m {
+            return Err(invalid(
+                "planner.min_range_m",
+                format!(
+                    "expected less than planner.max_range_m ({max_range_m}), got {min_range_m}"
+                ),
+            ));
+        }
+        let planner = PlannerParams {
+            strategy,
+            actions: count("planner.actions", p.actions, "turn angles")?,
+            min_range_m,
+            max_range_m,
+            mode: p.mode,
+        };
+        let c = &self.channel;
+        let channel = ChannelParams {
+            sound_speed_mps: positive("channel.sound_speed_mps", c.sound_speed_mps, "m/s")?,
+            latency_s: non_negative("channel.latency_s", c.latency_s, "seconds")?,
+            range_noise_m: non_negative("channel.range_noise_m", c.range_noise_m, "metres")?,
+            outlier_probability: probability("channel.outlier_probability", c.outlier_probability)?,
+            dropout_probability: probability("channel.dropout_probability", c.dropout_probability)?,
+            max_range_m: positive("channel.max_range_m", c.max_range_m, "metres")?,
+        };
+        if self.auv.is_empty() {
+            return Err(invalid("auv", "expected at least one [[auv]] table"));
+        }
+        let mut auvs: Vec<AuvSpec> = Vec::with_capacity(self.auv.len());
+        for (k, a) in self.auv.iter().enumerate() {
+            let key = |field: &str| format!("auv[{k}].{field}");
+            let id = safe_name(&key("id"), &a.id)?;
+            if auvs.iter().any(|other| other.id == id) {
+                return Err(invalid(
+                    key("id"),
+                    format!("expected a unique id, but {id:?} is used twice"),
+                ));
+            }
+            let speed_mps = non_negative(&key("speed_mps"), a.speed_mps, "m/s")?;
+            let waypoints = match (&a.waypoints_m, &a.lawnmower) {
+                (Some(_), Some(_)) | (None, None) => {
+                    return Err(invalid(
+                        key("waypoints_m"),
+                        "expected exactly one of `waypoints_m` and `lawnmower`",
+                    ))
+                }
+                (Some(points), None) => {
+                    if points.is_empty() {
+                        return Err(invalid(
+                            key("waypoints_m"),
+                            "expected at least one [x, y] waypoint",
+                        ));
+                    }
+                    points
+                        .iter()
+                        .enumerate()
+                        .map(|(i, p)| point(&format!("auv[{k}].waypoints_m[{i}]"), *p))
+                        .collect::<Result<Vec<_>, _>>()?
+                }
+                (None, Some(l)) => {
+                    let key = |field: &str| format!("auv[{k}].lawnmower.{field}");
+                    let step_side = match l.step_side.as_str() {
+                        "left" => StepSide::Left,
+                        "right" => StepSide::Right,
+                        other => {
+                            return Err(invalid(
+                                key("step_side"),
+                                format!("expected \"left\" or \"right\", got {other:?}"),
+                            ))
+                        }
+                    };
+                    Lawnmower {
+                        origin_m: point(&key("origin_m"), l.origin_m)?,
+                        leg_m: positive(&key("leg_m"), l.leg_m, "metres")?,
+                        spacing_m: non_negative(&key("spacing_m"), l.spacing_m, "metres")?,
+                        legs: count(&key("legs"), l.legs, "legs")?,
+                        leg_heading_rad: finite(
+                            &key("leg_heading_rad"),
+                            l.leg_heading_rad,
+                            "radians",
+                        )?,
+                        step_side,
+                    }
+                    .waypoints()
+                }
+            };
+            auvs.push(AuvSpec {
+                id,
+                path: SurveyPath::new(waypoints, speed_mps),
+            });
+        }
+        Ok(Mission {
+            name,
+            seed: self.seed,
+            model,
+            beacon,
+            planner,
+            channel,
+            auvs,
+        })
+    }
+}

@@ -1,0 +1,216 @@
+//! The planning problem: the survey AUVs' positions at every step, the model's parameters and the range
+//! constraint (paper, eq. 8), and the one state transition that every planner uses.
+
+use crate::beacon::{BeaconState, Turn, TurnSet};
+use crate::ellipse::ErrorEllipse;
+use crate::geometry::Vec2;
+use crate::survey::SurveyPath;
+
+/// The numbers that define a planning problem (the paper's Table I, plus the beacon's speed and A).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ScenarioParams {
+    /// τ, the ping and decision period (s).
+    pub tau_s: f64,
+    /// T, the mission length in steps.
+    pub steps: usize,
+    /// σ, the standard deviation of a range (m).
+    pub range_sigma_m: f64,
+    /// α, the growth of dead-reckoning variance (m²/s).
+    pub alpha_m2_per_s: f64,
+    /// s_B, the beacon's speed (m/s).
+    pub beacon_speed_mps: f64,
+    /// φ̇max, the beacon's largest turn rate (rad/s).
+    pub max_turn_rate_rad_per_s: f64,
+    /// A, the number of turn angles in the decision set.
+    pub actions: usize,
+    /// Dmin (m).
+    pub min_range_m: f64,
+    /// Dmax (m).
+    pub max_range_m: f64,
+}
+
+/// A planning problem, with everything the search needs precomputed: the AUVs' planned positions at each
+/// step t = 0..=T, the beacon's turns, and per-step bounds on how far the AUVs can move relative to it.
+#[derive(Clone, Debug)]
+pub struct Scenario {
+    params: ScenarioParams,
+    turns: TurnSet,
+    n_auvs: usize,
+    /// σ² (m²).
+    sigma_sq_m2: f64,
+    /// ατ (m²).
+    alpha_tau_m2: f64,
+    /// τ s_B, the beacon's run per step (m).
+    beacon_step_m: f64,
+    /// AUV j at step t is `auv_positions_m[t * n_auvs + j]`, for t in 0..=T.
+    auv_positions_m: Vec<Vec2>,
+    /// An upper bound on how far AUV j moves relative to the beacon from step t to t + 1:
+    /// τ s_B + |x_j(t+1) − x_j(t)|, at `relative_step_m[t * n_auvs + j]`, for t in 0..T.
+    relative_step_m: Vec<f64>,
+}
+
+impl Scenario {
+    /// The problem of supporting AUVs that follow `paths` (one per AUV, at least one).
+    pub fn new(params: ScenarioParams, paths: &[SurveyPath]) -> Self {
+        assert!(
+            !paths.is_empty(),
+            "a scenario needs at least one survey AUV"
+        );
+        let n_auvs = paths.len();
+        let mut auv_positions_m = Vec::with_capacity((params.steps + 1) * n_auvs);
+        for t in 0..=params.steps {
+            let t_s = t as f64 * params.tau_s;
+            auv_positions_m.extend(paths.iter().map(|p| p.position_at(t_s)));
+        }
+        Self::from_positions(params, n_auvs, auv_positions_m)
+    }
+
+    /// The problem for AUVs at the given positions: `positions_m[t * n_auvs + j]` for t in 0..=T.
+    pub fn from_positions(params: ScenarioParams, n_auvs: usize, positions_m: Vec<Vec2>) -> Self {
+        assert_eq!(
+            positions_m.len(),
+            (params.steps + 1) * n_auvs,
+            "one position per AUV and step"
+        );
+        let beacon_step_m = params.tau_s * params.beacon_speed_mps;
+        let relative_step_m = (0..params.steps * n_auvs)
+            .map(|k| beacon_step_m + (positions_m[k + n_auvs] - positions_m[k]).norm())
+            .collect();
+        Self {
+            params,
+            turns: TurnSet::new(
+                params.actions,
+                params.max_turn_rate_rad_per_s * params.tau_s,
+            ),
+            n_auvs,
+            sigma_sq_m2: params.range_sigma_m * params.range_sigma_m,
+            alpha_tau_m2: params.alpha_m2_per_s * params.tau_s,
+            beacon_step_m,
+            auv_positions_m: positions_m,
+            relative_step_m,
+        }
+    }
+
+    /// The parameters this problem was built from.
+    pub fn params(&self) -> &ScenarioParams {
+        &self.params
+    }
+
+    /// T, the number of steps.
+    pub fn steps(&self) -> usize {
+        self.params.steps
+    }
+
+    /// N, the number of survey AUVs.
+    pub fn n_auvs(&self) -> usize {
+        self.n_auvs
+    }
+
+    /// The decision set.
+    pub fn turns(&self) -> &TurnSet {
+        &self.turns
+    }
+
+    /// σ² (m²).
+    pub fn sigma_sq_m2(&self) -> f64 {
+        self.sigma_sq_m2
+    }
+
+    /// ατ (m²).
+    pub fn alpha_tau_m2(&self) -> f64 {
+        self.alpha_tau_m2
+    }
+
+    /// The AUVs' planned positions at step `t` (0..=T).
+    #[inline]
+    pub fn auv_positions_at(&self, t: usize) -> &[Vec2] {
+        &self.auv_positions_m[t * self.n_auvs..(t + 1) * self.n_auvs]
+    }
+
+    /// How far a range `range_m` lies outside [Dmin, Dmax] (0 inside).
+    #[inline]
+    pub fn violation_m(&self, range_m: f64) -> f64 {
+        (self.params.min_range_m - range_m).max(0.0) + (range_m - self.params.max_range_m).max(0.0)
+    }
+
+    /// The transition T(S_t, a) of the paper's dynamic program: the beacon at step `t` in `beacon` turns by
+    /// `turn` and runs one period; every AUV receives a range at t + 1 and its ellipse in `ellipses` is
+    /// updated in place (eqs. 2–4), and the range to it is written to `ranges_m`. Returns the beacon's new
+    /// state, the cost Σ_j (ε² + ε̄²) at t + 1 (eq. 13) and the constraint violation Σ_j of
+    /// [`Self::violation_m`] (0 when eq. 8 holds).
+    #[inline]
+    pub fn transition(
+        &self,
+        t: usize,
+        beacon: &BeaconState,
+        turn: &Turn,
+        ellipses: &mut [ErrorEllipse],
+        ranges_m: &mut [f64],
+    ) -> (BeaconState, f64, f64) {
+        let next = beacon.after(turn, self.beacon_step_m);
+        let mut cost = 0.0;
+        let mut violation = 0.0;
+        for ((auv, ellipse), range) in self
+            .auv_positions_at(t + 1)
+            .iter()
+            .zip(ellipses)
+            .zip(ranges_m)
+        {
+            let beacon_to_auv = auv - next.position_m;
+            let range_m = beacon_to_auv.norm();
+            violation += self.violation_m(range_m);
+            // On top of the beacon the bearing is undefined: keep the old one (γ = 0).
+            let axis = if range_m > 0.0 {
+                beacon_to_auv / range_m
+            } else {
+                ellipse.axis
+            };
+            *ellipse = ellipse.after_range(axis, self.sigma_sq_m2, self.alpha_tau_m2);
+            *range = range_m;
+            cost += ellipse.cost_m2();
+        }
+        (next, cost, violation)
+    }
+
+    /// A lower bound on the cost of the `remaining` steps after step `t`, from a node where the AUVs are
+    /// at `ranges_m` from the beacon with `ellipses`, whatever the beacon does.
+    ///
+    /// Over one step an AUV moves at most Δ = τ s_B + |x_j(t+1) − x_j(t)| relative to the beacon, so from a
+    /// range r its bearing turns by at most asin(Δ / r): sin²γ ≤ S = (Δ / r)² (or 1 when Δ ≥ r). Eq. 4 is
+    /// 1 / ((1 − sin²γ)/ε̄² + sin²γ/ε²), increasing in ε̄² and, when ε̄ > ε, decreasing in sin²γ, so
+    /// ε̄'² ≥ ε²ε̄² / (ε² + (ε̄² − ε²) S) + ατ; the range after the step is at least r − Δ. Iterating gives
+    /// a lower bound on every future ε̄², and ε² is σ² after every range.
+    #[inline]
+    pub(crate) fn future_cost_lower_bound(
+        &self,
+        t: usize,
+        remaining: usize,
+        ellipses: &[ErrorEllipse],
+        ranges_m: &[f64],
+    ) -> f64 {
+        let mut total = 0.0;
+        for (j, (ellipse, &range_m)) in ellipses.iter().zip(ranges_m).enumerate() {
+            let mut eps_sq = ellipse.eps_sq_m2;
+            let mut epsbar_sq = ellipse.epsbar_sq_m2;
+            let mut range_m = range_m;
+            for k in 0..remaining {
+                let delta_m = self.relative_step_m[(t + k) * self.n_auvs + j];
+                let sin_sq_max = if range_m > delta_m {
+                    (delta_m / range_m).powi(2)
+                } else {
+                    1.0
+                };
+                let denom = if epsbar_sq > eps_sq {
+                    eps_sq + (epsbar_sq - eps_sq) * sin_sq_max
+                } else {
+                    eps_sq
+                };
+                epsbar_sq = eps_sq * epsbar_sq / denom + self.alpha_tau_m2;
+                eps_sq = self.sigma_sq_m2;
+                total += eps_sq + epsbar_sq;
+                range_m = (range_m - delta_m).max(0.0);
+            }
+        }
+        total
+    }
+}
