@@ -1,1 +1,34 @@
-fn main() {}
+//! `navstack`: plans a beacon vehicle's path so that survey AUVs stay localised with acoustic ranges to
+//! it alone (Chitre, OCEANS 2010). See the README for the commands.
+
+use std::process::ExitCode;
+
+use clap::Parser;
+
+mod cli;
+mod experiment;
+mod missions;
+mod plan_cmd;
+mod plot;
+mod summary;
+
+fn main() -> ExitCode {
+    let cli = cli::Cli::parse();
+    let result = match cli.command {
+        cli::Command::Plan(args) => plan_cmd::run(&args),
+        cli::Command::Experiment(cli::ExperimentCommand::Paper(args)) => {
+            experiment::run_paper(&args)
+        }
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(err) => {
+            eprintln!("error: {err:#}");
+            if err.chain().any(|cause| cause.is::<missions::BadInput>()) {
+                ExitCode::from(2)
+            } else {
+                ExitCode::FAILURE
+            }
+        }
+    }
+}

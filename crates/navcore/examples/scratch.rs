@@ -7,6 +7,12 @@ fn main() {
     m.planner.strategy = args[2].parse().unwrap();
     m.planner.actions = args[3].parse().unwrap();
     m.beacon.speed_mps = args[4].parse().unwrap();
+    if let Ok(h) = std::env::var("HEADING") {
+        m.beacon.heading_rad = h.parse().unwrap();
+    }
+    if let Ok(h) = std::env::var("STARTX") {
+        m.beacon.start_m.x = h.parse().unwrap();
+    }
     let method = if args.get(5).map(|s| s == "ex").unwrap_or(false) {
         SearchMethod::Exhaustive
     } else {

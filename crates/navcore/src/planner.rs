@@ -17,6 +17,7 @@
 
 use std::fmt;
 use std::str::FromStr;
+use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 
 use crate::beacon::BeaconState;
 use crate::ellipse::ErrorEllipse;
@@ -104,11 +105,14 @@ pub struct Decision {
 #[derive(Clone, Debug)]
 struct Children {
     n_auvs: usize,
+    /// The step the children are at (one after their parent's).
+    t: usize,
     beacons: Vec<BeaconState>,
     /// Child i's ellipses are `ellipses[i * n_auvs..(i + 1) * n_auvs]`; likewise `ranges_m`.
     ellipses: Vec<ErrorEllipse>,
     ranges_m: Vec<f64>,
     costs_m2: Vec<f64>,
+    violations_m: Vec<f64>,
     /// Ã(S): the turns that satisfy the constraint, ascending; or the one that violates it least.
     allowed: Vec<usize>,
     /// Whether `allowed` satisfies the constraint (false when it holds the fallback).
@@ -126,10 +130,12 @@ impl Children {
         let start = BeaconState::new(Default::default(), 0.0);
         Self {
             n_auvs: n,
+            t: 0,
             beacons: vec![start; a],
             ellipses: vec![ErrorEllipse::circle(0.0); a * n],
             ranges_m: vec![0.0; a * n],
             costs_m2: vec![0.0; a],
+            violations_m: vec![0.0; a],
             allowed: Vec::with_capacity(a),
             feasible: true,
             order: Vec::with_capacity(a),
@@ -146,8 +152,8 @@ impl Children {
         ellipses: &[ErrorEllipse],
     ) {
         let n = self.n_auvs;
+        self.t = t + 1;
         self.allowed.clear();
-        let mut least = (f64::INFINITY, 0);
         for (i, turn) in scenario.turns().turns().iter().enumerate() {
             let child = &mut self.ellipses[i * n..(i + 1) * n];
             child.copy_from_slice(ellipses);
@@ -160,15 +166,35 @@ impl Children {
             );
             self.beacons[i] = next;
             self.costs_m2[i] = cost;
+            self.violations_m[i] = violation;
             if violation == 0.0 {
                 self.allowed.push(i);
-            } else if violation < least.0 {
-                least = (violation, i);
             }
         }
         self.feasible = !self.allowed.is_empty();
         if !self.feasible {
-            self.allowed.push(least.1);
+            // The least violation, with the same tie rule as values.
+            let least = self
+                .violations_m
+                .iter()
+                .copied()
+                .fold(f64::INFINITY, f64::min);
+            let limit = least + TIE_RELATIVE * least;
+            let i = self
+                .violations_m
+                .iter()
+                .position(|&v| v <= limit)
+                .expect("A ≥ 1");
+            self.allowed.push(i);
+        }
+    }
+
+    /// Child `i` as a node to search.
+    fn child(&self, i: usize) -> Node<'_> {
+        Node {
+            t: self.t,
+            beacon: &self.beacons[i],
+            ellipses: self.ellipses_of(i),
         }
     }
 
@@ -297,34 +323,56 @@ fn exhaustive_value(
 }
 
 /// The exact branch-and-bound planner. It keeps its scratch space and the principal variation of its
-/// last decision between calls, so a mission's decisions allocate nothing and each starts from a good
-/// bound; call [`Planner::decide`] once per step.
+/// last decision between calls, so that each decision starts from a good bound; call
+/// [`Planner::decide`] once per step. Large trees are split across threads at the root.
 #[derive(Clone, Debug)]
 pub struct Planner {
     strategy: Strategy,
-    /// `levels[k]` holds the children of the node being searched at depth k.
-    levels: Vec<Children>,
-    /// The root children whose values were computed exactly, as (turn index, value).
-    root_values: Vec<(usize, f64)>,
-    /// For each root child, the best path below it found by the last search.
-    root_pvs: Vec<Vec<usize>>,
+    /// The children of the root.
+    root: Children,
+    /// One search's scratch space per thread; `workers[0]` also serves sequential searches.
+    workers: Vec<Worker>,
     /// The best continuation of the last decision: a guess at the start of the next best path.
     pv: Vec<usize>,
     /// Nodes expanded since the planner was made, for benchmarks and tuning.
     nodes_expanded: u64,
 }
 
+/// The scratch space of one search thread.
+#[derive(Clone, Debug)]
+struct Worker {
+    /// `levels[k]` holds the children of the node being searched at depth k + 1.
+    levels: Vec<Children>,
+    /// The root children this worker valued exactly, with the best path below each.
+    found: Vec<(usize, f64, Vec<usize>)>,
+    nodes_expanded: u64,
+}
+
+/// Trees with fewer leaves than this are searched on one thread: splitting them costs more than it saves.
+const PARALLEL_MIN_LEAVES: f64 = 2000.0;
+
 impl Planner {
-    /// A planner for decisions in `scenario` (or any scenario with the same A and N).
+    /// A planner for decisions in `scenario` (or any scenario with the same A and N), using as many
+    /// threads as rayon's pool has.
     pub fn new(scenario: &Scenario, strategy: Strategy) -> Self {
+        Self::with_threads(scenario, strategy, rayon::current_num_threads())
+    }
+
+    /// A planner that splits large trees across at most `threads` threads (1: never).
+    pub fn with_threads(scenario: &Scenario, strategy: Strategy, threads: usize) -> Self {
         let depth = strategy.depth();
-        Self {
-            strategy,
-            levels: (0..depth)
+        let threads = threads.clamp(1, scenario.turns().len());
+        let worker = Worker {
+            levels: (1..depth)
                 .map(|k| Children::new(scenario, depth - k))
                 .collect(),
-            root_values: Vec::with_capacity(scenario.turns().len()),
-            root_pvs: vec![Vec::with_capacity(depth); scenario.turns().len()],
+            found: Vec::with_capacity(scenario.turns().len()),
+            nodes_expanded: 0,
+        };
+        Self {
+            strategy,
+            root: Children::new(scenario, depth),
+            workers: vec![worker; threads],
             pv: Vec::new(),
             nodes_expanded: 0,
         }
@@ -337,7 +385,7 @@ impl Planner {
 
     /// Nodes expanded (children computed) since the planner was made.
     pub fn nodes_expanded(&self) -> u64 {
-        self.nodes_expanded
+        self.nodes_expanded + self.workers.iter().map(|w| w.nodes_expanded).sum::<u64>()
     }
 
     /// The decision at step `t` (0 ≤ t < T) from the beacon state `beacon` and the AUVs' `ellipses`:
@@ -350,32 +398,106 @@ impl Planner {
         ellipses: &[ErrorEllipse],
     ) -> Decision {
         let depth = depth_at(scenario, self.strategy, t);
-        let (root, rest) = self
-            .levels
-            .split_first_mut()
-            .expect("depth is at least one");
+        let Self {
+            root,
+            workers,
+            pv,
+            nodes_expanded,
+            ..
+        } = self;
         root.expand(scenario, t, beacon, ellipses);
-        self.nodes_expanded += 1;
+        *nodes_expanded += 1;
         if depth == 1 {
             let values: Vec<(usize, f64)> = root
                 .allowed
                 .iter()
                 .map(|&i| (i, root.costs_m2[i]))
                 .collect();
-            self.pv.clear();
+            pv.clear();
             return root.decision(scenario, choose(&values));
         }
-        root.order_for_search(self.pv.first().copied());
-        self.root_values.clear();
-        let mut best = f64::INFINITY;
-        for k in 0..root.order.len() {
-            let i = root.order[k];
-            let cost = root.costs_m2[i];
+        root.order_for_search(pv.first().copied());
+
+        // A first upper bound: the value of the path that follows the last principal variation.
+        let first = pv
+            .first()
+            .copied()
+            .filter(|i| root.allowed.contains(i))
+            .unwrap_or(root.order[0]);
+        let tail = pv.get(1..).unwrap_or(&[]);
+        let incumbent = root.costs_m2[first]
+            + rollout(
+                scenario,
+                &mut workers[0],
+                root.child(first),
+                depth - 1,
+                tail,
+            );
+
+        let job = RootJob {
+            scenario,
+            root,
+            depth,
+            pv,
+            next: AtomicUsize::new(0),
+            best: AtomicU64::new(incumbent.to_bits()),
+        };
+        let leaves =
+            (root.allowed.len() as f64) * (scenario.turns().len() as f64).powi(depth as i32 - 1);
+        if workers.len() > 1 && leaves >= PARALLEL_MIN_LEAVES {
+            rayon::scope(|s| {
+                for worker in workers.iter_mut() {
+                    let job = &job;
+                    s.spawn(move |_| job.run(worker));
+                }
+            });
+        } else {
+            job.run(&mut workers[0]);
+        }
+
+        let mut found: Vec<(usize, f64, Vec<usize>)> =
+            workers.iter_mut().flat_map(|w| w.found.drain(..)).collect();
+        found.sort_by_key(|f| f.0);
+        let values: Vec<(usize, f64)> = found.iter().map(|f| (f.0, f.1)).collect();
+        let chosen = choose(&values);
+        *pv = std::mem::take(
+            &mut found
+                .iter_mut()
+                .find(|f| f.0 == chosen.0)
+                .expect("chosen from found")
+                .2,
+        );
+        root.decision(scenario, chosen)
+    }
+}
+
+/// The root children of one decision, handed out to workers one at a time.
+struct RootJob<'a> {
+    scenario: &'a Scenario,
+    root: &'a Children,
+    depth: usize,
+    pv: &'a [usize],
+    /// Index into `root.order` of the next child to search.
+    next: AtomicUsize,
+    /// The least root value known so far, as f64 bits (values are non-negative, so their bit patterns
+    /// order like the values and `fetch_min` works on them).
+    best: AtomicU64,
+}
+
+impl RootJob<'_> {
+    fn run(&self, worker: &mut Worker) {
+        let (scenario, root, depth) = (self.scenario, self.root, self.depth);
+        let t = root.t;
+        loop {
+            let k = self.next.fetch_add(1, Ordering::Relaxed);
+            let Some(&i) = root.order.get(k) else { break };
+            let best = f64::from_bits(self.best.load(Ordering::Relaxed));
             // Every child within the tie tolerance of the best must be valued exactly.
             let limit = best + TIE_RELATIVE * best.abs();
+            let cost = root.costs_m2[i];
             let lower = cost
                 + scenario.future_cost_lower_bound(
-                    t + 1,
+                    t,
                     depth - 1,
                     root.ellipses_of(i),
                     root.ranges_of(i),
@@ -390,29 +512,21 @@ impl Planner {
             let value = cost
                 + search(
                     scenario,
-                    rest,
-                    Node {
-                        t: t + 1,
-                        beacon: &root.beacons[i],
-                        ellipses: root.ellipses_of(i),
-                    },
+                    &mut worker.levels,
+                    root.child(i),
                     depth - 1,
                     cost,
                     limit,
                     pv,
-                    &mut self.nodes_expanded,
+                    &mut worker.nodes_expanded,
                 );
             if value <= limit {
-                self.root_values.push((i, value));
-                self.root_pvs[i].clear();
-                self.root_pvs[i].extend_from_slice(&rest[0].pv[..depth - 1]);
+                worker
+                    .found
+                    .push((i, value, worker.levels[0].pv[..depth - 1].to_vec()));
             }
-            best = best.min(value);
+            self.best.fetch_min(value.to_bits(), Ordering::Relaxed);
         }
-        self.root_values.sort_by_key(|v| v.0);
-        let chosen = choose(&self.root_values);
-        std::mem::swap(&mut self.pv, &mut self.root_pvs[chosen.0]);
-        root.decision(scenario, chosen)
     }
 }
 
@@ -472,11 +586,7 @@ fn search(
             + search(
                 scenario,
                 below,
-                Node {
-                    t: node.t + 1,
-                    beacon: &here.beacons[i],
-                    ellipses: here.ellipses_of(i),
-                },
+                here.child(i),
                 remaining - 1,
                 reached_child,
                 limit,
@@ -490,4 +600,54 @@ fn search(
         }
     }
     best
+}
+
+/// The value of one path of `remaining` steps below `node`: the principal variation `pv` where it is
+/// allowed, the cheapest child where it is not or has run out. Summed bottom-up, like a node's value.
+fn rollout(
+    scenario: &Scenario,
+    worker: &mut Worker,
+    node: Node<'_>,
+    remaining: usize,
+    pv: &[usize],
+) -> f64 {
+    fn go(
+        scenario: &Scenario,
+        levels: &mut [Children],
+        node: Node<'_>,
+        remaining: usize,
+        pv: &[usize],
+        nodes: &mut u64,
+    ) -> f64 {
+        if remaining == 0 {
+            return 0.0;
+        }
+        let (here, below) = levels
+            .split_first_mut()
+            .expect("one level per remaining step");
+        here.expand(scenario, node.t, node.beacon, node.ellipses);
+        *nodes += 1;
+        let i = pv
+            .first()
+            .copied()
+            .filter(|i| here.allowed.contains(i))
+            .unwrap_or_else(|| here.cheapest().0);
+        here.costs_m2[i]
+            + go(
+                scenario,
+                below,
+                here.child(i),
+                remaining - 1,
+                pv.get(1..).unwrap_or(&[]),
+                nodes,
+            )
+    }
+    go(
+        scenario,
+        &mut worker.levels,
+        node,
+        remaining,
+        pv,
+        &mut worker.nodes_expanded,
+    )
 }

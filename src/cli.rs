@@ -1,0 +1,82 @@
+//! The command line (DESIGN.md 5.1). Parsing only: every command's work lives in its own module.
+
+use std::path::PathBuf;
+
+use clap::{Args, Parser, Subcommand};
+use navcore::planner::Strategy;
+
+/// Single-beacon range-only navigation for teams of survey AUVs.
+#[derive(Debug, Parser)]
+#[command(name = "navstack", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Plan the beacon's path offline with the error model alone, and report the errors it predicts.
+    Plan(PlanArgs),
+    /// Reproduce published experiments.
+    #[command(subcommand)]
+    Experiment(ExperimentCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum ExperimentCommand {
+    /// Tables II–IV and Figs. 1–3 of Chitre (OCEANS 2010), the paper's numbers beside ours.
+    Paper(PaperArgs),
+}
+
+/// Overrides of a mission's planner settings, for one run.
+#[derive(Debug, Args)]
+pub struct PlannerOverrides {
+    /// Search strategy: "greedy" or "laL" (L-level look-ahead, e.g. "la4").
+    #[arg(long, value_parser = parse_strategy)]
+    pub strategy: Option<Strategy>,
+    /// A: number of turn angles in the decision set.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=64))]
+    pub actions: Option<u32>,
+    /// s_B: the beacon's speed (m/s).
+    #[arg(long, value_parser = parse_positive)]
+    pub beacon_speed: Option<f64>,
+}
+
+#[derive(Debug, Args)]
+pub struct PlanArgs {
+    /// Mission file (TOML). Without one, the built-in default mission (config/default.toml).
+    pub mission: Option<PathBuf>,
+    #[command(flatten)]
+    pub overrides: PlannerOverrides,
+    /// Print the result as JSON (DESIGN.md 5.2) instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Write the beacon's path and every AUV's ellipse per step as CSV.
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<PathBuf>,
+    /// Search every path instead of the exact branch and bound (same decisions, much slower).
+    #[arg(long)]
+    pub exhaustive: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct PaperArgs {
+    /// Print the result as JSON instead of markdown tables.
+    #[arg(long)]
+    pub json: bool,
+    /// Directory for the figures.
+    #[arg(long, value_name = "DIR", default_value = "runs/paper")]
+    pub out: PathBuf,
+}
+
+fn parse_strategy(s: &str) -> Result<Strategy, String> {
+    s.parse()
+        .map_err(|e: navcore::planner::StrategyParseError| e.to_string())
+}
+
+fn parse_positive(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 => Ok(v),
+        _ => Err(format!("expected a positive number, got {s:?}")),
+    }
+}
