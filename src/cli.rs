@@ -38,7 +38,7 @@ pub struct PlannerOverrides {
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=64))]
     pub actions: Option<u32>,
     /// s_B: the beacon's speed (m/s).
-    #[arg(long, value_parser = parse_positive)]
+    #[arg(long, value_parser = parse_positive, allow_negative_numbers = true)]
     pub beacon_speed: Option<f64>,
 }
 

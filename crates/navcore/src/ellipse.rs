@@ -6,15 +6,16 @@ use crate::geometry::{self, Vec2};
 /// along the bearing from the beacon (the direction a range fixes) and `ε̄` across it.
 ///
 /// Variances are stored rather than deviations because every update works on squares, and the direction
-/// θ is stored as a unit vector so that the change of bearing γ comes from a dot and a cross product,
-/// without trigonometry.
+/// θ is stored as the beacon-to-AUV vector of the last range (of any length), so that the change of
+/// bearing γ comes from a dot and a cross product, without trigonometry or square roots.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ErrorEllipse {
     /// ε², the variance along [`Self::axis`] (m²).
     pub eps_sq_m2: f64,
     /// ε̄², the variance across [`Self::axis`] (m²).
     pub epsbar_sq_m2: f64,
-    /// Unit vector of θ, the direction of the smallest error (the bearing from the beacon at the last range).
+    /// A vector along θ, the direction of the smallest error (the bearing from the beacon at the last
+    /// range). Any non-zero length: only its direction matters.
     pub axis: Vec2,
 }
 
@@ -64,19 +65,29 @@ impl ErrorEllipse {
         self.cost_m2().sqrt()
     }
 
-    /// The ellipse after a range received along the unit bearing `axis` (beacon to AUV), eqs. 2–4:
-    /// θ becomes the new bearing, ε becomes σ, and the information across the new bearing is what the old
-    /// ellipse held in that direction, plus the dead-reckoning growth ατ:
+    /// The ellipse after a range received along `beacon_to_auv` (any non-zero length), eqs. 2–4: θ becomes
+    /// the new bearing, ε becomes σ, and the information across the new bearing is what the old ellipse
+    /// held in that direction, plus the dead-reckoning growth ατ:
     ///
-    /// ε̄'² = (ε ε̄)² / ((ε cos γ)² + (ε̄ sin γ)²) + ατ, with cos γ = θ·θ' and sin γ = θ×θ'.
+    /// ε̄'² = (ε ε̄)² / ((ε cos γ)² + (ε̄ sin γ)²) + ατ.
+    ///
+    /// With a = the old axis and b = the new one, cos γ = a·b / (|a||b|) and sin γ = a×b / (|a||b|), so
+    /// ε̄'² = ε² ε̄² |a|²|b|² / (ε² (a·b)² + ε̄² (a×b)²) + ατ: one division, no square root. A zero
+    /// `beacon_to_auv` (the beacon on top of the AUV) has no bearing: the old one is kept (γ = 0).
     #[inline]
-    pub fn after_range(&self, axis: Vec2, sigma_sq_m2: f64, alpha_tau_m2: f64) -> Self {
-        let cos = self.axis.dot(&axis);
-        let sin = self.axis.perp(&axis);
-        let denom = self.eps_sq_m2 * cos * cos + self.epsbar_sq_m2 * sin * sin;
+    pub fn after_range(&self, beacon_to_auv: Vec2, sigma_sq_m2: f64, alpha_tau_m2: f64) -> Self {
+        let axis = if beacon_to_auv == Vec2::zeros() {
+            self.axis
+        } else {
+            beacon_to_auv
+        };
+        let dot = self.axis.dot(&axis);
+        let cross = self.axis.perp(&axis);
+        let norms_sq = self.axis.norm_squared() * axis.norm_squared();
+        let denom = self.eps_sq_m2 * dot * dot + self.epsbar_sq_m2 * cross * cross;
         Self {
             eps_sq_m2: sigma_sq_m2,
-            epsbar_sq_m2: self.eps_sq_m2 * self.epsbar_sq_m2 / denom + alpha_tau_m2,
+            epsbar_sq_m2: self.eps_sq_m2 * self.epsbar_sq_m2 * norms_sq / denom + alpha_tau_m2,
             axis,
         }
     }

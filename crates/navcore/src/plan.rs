@@ -98,7 +98,8 @@ pub fn plan_mission(
             .map(|auv| (auv - beacon.position_m).norm()),
     );
     let mut ellipses = initial.to_vec();
-    let mut ranges_m = vec![0.0; n];
+    let mut next_ellipses = initial.to_vec();
+    let mut range_sq_m2 = vec![0.0; n];
     for t in 0..steps {
         let decision = match method {
             SearchMethod::BranchAndBound => planner.decide(scenario, t, &beacon, &ellipses),
@@ -107,11 +108,19 @@ pub fn plan_mission(
             }
         };
         let turn = scenario.turns().turns()[decision.turn_index];
-        let (next, _, _) = scenario.transition(t, &beacon, &turn, &mut ellipses, &mut ranges_m);
+        let (next, _, _) = scenario.transition(
+            t,
+            &beacon,
+            &turn,
+            &ellipses,
+            &mut next_ellipses,
+            &mut range_sq_m2,
+        );
+        std::mem::swap(&mut ellipses, &mut next_ellipses);
         beacon = next.renormalised();
         plan.beacon.push(beacon);
         plan.ellipses.extend_from_slice(&ellipses);
-        plan.ranges_m.extend_from_slice(&ranges_m);
+        plan.ranges_m.extend(range_sq_m2.iter().map(|r| r.sqrt()));
         plan.decisions.push(decision);
     }
     plan.nodes_expanded = planner.nodes_expanded();

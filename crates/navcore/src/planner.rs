@@ -108,9 +108,9 @@ struct Children {
     /// The step the children are at (one after their parent's).
     t: usize,
     beacons: Vec<BeaconState>,
-    /// Child i's ellipses are `ellipses[i * n_auvs..(i + 1) * n_auvs]`; likewise `ranges_m`.
+    /// Child i's ellipses are `ellipses[i * n_auvs..(i + 1) * n_auvs]`; likewise its squared ranges.
     ellipses: Vec<ErrorEllipse>,
-    ranges_m: Vec<f64>,
+    range_sq_m2: Vec<f64>,
     costs_m2: Vec<f64>,
     violations_m: Vec<f64>,
     /// Ã(S): the turns that satisfy the constraint, ascending; or the one that violates it least.
@@ -133,7 +133,7 @@ impl Children {
             t: 0,
             beacons: vec![start; a],
             ellipses: vec![ErrorEllipse::circle(0.0); a * n],
-            ranges_m: vec![0.0; a * n],
+            range_sq_m2: vec![0.0; a * n],
             costs_m2: vec![0.0; a],
             violations_m: vec![0.0; a],
             allowed: Vec::with_capacity(a),
@@ -155,14 +155,13 @@ impl Children {
         self.t = t + 1;
         self.allowed.clear();
         for (i, turn) in scenario.turns().turns().iter().enumerate() {
-            let child = &mut self.ellipses[i * n..(i + 1) * n];
-            child.copy_from_slice(ellipses);
             let (next, cost, violation) = scenario.transition(
                 t,
                 beacon,
                 turn,
-                child,
-                &mut self.ranges_m[i * n..(i + 1) * n],
+                ellipses,
+                &mut self.ellipses[i * n..(i + 1) * n],
+                &mut self.range_sq_m2[i * n..(i + 1) * n],
             );
             self.beacons[i] = next;
             self.costs_m2[i] = cost;
@@ -202,8 +201,8 @@ impl Children {
         &self.ellipses[i * self.n_auvs..(i + 1) * self.n_auvs]
     }
 
-    fn ranges_of(&self, i: usize) -> &[f64] {
-        &self.ranges_m[i * self.n_auvs..(i + 1) * self.n_auvs]
+    fn range_sq_of(&self, i: usize) -> &[f64] {
+        &self.range_sq_m2[i * self.n_auvs..(i + 1) * self.n_auvs]
     }
 
     /// The allowed child of least cost (the lowest turn among equals).
@@ -348,8 +347,10 @@ struct Worker {
     nodes_expanded: u64,
 }
 
-/// Trees with fewer leaves than this are searched on one thread: splitting them costs more than it saves.
-const PARALLEL_MIN_LEAVES: f64 = 2000.0;
+/// Trees with fewer leaves than this are searched on one thread: waking a second thread costs more than
+/// it saves (measured: LA-6 A = 3, 2187 leaves, runs 1.7× slower split; LA-5 A = 5, 15625 leaves, 1.2×
+/// faster).
+const PARALLEL_MIN_LEAVES: f64 = 10_000.0;
 
 impl Planner {
     /// A planner for decisions in `scenario` (or any scenario with the same A and N), using as many
@@ -445,11 +446,14 @@ impl Planner {
         let leaves =
             (root.allowed.len() as f64) * (scenario.turns().len() as f64).powi(depth as i32 - 1);
         if workers.len() > 1 && leaves >= PARALLEL_MIN_LEAVES {
-            rayon::scope(|s| {
-                for worker in workers.iter_mut() {
+            // The calling thread searches too, so only the other workers wait for a pool thread.
+            let (first, others) = workers.split_first_mut().expect("at least one worker");
+            rayon::in_place_scope(|s| {
+                for worker in others {
                     let job = &job;
                     s.spawn(move |_| job.run(worker));
                 }
+                job.run(first);
             });
         } else {
             job.run(&mut workers[0]);
@@ -500,7 +504,7 @@ impl RootJob<'_> {
                     t,
                     depth - 1,
                     root.ellipses_of(i),
-                    root.ranges_of(i),
+                    root.range_sq_of(i),
                 );
             if exceeds(lower, limit) {
                 continue;
@@ -573,7 +577,7 @@ fn search(
                 node.t + 1,
                 remaining - 1,
                 here.ellipses_of(i),
-                here.ranges_of(i),
+                here.range_sq_of(i),
             );
         if exceeds(lower, limit) {
             continue;

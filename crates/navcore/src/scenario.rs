@@ -134,9 +134,9 @@ impl Scenario {
     }
 
     /// The transition T(S_t, a) of the paper's dynamic program: the beacon at step `t` in `beacon` turns by
-    /// `turn` and runs one period; every AUV receives a range at t + 1 and its ellipse in `ellipses` is
-    /// updated in place (eqs. 2–4), and the range to it is written to `ranges_m`. Returns the beacon's new
-    /// state, the cost Σ_j (ε² + ε̄²) at t + 1 (eq. 13) and the constraint violation Σ_j of
+    /// `turn` and runs one period; every AUV receives a range at t + 1, and its ellipse in `from` is
+    /// updated (eqs. 2–4) into `to`, and the squared range to it written to `range_sq_m2`. Returns the
+    /// beacon's new state, the cost Σ_j (ε² + ε̄²) at t + 1 (eq. 13) and the constraint violation Σ_j of
     /// [`Self::violation_m`] (0 when eq. 8 holds).
     #[inline]
     pub fn transition(
@@ -144,36 +144,33 @@ impl Scenario {
         t: usize,
         beacon: &BeaconState,
         turn: &Turn,
-        ellipses: &mut [ErrorEllipse],
-        ranges_m: &mut [f64],
+        from: &[ErrorEllipse],
+        to: &mut [ErrorEllipse],
+        range_sq_m2: &mut [f64],
     ) -> (BeaconState, f64, f64) {
         let next = beacon.after(turn, self.beacon_step_m);
+        let (min_sq, max_sq) = (
+            self.params.min_range_m.powi(2),
+            self.params.max_range_m.powi(2),
+        );
         let mut cost = 0.0;
         let mut violation = 0.0;
-        for ((auv, ellipse), range) in self
-            .auv_positions_at(t + 1)
-            .iter()
-            .zip(ellipses)
-            .zip(ranges_m)
-        {
+        let auvs = self.auv_positions_at(t + 1);
+        for (((auv, old), new), range_sq) in auvs.iter().zip(from).zip(to).zip(range_sq_m2) {
             let beacon_to_auv = auv - next.position_m;
-            let range_m = beacon_to_auv.norm();
-            violation += self.violation_m(range_m);
-            // On top of the beacon the bearing is undefined: keep the old one (γ = 0).
-            let axis = if range_m > 0.0 {
-                beacon_to_auv / range_m
-            } else {
-                ellipse.axis
-            };
-            *ellipse = ellipse.after_range(axis, self.sigma_sq_m2, self.alpha_tau_m2);
-            *range = range_m;
-            cost += ellipse.cost_m2();
+            let r_sq = beacon_to_auv.norm_squared();
+            if r_sq < min_sq || r_sq > max_sq {
+                violation += self.violation_m(r_sq.sqrt());
+            }
+            *new = old.after_range(beacon_to_auv, self.sigma_sq_m2, self.alpha_tau_m2);
+            *range_sq = r_sq;
+            cost += new.cost_m2();
         }
         (next, cost, violation)
     }
 
     /// A lower bound on the cost of the `remaining` steps after step `t`, from a node where the AUVs are
-    /// at `ranges_m` from the beacon with `ellipses`, whatever the beacon does.
+    /// at squared ranges `range_sq_m2` from the beacon with `ellipses`, whatever the beacon does.
     ///
     /// Over one step an AUV moves at most Δ = τ s_B + |x_j(t+1) − x_j(t)| relative to the beacon, so from a
     /// range r its bearing turns by at most asin(Δ / r): sin²γ ≤ S = (Δ / r)² (or 1 when Δ ≥ r). Eq. 4 is
@@ -186,13 +183,13 @@ impl Scenario {
         t: usize,
         remaining: usize,
         ellipses: &[ErrorEllipse],
-        ranges_m: &[f64],
+        range_sq_m2: &[f64],
     ) -> f64 {
         let mut total = 0.0;
-        for (j, (ellipse, &range_m)) in ellipses.iter().zip(ranges_m).enumerate() {
+        for (j, (ellipse, &range_sq)) in ellipses.iter().zip(range_sq_m2).enumerate() {
             let mut eps_sq = ellipse.eps_sq_m2;
             let mut epsbar_sq = ellipse.epsbar_sq_m2;
-            let mut range_m = range_m;
+            let mut range_m = range_sq.sqrt();
             for k in 0..remaining {
                 let delta_m = self.relative_step_m[(t + k) * self.n_auvs + j];
                 let sin_sq_max = if range_m > delta_m {

@@ -1,0 +1,292 @@
+//! The `navstack` binary as users and scripts see it: the `plan --json` contract, the CSV output, exit
+//! statuses and messages for bad input, and the reproduction of the paper's tables.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output};
+
+use serde_json::Value;
+
+fn navstack(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_navstack"))
+        .args(args)
+        .current_dir(env!("CARGO_MANIFEST_DIR"))
+        .output()
+        .expect("navstack runs")
+}
+
+fn json_of(out: &Output) -> Value {
+    assert!(
+        out.status.success(),
+        "navstack failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).expect("stdout is JSON")
+}
+
+fn case(name: &str) -> String {
+    format!("crates/navcore/tests/missions/{name}")
+}
+
+#[test]
+fn plan_json_keeps_the_contract_and_reproduces_la4_a3() {
+    let v = json_of(&navstack(&[
+        "plan",
+        "config/paper-1auv.toml",
+        "--strategy",
+        "la4",
+        "--actions",
+        "3",
+        "--json",
+    ]));
+    for key in [
+        "strategy",
+        "actions",
+        "beacon_speed_mps",
+        "steps",
+        "auvs",
+        "distance_m",
+        "total_cost_m2",
+        "plan_time_s",
+    ] {
+        assert!(v.get(key).is_some(), "missing `{key}` in {v}");
+    }
+    assert_eq!(v["strategy"], "la4");
+    assert_eq!(v["actions"], 3);
+    assert_eq!(v["beacon_speed_mps"], 1.5);
+    assert_eq!(v["steps"], 720);
+    let auvs = v["auvs"].as_array().unwrap();
+    assert_eq!(auvs.len(), 1);
+    assert_eq!(auvs[0]["id"], "auv1");
+    // The paper's Table II gives 3.6 m RMS and 4.6 m max; the model with this geometry gives 3.59 / 4.54.
+    let rms = auvs[0]["rms_error_m"].as_f64().unwrap();
+    let max = auvs[0]["max_error_m"].as_f64().unwrap();
+    assert!((rms - 3.59).abs() < 0.01, "rms {rms}");
+    assert!((max - 4.54).abs() < 0.01, "max {max}");
+    let d = &v["distance_m"];
+    let (min, mean, dmax) = (
+        d["min"].as_f64().unwrap(),
+        d["mean"].as_f64().unwrap(),
+        d["max"].as_f64().unwrap(),
+    );
+    assert!(
+        100.0 <= min && min <= mean && mean <= dmax && dmax <= 1000.0,
+        "{d}"
+    );
+    assert!(v["plan_time_s"].as_f64().unwrap() > 0.0);
+    // Total cost is Σ_t (ε² + ε̄²), so it is T times the mean square error.
+    let total = v["total_cost_m2"].as_f64().unwrap();
+    assert!(
+        (total / 720.0 - rms * rms).abs() < 1e-6 * total,
+        "total {total} vs rms {rms}"
+    );
+}
+
+#[test]
+fn plan_without_a_mission_plans_the_built_in_default() {
+    let v = json_of(&navstack(&["plan", "--json"]));
+    assert_eq!(v["mission"], "default");
+    assert_eq!(v["strategy"], "la4");
+    assert_eq!(v["steps"], 720);
+}
+
+#[test]
+fn exhaustive_search_plans_the_same_mission() {
+    let args = [
+        "plan",
+        "config/paper-2auv.toml",
+        "--strategy",
+        "la2",
+        "--actions",
+        "5",
+        "--json",
+    ];
+    let fast = json_of(&navstack(&args));
+    let mut slow_args = args.to_vec();
+    slow_args.push("--exhaustive");
+    let slow = json_of(&navstack(&slow_args));
+    assert_eq!(fast["total_cost_m2"], slow["total_cost_m2"]);
+    assert_eq!(fast["auvs"], slow["auvs"]);
+    assert_eq!(fast["distance_m"], slow["distance_m"]);
+}
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("navstack-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn plan_out_writes_one_csv_row_per_step() {
+    let dir = temp_dir("csv");
+    let csv = dir.join("plan.csv");
+    let out = navstack(&[
+        "plan",
+        "config/paper-2auv.toml",
+        "--strategy",
+        "la1",
+        "--out",
+        csv.to_str().unwrap(),
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    assert_eq!(
+        lines.next().unwrap(),
+        "step,t_s,x_m,y_m,heading_rad,auv1_eps_m,auv1_epsbar_m,auv1_theta_rad,auv2_eps_m,auv2_epsbar_m,auv2_theta_rad"
+    );
+    let rows: Vec<Vec<f64>> = lines
+        .map(|l| l.split(',').map(|f| f.parse().unwrap()).collect())
+        .collect();
+    assert_eq!(rows.len(), 721);
+    assert_eq!(rows[0][..5], [0.0, 0.0, 0.0, 0.0, 0.0]);
+    assert_eq!(rows[0][5], 1.0, "ε0");
+    for w in rows.windows(2) {
+        assert_eq!(w[1][0], w[0][0] + 1.0);
+        assert_eq!(w[1][1], w[0][1] + 10.0);
+        // The beacon runs τ s_B = 20 m per step and turns at most φ̇max τ = 0.7 rad.
+        let run = ((w[1][2] - w[0][2]).powi(2) + (w[1][3] - w[0][3]).powi(2)).sqrt();
+        assert!((run - 20.0).abs() < 1e-9, "run {run}");
+        assert!((w[1][4] - w[0][4]).abs() <= 0.7 + 1e-12);
+        // After every range ε = σ.
+        assert!((w[1][5] - 1.0).abs() < 1e-12 && (w[1][8] - 1.0).abs() < 1e-12);
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn the_plan_does_not_depend_on_the_number_of_threads() {
+    let dir = temp_dir("threads");
+    let run = |threads: &str| {
+        let csv = dir.join(format!("plan-{threads}.csv"));
+        let out = Command::new(env!("CARGO_BIN_EXE_navstack"))
+            .args([
+                "plan",
+                "config/paper-2auv.toml",
+                "--strategy",
+                "la4",
+                "--actions",
+                "5",
+                "--out",
+            ])
+            .arg(&csv)
+            .env("RAYON_NUM_THREADS", threads)
+            .current_dir(env!("CARGO_MANIFEST_DIR"))
+            .output()
+            .unwrap();
+        assert!(out.status.success());
+        std::fs::read(&csv).unwrap()
+    };
+    assert!(
+        run("1") == run("2"),
+        "one and two threads plan the same path, bit for bit"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+fn assert_bad_input(out: &Output, needles: &[&str]) {
+    assert_eq!(out.status.code(), Some(2), "exit status 2 for bad input");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    for needle in needles {
+        assert!(
+            stderr.contains(needle),
+            "stderr should name {needle:?}: {stderr}"
+        );
+    }
+    assert!(out.stdout.is_empty(), "nothing on stdout");
+}
+
+#[test]
+fn a_bad_mission_file_exits_2_naming_the_file_and_the_key() {
+    let file = case("invalid-min-range.toml");
+    assert_bad_input(
+        &navstack(&["plan", &file, "--json"]),
+        &[&file, "planner.min_range_m", "max_range_m"],
+    );
+    let file = case("invalid-unknown-key.toml");
+    assert_bad_input(
+        &navstack(&["plan", &file]),
+        &[&file, "planner.strategi", "line 5"],
+    );
+    assert_bad_input(
+        &navstack(&["plan", "no/such/mission.toml"]),
+        &["no/such/mission.toml", "cannot read"],
+    );
+}
+
+#[test]
+fn bad_flags_exit_2() {
+    assert_bad_input(&navstack(&["plan", "--actions", "0"]), &["--actions"]);
+    assert_bad_input(
+        &navstack(&["plan", "--strategy", "best"]),
+        &["--strategy", "greedy"],
+    );
+    assert_bad_input(
+        &navstack(&["plan", "--beacon-speed", "-1"]),
+        &["--beacon-speed"],
+    );
+}
+
+fn rms(v: &Value, j: usize) -> f64 {
+    v["ours"]["auvs"][j]["rms_error_m"].as_f64().unwrap()
+}
+
+#[test]
+fn experiment_paper_reproduces_tables_ii_to_iv_and_draws_the_figures() {
+    let dir = temp_dir("paper");
+    let v = json_of(&navstack(&[
+        "experiment",
+        "paper",
+        "--json",
+        "--out",
+        dir.to_str().unwrap(),
+    ]));
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 15 + 6 + 6);
+    for row in rows {
+        let strategy = row["strategy"].as_str().unwrap();
+        let paper = &row["paper"];
+        if row["table"] == "IV" {
+            for j in 0..2 {
+                let diff = (rms(row, j) - paper["rms_error_m"][j].as_f64().unwrap()).abs();
+                // LA-5 A=5 settles on favouring one AUV (see the README); every other row is close.
+                if !(strategy == "la5" && row["actions"] == 5) {
+                    assert!(
+                        diff < 0.35,
+                        "table IV {strategy} A={}: {row}",
+                        row["actions"]
+                    );
+                }
+            }
+        } else {
+            let diff = (rms(row, 0) - paper["rms_error_m"].as_f64().unwrap()).abs();
+            let tolerance = if strategy == "greedy" || strategy == "la1" {
+                0.5
+            } else {
+                0.2
+            };
+            assert!(
+                diff < tolerance,
+                "table {} {strategy} A={}: {row}",
+                row["table"],
+                row["actions"]
+            );
+        }
+    }
+    let figures = v["figures"].as_array().unwrap();
+    assert_eq!(figures.len(), 6);
+    for f in figures {
+        let path = Path::new(f.as_str().unwrap());
+        let bytes = std::fs::read(path).unwrap();
+        if path.extension().unwrap() == "png" {
+            assert_eq!(&bytes[..8], b"\x89PNG\r\n\x1a\n");
+        } else {
+            assert!(String::from_utf8_lossy(&bytes).contains("Beacon path"));
+        }
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
