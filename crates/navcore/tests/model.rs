@@ -151,7 +151,6 @@ mod reference {
         pub index: usize,
         pub beacon: Beacon,
         pub ellipses: Vec<Ellipse>,
-        pub ranges: Vec<f64>,
         pub cost: f64,
     }
 
@@ -164,7 +163,6 @@ mod reference {
         for (index, delta) in turn_angles(s).into_iter().enumerate() {
             let nb = b.after(delta, run_m);
             let mut ellipses = Vec::new();
-            let mut ranges = Vec::new();
             let mut cost = 0.0;
             let mut violation = 0.0;
             for (auv, e) in s.auv_positions_at(t + 1).iter().zip(es) {
@@ -174,7 +172,6 @@ mod reference {
                 let ne = e.after_range(dy.atan2(dx), p.range_sigma_m, alpha_tau);
                 cost += ne.eps_sq + ne.epsbar_sq;
                 ellipses.push(ne);
-                ranges.push(d);
             }
             all.push((
                 violation,
@@ -182,7 +179,6 @@ mod reference {
                     index,
                     beacon: nb,
                     ellipses,
-                    ranges,
                     cost,
                 },
             ));
@@ -191,11 +187,14 @@ mod reference {
             let ok = all.into_iter().filter(|(v, _)| *v == 0.0).map(|c| c.1);
             (ok.collect(), true)
         } else {
-            let least = all
+            // The least violation; violations within 1e-9 relative of it are tied, like values, and the
+            // lowest turn wins (the specification leaves ties of violations open).
+            let least = all.iter().map(|c| c.0).fold(f64::INFINITY, f64::min);
+            let chosen = all
                 .into_iter()
-                .min_by(|a, b| a.0.total_cmp(&b.0))
+                .find(|c| c.0 <= least * (1.0 + 1e-9))
                 .expect("A >= 1");
-            (vec![least.1], false)
+            (vec![chosen.1], false)
         }
     }
 
@@ -393,6 +392,28 @@ fn a_circle_gains_its_radius_squared_plus_growth_whatever_the_bearing() {
 }
 
 #[test]
+fn only_the_direction_of_the_beacon_to_auv_vector_matters() {
+    // The range fixes the bearing; how far the AUV is does not enter eq. 4. ε = 2, ε̄ = 4, θ = 1.0 and
+    // a beacon-to-AUV vector at 1.0 + 30° of length 1, 350 m or 0.01 m: 64/7 + 1 each time (as above).
+    let e = ErrorEllipse::from_parts(2.0, 4.0, 1.0);
+    for length_m in [1.0, 350.0, 0.01] {
+        let n = e.after_range(unit(1.0 + FRAC_PI_6) * length_m, 0.25, 1.0);
+        assert_close(n.epsbar_sq_m2, 64.0 / 7.0 + 1.0, 1e-12, "epsbar^2");
+        assert_close(n.theta_rad(), 1.0 + FRAC_PI_6, 1e-12, "theta");
+        // And the next update, from the stored direction: γ = −30° from there back to 1.0:
+        //   (0.5 · sqrt(64/7 + 1))² ... = 0.25 · (71/7) / (0.25 · 3/4 + (71/7) · 1/4) + 1.
+        let m = n.after_range(unit(1.0) * 20.0, 0.25, 1.0);
+        let b2 = 71.0 / 7.0;
+        assert_close(
+            m.epsbar_sq_m2,
+            0.25 * b2 / (0.25 * 0.75 + b2 * 0.25) + 1.0,
+            1e-12,
+            "second update",
+        );
+    }
+}
+
+#[test]
 fn no_range_grows_both_axes_and_keeps_the_bearing() {
     // ε = 2, ε̄ = 3, θ = 0.7; ατ = 1.25: ε'² = 4 + 1.25 = 5.25, ε̄'² = 9 + 1.25 = 10.25, θ' = 0.7.
     let e = ErrorEllipse::from_parts(2.0, 3.0, 0.7);
@@ -500,9 +521,12 @@ fn transition_moves_the_beacon_by_tau_times_speed_and_ranges_from_the_new_positi
     let s = Scenario::from_positions(params, 1, positions);
     let beacon = BeaconState::new(Vec2::new(0.0, 0.0), 0.0);
     let turn = s.turns().turns()[2];
-    let mut ellipses = [ErrorEllipse::circle(1.0)];
-    let mut ranges = [0.0];
-    let (next, cost, violation) = s.transition(0, &beacon, &turn, &mut ellipses, &mut ranges);
+    let from = [ErrorEllipse::circle(1.0)];
+    let mut ellipses = [ErrorEllipse::circle(0.0)];
+    let mut range_sq = [0.0];
+    let (next, cost, violation) =
+        s.transition(0, &beacon, &turn, &from, &mut ellipses, &mut range_sq);
+    let ranges = range_sq.map(f64::sqrt);
     let want_pos = Vec2::new(15.0 * 0.7f64.cos(), 15.0 * 0.7f64.sin());
     assert!((next.position_m - want_pos).norm() < 1e-12, "{next:?}");
     assert!((next.position_m - Vec2::new(11.4726, 9.6633)).norm() < 1e-4);
@@ -532,11 +556,13 @@ fn violation_sums_both_sides_over_every_auv() {
         Vec2::new(15.0, 1300.0),
     ];
     let s = Scenario::from_positions(params, 2, positions);
-    let mut ellipses = [ErrorEllipse::circle(1.0); 2];
-    let mut ranges = [0.0; 2];
+    let from = [ErrorEllipse::circle(1.0); 2];
+    let mut ellipses = [ErrorEllipse::circle(0.0); 2];
+    let mut range_sq = [0.0; 2];
     let turn = s.turns().turns()[0];
     let b = BeaconState::new(Vec2::new(0.0, 0.0), 0.0);
-    let (_, cost, violation) = s.transition(0, &b, &turn, &mut ellipses, &mut ranges);
+    let (_, cost, violation) = s.transition(0, &b, &turn, &from, &mut ellipses, &mut range_sq);
+    let ranges = range_sq.map(f64::sqrt);
     assert_close(ranges[0], 60.0, 1e-12, "range 0");
     assert_close(ranges[1], 1300.0, 1e-12, "range 1");
     assert_close(violation, 340.0, 1e-12, "violation");
@@ -643,6 +669,22 @@ fn fallback_picks_the_turn_that_violates_dmin_least() {
         assert_eq!(d.turn_index, 1, "{strategy}: {d:?}");
         assert_eq!(d.turn_rad, 0.0);
         assert!(!d.feasible, "{strategy}: {d:?}");
+    }
+}
+
+#[test]
+fn equal_violations_are_tied_like_values() {
+    // The beacon 50 m east of the AUV heading towards it (π). The turns ±0.7 end at the mirror images
+    // (50 − 15 cos 0.7, ±15 sin 0.7) = (38.527, ±9.663), range 39.72 m, violation 60.28 m each; straight
+    // on ends at 35 m (violation 65). The two least violations are equal up to rounding: the tie goes to
+    // the lowest turn, index 0, as for values. (The specification is silent on ties of violations.)
+    let s = stationary(table_one(10), Vec2::new(0.0, 0.0));
+    let b = BeaconState::new(Vec2::new(50.0, 0.0), PI);
+    let es = [ErrorEllipse::from_parts(1.0, 3.0, 0.0)];
+    for strategy in [Strategy::Greedy, Strategy::LookAhead(2)] {
+        let d = decide_all(&s, strategy, 0, &b, &es);
+        assert_eq!(d.turn_index, 0, "{strategy}: {d:?}");
+        assert!(!d.feasible);
     }
 }
 
@@ -765,6 +807,40 @@ fn the_first_greedy_step_is_a_tie_won_by_the_hardest_clockwise_turn() {
 }
 
 #[test]
+fn values_within_1e_9_relative_are_tied_and_the_lowest_turn_wins() {
+    // The beacon at the origin heading 0 towards an AUV at (300, y0), ε = 1, ε̄ = 3 along the bearing,
+    // σ = 1, ατ = 1, A = 3. For y0 = 0 the turns ±0.7 are mirror images: both end 15 m on at
+    // (11.473, ∓9.663), turn the bearing by ±atan(9.663 / 288.527) = ±0.03348 rad, and cost
+    //   1 + 9 / (cos² γ + 9 sin² γ) + 1 = 1 + 9 / 1.008952 + 1 = 10.920045,
+    // against 1 + 9 + 1 = 11 for running straight on (γ = 0). Moving the AUV to y0 < 0 makes the clockwise
+    // turn (index 0) slightly worse than the counter-clockwise one (index 2), by about 1.1e-4 · |y0|
+    // relative: y0 = −3e-6 gives 3.3e-10 (a tie: index 0 wins), y0 = −3e-5 gives 3.3e-9 (no tie: index 2).
+    let b = BeaconState::new(Vec2::new(0.0, 0.0), 0.0);
+    let mut params = table_one(3);
+    params.beacon_speed_mps = 1.5;
+    for (y0, lo, hi, want) in [(-3e-6, 2e-10, 5e-10, 0), (-3e-5, 2e-9, 5e-9, 2), (0.0, 0.0, 1e-14, 0)] {
+        let s = stationary(params, Vec2::new(300.0, y0));
+        let es = [ErrorEllipse::from_parts(1.0, 3.0, y0.atan2(300.0))];
+        let (values, _) = reference::root_values(
+            &s,
+            0,
+            0,
+            &reference::Beacon::of(&b),
+            &[reference::Ellipse::of(&es[0])],
+        );
+        assert!((values[0].1 - 10.920045).abs() < 1e-6, "{values:?}");
+        assert!((values[1].1 - 11.0).abs() < 1e-6, "{values:?}");
+        let rel = (values[0].1 - values[2].1) / values[2].1;
+        assert!(rel.abs() >= lo && rel.abs() <= hi, "y0 = {y0}: relative difference {rel:e}");
+        let d = decide_all(&s, Strategy::Greedy, 0, &b, &es);
+        assert_eq!(d.turn_index, want, "y0 = {y0}: {d:?} from {values:?}");
+        // The same tie at the root of a look-ahead decision, where the continuation adds to both values:
+        // checked against the reference, whatever it decides.
+        decide_all(&s, Strategy::LookAhead(2), 0, &b, &es);
+    }
+}
+
+#[test]
 fn look_ahead_is_cut_off_at_the_end_of_the_mission() {
     // With T = 6, an LA-4 decision at step 5 has one step left: it is the greedy decision; at step 4 it
     // is LA-1's; at step 1 (depth 5 fits) it is LA-4's own, and differs in value from LA-1's.
@@ -802,12 +878,43 @@ fn a_decision_is_the_first_step_of_the_best_path() {
         ErrorEllipse::from_parts(2.0, 3.0, 1.0),
     ];
     let d3 = decide_all(&s, Strategy::LookAhead(3), 2, &b, &es);
-    let mut next = es;
-    let mut ranges = [0.0; 2];
+    let mut next = [ErrorEllipse::circle(0.0); 2];
+    let mut range_sq = [0.0; 2];
     let turn = s.turns().turns()[d3.turn_index];
-    let (nb, cost, _) = s.transition(2, &b, &turn, &mut next, &mut ranges);
+    let (nb, cost, _) = s.transition(2, &b, &turn, &es, &mut next, &mut range_sq);
     let d2 = decide_all(&s, Strategy::LookAhead(2), 3, &nb, &next);
     assert_close(d3.value_m2, cost + d2.value_m2, 1e-12, "Bellman");
+    // The same with the next state computed by the reference model.
+    let p = *s.params();
+    let rb = reference::Beacon::of(&b).after(d3.turn_rad, p.tau_s * p.beacon_speed_mps);
+    let mut ref_cost = 0.0;
+    let ref_next: Vec<ErrorEllipse> = es
+        .iter()
+        .zip(s.auv_positions_at(3))
+        .map(|(e, auv)| {
+            let theta = (auv.y - rb.y).atan2(auv.x - rb.x);
+            let n = reference::Ellipse::of(e).after_range(
+                theta,
+                p.range_sigma_m,
+                p.alpha_m2_per_s * p.tau_s,
+            );
+            ref_cost += n.eps_sq + n.epsbar_sq;
+            ErrorEllipse::from_parts(n.eps_sq.sqrt(), n.epsbar_sq.sqrt(), theta)
+        })
+        .collect();
+    let d2_ref = decide_all(
+        &s,
+        Strategy::LookAhead(2),
+        3,
+        &BeaconState::new(Vec2::new(rb.x, rb.y), rb.phi),
+        &ref_next,
+    );
+    assert_close(
+        d3.value_m2,
+        ref_cost + d2_ref.value_m2,
+        1e-10,
+        "Bellman, reference transition",
+    );
 }
 
 // ---------------------------------------------------------------------------------------------------
