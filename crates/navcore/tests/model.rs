@@ -4,7 +4,7 @@
 //! The numbers in the hand-computed tests are worked out in the comments beside them. The planner tests
 //! compare the crate's decisions with `reference`, an independent and deliberately naive implementation
 //! of the paper's model written from the specification (angles and trigonometry rather than the crate's
-//! unit vectors, a recursive value function with no pruning), so that a model error shared by the
+//! bearing vectors, a recursive value function with no pruning), so that a model error shared by the
 //! crate's two searches still shows.
 
 use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, FRAC_PI_6, PI};
@@ -818,7 +818,11 @@ fn values_within_1e_9_relative_are_tied_and_the_lowest_turn_wins() {
     let b = BeaconState::new(Vec2::new(0.0, 0.0), 0.0);
     let mut params = table_one(3);
     params.beacon_speed_mps = 1.5;
-    for (y0, lo, hi, want) in [(-3e-6, 2e-10, 5e-10, 0), (-3e-5, 2e-9, 5e-9, 2), (0.0, 0.0, 1e-14, 0)] {
+    for (y0, lo, hi, want) in [
+        (-3e-6, 2e-10, 5e-10, 0),
+        (-3e-5, 2e-9, 5e-9, 2),
+        (0.0, -1e-14, 1e-14, 0),
+    ] {
         let s = stationary(params, Vec2::new(300.0, y0));
         let es = [ErrorEllipse::from_parts(1.0, 3.0, y0.atan2(300.0))];
         let (values, _) = reference::root_values(
@@ -831,7 +835,10 @@ fn values_within_1e_9_relative_are_tied_and_the_lowest_turn_wins() {
         assert!((values[0].1 - 10.920045).abs() < 1e-6, "{values:?}");
         assert!((values[1].1 - 11.0).abs() < 1e-6, "{values:?}");
         let rel = (values[0].1 - values[2].1) / values[2].1;
-        assert!(rel.abs() >= lo && rel.abs() <= hi, "y0 = {y0}: relative difference {rel:e}");
+        assert!(
+            rel >= lo && rel <= hi,
+            "y0 = {y0}: relative difference {rel:e}"
+        );
         let d = decide_all(&s, Strategy::Greedy, 0, &b, &es);
         assert_eq!(d.turn_index, want, "y0 = {y0}: {d:?} from {values:?}");
         // The same tie at the root of a look-ahead decision, where the continuation adds to both values:
@@ -1167,7 +1174,7 @@ fn planned_missions_are_the_specs_decisions_step_by_step() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(96))]
+    #![proptest_config(ProptestConfig::with_cases(256))]
 
     /// Single decisions on random small scenarios, against the reference.
     #[test]
