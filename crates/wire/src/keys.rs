@@ -1,0 +1,106 @@
+//! Every Zenoh key expression of navstack, built here and nowhere else. All live under
+//! `navstack/<mission>/`, so that several missions can share a router; `<node>` is `beacon` or an AUV's
+//! id from the mission file.
+
+/// The root of a mission's keys.
+pub fn root(mission: &str) -> String {
+    format!("navstack/{mission}")
+}
+
+/// Everything of a mission (for recorders and viewers): `navstack/<mission>/**`.
+pub fn all(mission: &str) -> String {
+    format!("navstack/{mission}/**")
+}
+
+/// `navstack/<mission>/acoustic/tx/<node>`: [`crate::channel::Transmit`].
+/// Published by the node's process (beacon-planner: pings; survey-auv-localizer: error reports);
+/// subscribed by the acoustic channel (emulator or modem gateway).
+pub fn acoustic_tx(mission: &str, node: &str) -> String {
+    format!("navstack/{mission}/acoustic/tx/{node}")
+}
+
+/// `navstack/<mission>/acoustic/tx/*`: every node's transmissions (the channel subscribes to this).
+pub fn acoustic_tx_any(mission: &str) -> String {
+    format!("navstack/{mission}/acoustic/tx/*")
+}
+
+/// `navstack/<mission>/acoustic/rx/<node>`: [`crate::channel::Reception`].
+/// Published by the acoustic channel; subscribed by the receiving node's process.
+pub fn acoustic_rx(mission: &str, node: &str) -> String {
+    format!("navstack/{mission}/acoustic/rx/{node}")
+}
+
+/// `navstack/<mission>/vehicle/<auv>/dr`: [`crate::vehicle::DeadReckoning`].
+/// Published by world-sim (the vehicle's DVL and compass in the field); subscribed by that AUV's
+/// survey-auv-localizer.
+pub fn dead_reckoning(mission: &str, auv: &str) -> String {
+    format!("navstack/{mission}/vehicle/{auv}/dr")
+}
+
+/// `navstack/<mission>/vehicle/beacon/nav`: [`crate::vehicle::NavFix`].
+/// Published by world-sim (the beacon's GPS in the field); subscribed by beacon-planner.
+pub fn beacon_nav(mission: &str) -> String {
+    format!("navstack/{mission}/vehicle/beacon/nav")
+}
+
+/// `navstack/<mission>/vehicle/beacon/command`: [`crate::vehicle::BeaconCommand`].
+/// Published by beacon-planner; subscribed by world-sim (the beacon's autopilot in the field).
+pub fn beacon_command(mission: &str) -> String {
+    format!("navstack/{mission}/vehicle/beacon/command")
+}
+
+/// `navstack/<mission>/truth/<node>`: [`crate::vehicle::Truth`], simulation only.
+/// Published by world-sim; subscribed by the acoustic-channel-emulator and the evaluator, nobody else.
+pub fn truth(mission: &str, node: &str) -> String {
+    format!("navstack/{mission}/truth/{node}")
+}
+
+/// `navstack/<mission>/auv/<auv>/estimate`: [`crate::nav::Estimate`].
+/// Published by the AUV's survey-auv-localizer; subscribed by anyone (other teams, the evaluator).
+pub fn estimate(mission: &str, auv: &str) -> String {
+    format!("navstack/{mission}/auv/{auv}/estimate")
+}
+
+/// `navstack/<mission>/beacon/state`: [`crate::nav::PlannerState`].
+/// Published by beacon-planner after each decision; subscribed by anyone (the evaluator).
+pub fn planner_state(mission: &str) -> String {
+    format!("navstack/{mission}/beacon/state")
+}
+
+/// `navstack/<mission>/sim/grant`: [`crate::sim::Grant`]. Published by the clock master (world-sim);
+/// subscribed by every member.
+pub fn sim_grant(mission: &str) -> String {
+    format!("navstack/{mission}/sim/grant")
+}
+
+/// `navstack/<mission>/sim/ready/<member>`: [`crate::sim::Ready`]. Published by each member; subscribed
+/// by the master (on [`sim_ready_any`]).
+pub fn sim_ready(mission: &str, member: &str) -> String {
+    format!("navstack/{mission}/sim/ready/{member}")
+}
+
+/// `navstack/<mission>/sim/ready/*`.
+pub fn sim_ready_any(mission: &str) -> String {
+    format!("navstack/{mission}/sim/ready/*")
+}
+
+/// `navstack/<mission>/sim/stop`: [`crate::sim::Stop`]. Published by the master; subscribed by every
+/// member and the launcher.
+pub fn sim_stop(mission: &str) -> String {
+    format!("navstack/{mission}/sim/stop")
+}
+
+/// `navstack/<mission>/node/<name>`: a liveliness token held by each running process.
+pub fn node(mission: &str, name: &str) -> String {
+    format!("navstack/{mission}/node/{name}")
+}
+
+/// `navstack/<mission>/node/*`: every process's liveliness token.
+pub fn node_any(mission: &str) -> String {
+    format!("navstack/{mission}/node/*")
+}
+
+/// The last chunk of a key expression (the node or member name of the keys above).
+pub fn last_chunk(key: &str) -> &str {
+    key.rsplit('/').next().unwrap_or(key)
+}

@@ -1,0 +1,51 @@
+//! navstack's wire: every message that crosses a process boundary, the one codec gate they cross it
+//! through, and every Zenoh key expression they travel on.
+//!
+//! - [`codec`]: [`encode`] / [`decode`], the only codec calls in the workspace: a [`WIRE_VERSION`] byte,
+//!   then postcard 1.x. `decode` rejects another version, a malformed body and trailing bytes, naming the
+//!   message type.
+//! - [`acoustic`]: what a real modem carries: a [`acoustic::BeaconPing`] (≤ 32 bytes, one WHOI Micro-Modem
+//!   rate-0 frame) and an [`acoustic::ErrorReport`] (≤ 64 bytes), with quantised fields.
+//! - One module per direction on the bus: [`channel`] (nodes ↔ the acoustic channel), [`vehicle`]
+//!   (world-sim ↔ the vehicles' sensors and actuators), [`nav`] (localizers and the planner → everyone),
+//!   [`sim`] (the lockstep clock).
+//! - [`keys`]: the key expressions, each documented with who publishes and who subscribes.
+//!
+//! Every bus message starts with a [`Header`] carrying the (simulated or real) time at which it was
+//! produced, in nanoseconds, and a per-stream sequence number. Zenoh's own timestamps are not used: a
+//! router may rewrite them.
+
+pub mod acoustic;
+pub mod channel;
+pub mod codec;
+pub mod keys;
+pub mod nav;
+pub mod sim;
+pub mod vehicle;
+
+pub use codec::{decode, encode, DecodeError, Message, WIRE_VERSION};
+
+use serde::{Deserialize, Serialize};
+
+/// The first field of every bus message.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Header {
+    /// When the message was produced: simulated time since the mission start in simulation, Unix time in
+    /// the field (ns).
+    pub t_ns: u64,
+    /// Per-stream sequence number, from 0, so that a receiver can count gaps.
+    pub seq: u64,
+}
+
+/// Nanoseconds in a second.
+pub const NS_PER_S: f64 = 1e9;
+
+/// Seconds to nanoseconds, rounded to the nearest nanosecond (negative times clamp to 0).
+pub fn ns_from_s(t_s: f64) -> u64 {
+    (t_s * NS_PER_S).round().max(0.0) as u64
+}
+
+/// Nanoseconds to seconds.
+pub fn s_from_ns(t_ns: u64) -> f64 {
+    t_ns as f64 / NS_PER_S
+}

@@ -1,0 +1,58 @@
+//! Navigation outputs: what the localizers and the planner publish for everyone (other teams, recorders,
+//! viewers, the evaluator).
+
+use serde::{Deserialize, Serialize};
+
+use crate::codec::Message;
+use crate::Header;
+
+/// A survey AUV's position estimate and its covariance.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Estimate {
+    /// Estimate time.
+    pub header: Header,
+    /// Estimated position, east and north (m).
+    pub position_m: [f64; 2],
+    /// Covariance [σxx², σxy, σyy²] (m²).
+    pub covariance_m2: [f64; 3],
+    /// Ranges accepted since the start.
+    pub ranges_accepted: u32,
+    /// Ranges rejected by the innovation gate since the start.
+    pub ranges_rejected: u32,
+}
+
+impl Message for Estimate {
+    const NAME: &'static str = "Estimate";
+}
+
+/// The planner's model of one AUV's error (the paper's ellipse).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModelEllipse {
+    /// The AUV's id, as in the mission file.
+    pub auv: String,
+    /// ε (m).
+    pub eps_m: f64,
+    /// ε̄ (m).
+    pub epsbar_m: f64,
+    /// θ (rad).
+    pub theta_rad: f64,
+}
+
+/// The planner's state after a decision: its model of every AUV's error, and the decision.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlannerState {
+    /// Decision time.
+    pub header: Header,
+    /// The step just decided.
+    pub step: u64,
+    /// The turn chosen (rad).
+    pub turn_rad: f64,
+    /// Whether the turn satisfies the range constraint.
+    pub feasible: bool,
+    /// The model after the step, per AUV in mission order.
+    pub model: Vec<ModelEllipse>,
+}
+
+impl Message for PlannerState {
+    const NAME: &'static str = "PlannerState";
+}

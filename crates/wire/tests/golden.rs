@@ -1,0 +1,198 @@
+//! Golden byte vectors: one fixed value of every message type and its exact encoding. A failure here is a
+//! protocol change: bump `WIRE_VERSION` and update the vectors deliberately, never just regenerate them.
+
+use wire::acoustic::{AcousticFrame, BeaconPing, ErrorReport};
+use wire::channel::{Reception, Transmit};
+use wire::nav::{Estimate, ModelEllipse, PlannerState};
+use wire::sim::{Grant, Ready, Stop};
+use wire::vehicle::{BeaconCommand, DeadReckoning, NavFix, Truth};
+use wire::{decode, encode, Header, Message};
+
+fn hex(bytes: &[u8]) -> String {
+    bytes.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+fn check<T: Message + PartialEq + std::fmt::Debug>(value: T, golden: &str) {
+    let bytes = encode(&value);
+    assert_eq!(hex(&bytes), golden, "{} changed its encoding", T::NAME);
+    assert_eq!(decode::<T>(&bytes).expect("golden bytes decode"), value);
+}
+
+const HEADER: Header = Header {
+    t_ns: 7_200_000_000_000,
+    seq: 719,
+};
+
+#[test]
+fn beacon_ping() {
+    check(
+        AcousticFrame::Ping(BeaconPing {
+            beacon: 0,
+            seq: 719,
+            tx_time_us: 7_190_000_000,
+            position_cm: [12_345, -6_789],
+        }),
+        GOLDEN_PING,
+    );
+}
+
+#[test]
+fn error_report() {
+    check(
+        AcousticFrame::Report(ErrorReport {
+            auv: 2,
+            seq: 300,
+            time_us: 3_000_000_000,
+            position_cm: [-50_000, 96_000],
+            minor_sigma_cm: 100,
+            major_sigma_cm: 412,
+            minor_axis_angle: 16_384,
+        }),
+        GOLDEN_REPORT,
+    );
+}
+
+#[test]
+fn transmit_and_reception() {
+    check(
+        Transmit {
+            header: HEADER,
+            from: 1,
+            frame: vec![1, 0, 2],
+        },
+        GOLDEN_TRANSMIT,
+    );
+    check(
+        Reception {
+            header: HEADER,
+            from: 0,
+            arrival_ns: 7_199_900_000_000,
+            frame: vec![1, 0, 2],
+        },
+        GOLDEN_RECEPTION,
+    );
+}
+
+#[test]
+fn vehicle_messages() {
+    check(
+        DeadReckoning {
+            header: HEADER,
+            interval_s: 10.0,
+            velocity_mps: [1.5, -0.25],
+        },
+        GOLDEN_DR,
+    );
+    check(
+        NavFix {
+            header: HEADER,
+            position_m: [100.0, -2.5],
+            heading_rad: 0.5,
+        },
+        GOLDEN_NAVFIX,
+    );
+    check(
+        BeaconCommand {
+            header: HEADER,
+            step: 719,
+            turn_rad: -0.7,
+            speed_mps: 1.5,
+        },
+        GOLDEN_COMMAND,
+    );
+    check(
+        Truth {
+            header: HEADER,
+            position_m: [1.0, 2.0],
+            velocity_mps: [0.0, -1.5],
+        },
+        GOLDEN_TRUTH,
+    );
+}
+
+#[test]
+fn nav_messages() {
+    check(
+        Estimate {
+            header: HEADER,
+            position_m: [10.0, 20.0],
+            covariance_m2: [1.0, 0.5, 4.0],
+            ranges_accepted: 700,
+            ranges_rejected: 3,
+        },
+        GOLDEN_ESTIMATE,
+    );
+    check(
+        PlannerState {
+            header: HEADER,
+            step: 719,
+            turn_rad: 0.0,
+            feasible: true,
+            model: vec![ModelEllipse {
+                auv: "auv1".into(),
+                eps_m: 1.0,
+                epsbar_m: 3.5,
+                theta_rad: -1.0,
+            }],
+        },
+        GOLDEN_PLANNER_STATE,
+    );
+}
+
+#[test]
+fn sim_messages() {
+    check(
+        Grant {
+            step: 3,
+            t_ns: 30_000_000_000,
+            expect: vec![("acoustic/tx/beacon".into(), 3)],
+        },
+        GOLDEN_GRANT,
+    );
+    check(
+        Ready {
+            member: "world-sim".into(),
+            step: 3,
+            next_event_ns: Some(40_000_000_000),
+            published: vec![],
+            digest: 0xfeed,
+        },
+        GOLDEN_READY,
+    );
+    check(
+        Ready {
+            member: "a".into(),
+            step: Ready::JOINED,
+            next_event_ns: None,
+            published: vec![],
+            digest: 0,
+        },
+        GOLDEN_READY_JOINED,
+    );
+    check(
+        Stop {
+            completed: true,
+            reason: "done".into(),
+        },
+        GOLDEN_STOP,
+    );
+}
+
+// Read against postcard's wire format: the version byte 01, then e.g. for the ping: 00 (variant Ping),
+// 00 (beacon 0), cf05 (seq 719, varint), 80e3bae41a (7 190 000 000 µs, varint), f2c001 (12 345 cm,
+// zigzag varint), 896a (−6 789 cm): 15 bytes of the 32 a Micro-Modem frame holds.
+const GOLDEN_PING: &str = "010000cf0580e3bae41af2c001896a";
+const GOLDEN_REPORT: &str = "010102ac0280bcc1960b9f8d0680dc0b649c03808001";
+const GOLDEN_TRANSMIT: &str = "018080c58bc6d101cf050103010002";
+const GOLDEN_RECEPTION: &str = "018080c58bc6d101cf050080beeddbc5d10103010002";
+const GOLDEN_DR: &str = "018080c58bc6d101cf050000000000002440000000000000f83f000000000000d0bf";
+const GOLDEN_NAVFIX: &str = "018080c58bc6d101cf05000000000000594000000000000004c0000000000000e03f";
+const GOLDEN_COMMAND: &str = "018080c58bc6d101cf05cf05666666666666e6bf000000000000f83f";
+const GOLDEN_TRUTH: &str =
+    "018080c58bc6d101cf05000000000000f03f00000000000000400000000000000000000000000000f8bf";
+const GOLDEN_ESTIMATE: &str = "018080c58bc6d101cf0500000000000024400000000000003440000000000000f03f000000000000e03f0000000000001040bc0503";
+const GOLDEN_PLANNER_STATE: &str = "018080c58bc6d101cf05cf05000000000000000001010461757631000000000000f03f0000000000000c40000000000000f0bf";
+const GOLDEN_GRANT: &str = "010380d88ee16f011261636f75737469632f74782f626561636f6e03";
+const GOLDEN_READY: &str = "0109776f726c642d73696d030180a0be81950100edfd03";
+const GOLDEN_READY_JOINED: &str = "010161ffffffffffffffffff01000000";
+const GOLDEN_STOP: &str = "010104646f6e65";
