@@ -16,14 +16,23 @@
 //! - [`planner::Planner`]: the greedy / LA-L decision (exact branch and bound), beside
 //!   [`planner::decide_exhaustive`], the plain exhaustive search it is tested against.
 //! - [`plan::plan_mission`]: runs a planner over a whole mission; [`metrics`] scores the result.
+//! - [`rng::RandomStream`]: counter-based random numbers, a pure function of (seed, stream, counter), so
+//!   that simulated noise does not depend on the order in which processes handle events.
+//! - [`channel`]: the acoustic channel's maths for the emulator — arrival times, loss models (constant,
+//!   range-dependent, Gilbert–Elliott bursts) and range noise with outliers.
+//! - [`ekf::RangeEkf`]: the survey AUV's localizer, a position EKF fed by dead reckoning and ranges to the
+//!   beacon, with innovation gating.
 
 pub mod beacon;
+pub mod channel;
+pub mod ekf;
 pub mod ellipse;
 pub mod geometry;
 pub mod metrics;
 pub mod mission;
 pub mod plan;
 pub mod planner;
+pub mod rng;
 pub mod scenario;
 pub mod survey;
 

@@ -10,7 +10,7 @@
 //! turn angle (the hardest clockwise turn) among them wins.
 //!
 //! [`Planner`] prunes a subtree when the cost of reaching it plus an admissible lower bound on the rest
-//! ([`Scenario::future_cost_lower_bound`]) exceeds the best value found so far, searches cheap children
+//! (`Scenario::future_cost_lower_bound`) exceeds the best value found so far, searches cheap children
 //! first, and starts along the principal variation of the previous decision, whose value is then a tight
 //! first bound. A subtree's value is only pruned when it cannot be the best or tied for the best, so it
 //! chooses exactly what [`decide_exhaustive`] chooses; the property tests hold it to that.

@@ -1,0 +1,79 @@
+//! navstack's Zenoh bus: how a process joins it, and the lockstep simulation clock that keeps a
+//! multi-process run reproducible.
+//!
+//! - [`session`]: [`session::BusArgs`] (the `--connect`/`--listen`/`--mode`/`--zenoh-config` flags every
+//!   process shares), [`session::open`], and [`session::open_loopback_router`] for the router the launcher
+//!   embeds. Multicast scouting is off unless asked for; endpoints are explicit.
+//! - [`clock`]: [`clock::Master`] grants steps and [`clock::Member`] takes them. A member subscribes
+//!   through its `Member`, so that each step hands it exactly the messages the other members published
+//!   before that step (counted per key expression, so a lost message stalls loudly instead of changing the
+//!   result), in a deterministic order. The master jumps the clock to the next event any member asked
+//!   for, or runs a zero-length microstep when messages are still in flight. A member that vanishes
+//!   (liveliness) or a step that stalls stops the run with an error naming the member and the step.
+
+pub mod clock;
+pub mod session;
+
+pub use zenoh::Session;
+
+/// What can go wrong on the bus.
+#[derive(Debug, thiserror::Error)]
+pub enum BusError {
+    /// Zenoh refused an operation.
+    #[error("zenoh: {context}: {source}")]
+    Zenoh {
+        /// What we were doing.
+        context: String,
+        /// Zenoh's error.
+        source: zenoh::Error,
+    },
+    /// A message that does not decode.
+    #[error("on `{key}`: {source}")]
+    Decode {
+        /// Where it came from.
+        key: String,
+        /// Why it does not decode.
+        source: wire::DecodeError,
+    },
+    /// Members did not join in time.
+    #[error("members did not join within {timeout_s} s: missing {missing:?}")]
+    JoinTimeout {
+        /// The wait (s).
+        timeout_s: f64,
+        /// Who never sent its first Ready.
+        missing: Vec<String>,
+    },
+    /// A member's liveliness token disappeared: its process died or lost the bus.
+    #[error("member `{member}` left the bus during step {step}")]
+    MemberLost {
+        /// The member.
+        member: String,
+        /// The step in progress.
+        step: u64,
+    },
+    /// A step did not complete in time.
+    #[error("step {step} (t = {t_s} s) stalled for {timeout_s} s waiting for {waiting_for:?}")]
+    Stalled {
+        /// The step.
+        step: u64,
+        /// Its simulated time (s).
+        t_s: f64,
+        /// The wait (s).
+        timeout_s: f64,
+        /// What was missing: members' Ready or messages on key expressions.
+        waiting_for: Vec<String>,
+    },
+    /// A protocol rule was broken (a member confused about steps, a microstep loop).
+    #[error("lockstep protocol: {0}")]
+    Protocol(String),
+    /// The bus configuration is unusable.
+    #[error("bus configuration: {0}")]
+    Config(String),
+}
+
+impl BusError {
+    pub(crate) fn zenoh(context: impl Into<String>) -> impl FnOnce(zenoh::Error) -> BusError {
+        let context = context.into();
+        move |source| BusError::Zenoh { context, source }
+    }
+}

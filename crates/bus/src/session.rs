@@ -1,0 +1,145 @@
+//! Joining the bus: the flags every process shares, and session set-up.
+
+use std::path::PathBuf;
+
+use clap::{Args, ValueEnum};
+use zenoh::{Config, Session};
+
+use crate::BusError;
+
+/// How a session takes part in the Zenoh network.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Mode {
+    /// Talks to one router (or peer) and through it to everyone: what our processes use.
+    Client,
+    /// Talks directly to other peers.
+    Peer,
+    /// Routes for others (the launcher's embedded router; one per host in the field).
+    Router,
+}
+
+impl Mode {
+    fn as_json5(self) -> &'static str {
+        match self {
+            Mode::Client => r#""client""#,
+            Mode::Peer => r#""peer""#,
+            Mode::Router => r#""router""#,
+        }
+    }
+}
+
+/// The bus flags shared by every navstack process (flattened into each process's own arguments).
+#[derive(Clone, Debug, Args)]
+pub struct BusArgs {
+    /// Zenoh endpoint to connect to, e.g. tcp/127.0.0.1:7447 (repeatable).
+    #[arg(long = "connect", short = 'e', value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Zenoh endpoint to listen on, e.g. tcp/0.0.0.0:7447 (repeatable).
+    #[arg(long = "listen", short = 'l', value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Zenoh session mode.
+    #[arg(long, value_enum, default_value_t = Mode::Client)]
+    pub mode: Mode,
+    /// A Zenoh JSON5 configuration file; the flags above override it.
+    #[arg(long, value_name = "FILE", env = "ZENOH_CONFIG")]
+    pub zenoh_config: Option<PathBuf>,
+    /// Turn multicast scouting on (off by default: endpoints are explicit).
+    #[arg(long)]
+    pub multicast_scouting: bool,
+}
+
+impl BusArgs {
+    /// A client of the router at `endpoint`.
+    pub fn client(endpoint: &str) -> Self {
+        Self {
+            connect: vec![endpoint.to_owned()],
+            listen: Vec::new(),
+            mode: Mode::Client,
+            zenoh_config: None,
+            multicast_scouting: false,
+        }
+    }
+
+    /// The Zenoh configuration these flags describe.
+    pub fn config(&self) -> Result<Config, BusError> {
+        let mut config = match &self.zenoh_config {
+            Some(path) => Config::from_file(path)
+                .map_err(|e| BusError::Config(format!("zenoh config `{}`: {e}", path.display())))?,
+            None => Config::default(),
+        };
+        let set = |config: &mut Config, key: &str, value: String| {
+            config
+                .insert_json5(key, &value)
+                .map_err(|e| BusError::Config(format!("setting `{key}` to {value}: {e}")))
+        };
+        set(&mut config, "mode", self.mode.as_json5().to_owned())?;
+        set(
+            &mut config,
+            "scouting/multicast/enabled",
+            self.multicast_scouting.to_string(),
+        )?;
+        if !self.connect.is_empty() {
+            set(&mut config, "connect/endpoints", json_list(&self.connect))?;
+        }
+        if !self.listen.is_empty() {
+            set(&mut config, "listen/endpoints", json_list(&self.listen))?;
+        }
+        if self.mode == Mode::Client && self.connect.is_empty() && self.zenoh_config.is_none() {
+            return Err(BusError::Config(
+                "a client needs a router to connect to: pass --connect ENDPOINT (or --zenoh-config FILE)".into(),
+            ));
+        }
+        Ok(config)
+    }
+}
+
+fn json_list(items: &[String]) -> String {
+    let quoted: Vec<String> = items.iter().map(|s| format!("{s:?}")).collect();
+    format!("[{}]", quoted.join(","))
+}
+
+/// Opens a session as `args` describe.
+pub async fn open(args: &BusArgs) -> Result<Session, BusError> {
+    let config = args.config()?;
+    zenoh::open(config).await.map_err(BusError::zenoh(format!(
+        "opening a {:?} session (connect {:?}, listen {:?})",
+        args.mode, args.connect, args.listen
+    )))
+}
+
+/// Opens a router on a free loopback port, for the processes of one machine to connect to. Returns the
+/// session and the endpoint to give them (`tcp/127.0.0.1:PORT`).
+pub async fn open_loopback_router() -> Result<(Session, String), BusError> {
+    // Zenoh reads a listener's port back only through an unstable API, so pick a free port first. Another
+    // process may take it in between: then listening fails, and we try another port.
+    let mut last_error = None;
+    for _ in 0..5 {
+        let port = std::net::TcpListener::bind("127.0.0.1:0")
+            .and_then(|l| l.local_addr())
+            .map_err(|e| BusError::Config(format!("finding a free loopback port: {e}")))?
+            .port();
+        let endpoint = format!("tcp/127.0.0.1:{port}");
+        let mut args = BusArgs {
+            listen: vec![endpoint.clone()],
+            mode: Mode::Router,
+            ..BusArgs::client("")
+        };
+        args.connect.clear();
+        let mut config = args.config()?;
+        config
+            .insert_json5("listen/exit_on_failure", "true")
+            .map_err(|e| BusError::Config(format!("listen/exit_on_failure: {e}")))?;
+        config
+            .insert_json5("scouting/gossip/enabled", "false")
+            .map_err(|e| BusError::Config(format!("scouting/gossip/enabled: {e}")))?;
+        match zenoh::open(config).await {
+            Ok(session) => return Ok((session, endpoint)),
+            Err(e) => last_error = Some(e),
+        }
+    }
+    let source = last_error.expect("at least one attempt");
+    Err(BusError::Zenoh {
+        context: "opening the loopback router".into(),
+        source,
+    })
+}
