@@ -10,8 +10,11 @@
 //!   result), in a deterministic order. The master jumps the clock to the next event any member asked
 //!   for, or runs a zero-length microstep when messages are still in flight. A member that vanishes
 //!   (liveliness) or a step that stalls stops the run with an error naming the member and the step.
+//! - [`process`]: what every process's `main` does around its `run`: [`process::ProcessArgs`], the
+//!   mission file, logging, Ctrl-C, exit statuses.
 
 pub mod clock;
+pub mod process;
 pub mod session;
 
 pub use zenoh::Session;
