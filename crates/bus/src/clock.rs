@@ -190,6 +190,11 @@ impl Member {
         &self.name
     }
 
+    /// The mission whose clock this member follows.
+    pub fn mission(&self) -> &str {
+        &self.mission
+    }
+
     /// The session, for anything outside the clock (e.g. publishing for other teams).
     pub fn session(&self) -> &Session {
         &self.session
@@ -525,11 +530,19 @@ impl Master {
         }
     }
 
-    /// Tells every member the run is over.
-    pub async fn stop(&self, completed: bool, reason: &str) -> Result<(), BusError> {
+    /// Tells every member the run is over, after `steps` steps with the clock's `digest`.
+    pub async fn stop(
+        &self,
+        completed: bool,
+        reason: &str,
+        steps: u64,
+        digest: u64,
+    ) -> Result<(), BusError> {
         let stop = Stop {
             completed,
             reason: reason.to_owned(),
+            steps,
+            digest,
         };
         self.stop
             .put(encode(&stop))

@@ -56,6 +56,10 @@ pub struct Stop {
     pub completed: bool,
     /// Why the run stopped.
     pub reason: String,
+    /// Steps granted, microsteps included.
+    pub steps: u64,
+    /// The clock's fold of every member's digest at every step: equal runs have equal digests.
+    pub digest: u64,
 }
 
 impl Message for Stop {

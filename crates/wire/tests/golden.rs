@@ -173,6 +173,8 @@ fn sim_messages() {
         Stop {
             completed: true,
             reason: "done".into(),
+            steps: 5760,
+            digest: 0xfeed,
         },
         GOLDEN_STOP,
     );
@@ -195,4 +197,4 @@ const GOLDEN_PLANNER_STATE: &str = "018080c58bc6d101cf05cf0500000000000000000101
 const GOLDEN_GRANT: &str = "010380d88ee16f011261636f75737469632f74782f626561636f6e03";
 const GOLDEN_READY: &str = "0109776f726c642d73696d030180a0be81950100edfd03";
 const GOLDEN_READY_JOINED: &str = "010161ffffffffffffffffff01000000";
-const GOLDEN_STOP: &str = "010104646f6e65";
+const GOLDEN_STOP: &str = "010104646f6e65802dedfd03";

@@ -1,0 +1,360 @@
+//! beacon-planner: the beacon vehicle's brain. Every τ it pings (its position and the transmit time, for
+//! one-way travel-time ranging) and decides its next turn with the planner of `navcore`.
+//!
+//! [`BeaconPlanner`] is the sans-IO core: [`BeaconPlanner::on_nav`] turns a navigation fix into a ping, a
+//! command and the planner's state; [`BeaconPlanner::on_report`] takes an AUV's error report. In offline
+//! mode the whole path is planned up front from the AUVs' planned paths and followed. In online mode each
+//! step is decided from the model of every AUV's error, and that model follows the AUVs' reports: the
+//! latest report replaces the model, aged by its delay, and an AUV that has not been heard from keeps
+//! growing in both axes. [`run`] adapts it to the bus.
+
+use std::time::Duration;
+
+use navcore::beacon::BeaconState;
+use navcore::ellipse::ErrorEllipse;
+use navcore::mission::{Mission, Mode};
+use navcore::plan::{plan_mission, PlannedMission, SearchMethod};
+use navcore::planner::Planner;
+use navcore::scenario::Scenario;
+use navcore::Vec2;
+
+use bus::clock::{Member, Step};
+use bus::process::{members, ProcessError, Shutdown};
+use bus::Session;
+use wire::acoustic::{self, AcousticFrame, BeaconPing, ErrorReport};
+use wire::channel::{Reception, Transmit};
+use wire::nav::{ModelEllipse, PlannerState};
+use wire::vehicle::{BeaconCommand, NavFix};
+use wire::{decode, encode, keys, s_from_ns, Header};
+
+/// The beacon's modem address.
+pub const BEACON_ADDRESS: u8 = 0;
+
+/// What the planner sends in answer to one navigation fix.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NavOutcome {
+    /// The ping to transmit now.
+    pub ping: Transmit,
+    /// The turn for the next period (none at the last step).
+    pub command: Option<BeaconCommand>,
+    /// The planner's model after the step, for the evaluator and other teams.
+    pub state: PlannerState,
+}
+
+/// Input the planner cannot use.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum PlannerError {
+    /// A fix at a time that is not a step of the mission.
+    #[error("navigation fix at t = {t_s} s, which is not a step of τ = {tau_s} s within the mission")]
+    NotAStep {
+        /// The fix's time (s).
+        t_s: f64,
+        /// τ (s).
+        tau_s: f64,
+    },
+    /// A report from an address that is no AUV of the mission.
+    #[error("error report from modem address {0}, which is no AUV of the mission")]
+    UnknownAuv(u8),
+}
+
+/// The latest report of one AUV, or the initial error.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Belief {
+    t_s: f64,
+    ellipse: ErrorEllipse,
+}
+
+/// The planner, sans I/O.
+pub struct BeaconPlanner {
+    mission: Mission,
+    scenario: Scenario,
+    planner: Planner,
+    /// The plan to follow, in offline mode.
+    offline: Option<PlannedMission>,
+    beliefs: Vec<Belief>,
+    speed_mps: f64,
+}
+
+impl BeaconPlanner {
+    /// The planner of `mission` (in offline mode this plans the whole mission).
+    pub fn new(mission: &Mission) -> Self {
+        let scenario = mission.scenario();
+        let offline = (mission.planner.mode == Mode::Offline).then(|| {
+            plan_mission(
+                &scenario,
+                mission.planner.strategy,
+                mission.beacon_start(),
+                &mission.initial_ellipses(),
+                SearchMethod::BranchAndBound,
+            )
+        });
+        Self {
+            planner: Planner::new(&scenario, mission.planner.strategy),
+            scenario,
+            offline,
+            beliefs: mission
+                .initial_ellipses()
+                .into_iter()
+                .map(|ellipse| Belief { t_s: 0.0, ellipse })
+                .collect(),
+            speed_mps: mission.beacon.speed_mps,
+            mission: mission.clone(),
+        }
+    }
+
+    /// An AUV's error report, received at `t_s`: it replaces the model of that AUV.
+    pub fn on_report(&mut self, report: &ErrorReport) -> Result<(), PlannerError> {
+        let j = usize::from(report.auv).checked_sub(1).filter(|&j| j < self.beliefs.len());
+        let j = j.ok_or(PlannerError::UnknownAuv(report.auv))?;
+        let t_s = acoustic::s_from_us(report.time_us);
+        if t_s >= self.beliefs[j].t_s {
+            self.beliefs[j] = Belief {
+                t_s,
+                ellipse: ErrorEllipse::from_parts(
+                    f64::from(report.minor_sigma_cm) / 100.0,
+                    f64::from(report.major_sigma_cm) / 100.0,
+                    acoustic::rad_from_angle(report.minor_axis_angle),
+                ),
+            };
+        }
+        Ok(())
+    }
+
+    /// The model of every AUV's error just after the ping at step `k` from `beacon_m`. At step 0 it is the
+    /// initial error. Later, each AUV's latest report (or the initial error) is aged to one period before
+    /// t_k (growing both axes by α per second: the AUV dead-reckons), then the ping at t_k is applied as
+    /// the paper's range update, which adds the period's ατ.
+    fn model_at(&self, k: usize, beacon_m: Vec2) -> Vec<ErrorEllipse> {
+        let tau_s = self.mission.model.tau_s;
+        let alpha = self.mission.model.alpha_m2_per_s;
+        let t_s = k as f64 * tau_s;
+        let auvs = self.scenario.auv_positions_at(k);
+        self.beliefs
+            .iter()
+            .zip(auvs)
+            .map(|(belief, auv)| {
+                if k == 0 {
+                    return belief.ellipse;
+                }
+                let age_s = (t_s - belief.t_s - tau_s).max(0.0);
+                belief.ellipse.after_no_range(alpha * age_s).after_range(
+                    auv - beacon_m,
+                    self.scenario.sigma_sq_m2(),
+                    self.scenario.alpha_tau_m2(),
+                )
+            })
+            .collect()
+    }
+
+    /// A navigation fix at step time t_k: the ping, the decision, the model.
+    pub fn on_nav(&mut self, nav: &NavFix) -> Result<NavOutcome, PlannerError> {
+        let tau_s = self.mission.model.tau_s;
+        let t_s = s_from_ns(nav.header.t_ns);
+        let k = (t_s / tau_s).round();
+        if (k * tau_s - t_s).abs() > 1e-6 || k < 0.0 || k > self.scenario.steps() as f64 {
+            return Err(PlannerError::NotAStep { t_s, tau_s });
+        }
+        let k = k as usize;
+        let position = Vec2::new(nav.position_m[0], nav.position_m[1]);
+        let ping = Transmit {
+            header: Header { t_ns: nav.header.t_ns, seq: k as u64 },
+            from: BEACON_ADDRESS,
+            frame: encode(&AcousticFrame::Ping(BeaconPing {
+                beacon: BEACON_ADDRESS,
+                seq: k as u16,
+                tx_time_us: nav.header.t_ns / 1000,
+                position_cm: [acoustic::cm_from_m(position.x), acoustic::cm_from_m(position.y)],
+            })),
+        };
+        let (model, decision) = match &self.offline {
+            Some(plan) => {
+                let model = plan.ellipses_at(k).to_vec();
+                (model, plan.decisions.get(k).copied())
+            }
+            None => {
+                let model = self.model_at(k, position);
+                let beacon = BeaconState::new(position, nav.heading_rad);
+                let decision =
+                    (k < self.scenario.steps()).then(|| self.planner.decide(&self.scenario, k, &beacon, &model));
+                (model, decision)
+            }
+        };
+        let header = Header { t_ns: nav.header.t_ns, seq: k as u64 };
+        let command = decision.map(|d| BeaconCommand {
+            header,
+            step: k as u64,
+            turn_rad: d.turn_rad,
+            speed_mps: self.speed_mps,
+        });
+        let state = PlannerState {
+            header,
+            step: k as u64,
+            turn_rad: decision.map_or(0.0, |d| d.turn_rad),
+            feasible: decision.is_none_or(|d| d.feasible),
+            model: self
+                .mission
+                .auvs
+                .iter()
+                .zip(&model)
+                .map(|(auv, e)| ModelEllipse {
+                    auv: auv.id.clone(),
+                    eps_m: e.eps_m(),
+                    epsbar_m: e.epsbar_m(),
+                    theta_rad: e.theta_rad(),
+                })
+                .collect(),
+        };
+        Ok(NavOutcome { ping, command, state })
+    }
+
+    /// A digest of the planner's beliefs.
+    pub fn digest(&self) -> u64 {
+        self.beliefs.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
+            [b.t_s, b.ellipse.eps_sq_m2, b.ellipse.epsbar_sq_m2]
+                .iter()
+                .fold(h, |h, v| (h ^ v.to_bits()).wrapping_mul(0x0000_0100_0000_01b3))
+        })
+    }
+}
+
+/// beacon-planner's configuration.
+#[derive(Clone, Debug)]
+pub struct Config {
+    /// The mission.
+    pub mission: Mission,
+    /// How long a step may take before the run is declared stalled.
+    pub step_timeout: Duration,
+}
+
+/// Runs the planner on the bus until the run stops or shutdown.
+pub async fn run(config: Config, session: Session, mut shutdown: Shutdown) -> Result<(), ProcessError> {
+    let name = config.mission.name.clone();
+    let mut member = Member::new(session, &name, members::BEACON_PLANNER, config.step_timeout).await?;
+    let (rx_key, nav_key) = (keys::acoustic_rx(&name, "beacon"), keys::beacon_nav(&name));
+    let (tx_key, command_key, state_key) =
+        (keys::acoustic_tx(&name, "beacon"), keys::beacon_command(&name), keys::planner_state(&name));
+    member.subscribe(&rx_key).await?;
+    member.subscribe(&nav_key).await?;
+    for key in [&tx_key, &command_key, &state_key] {
+        member.declare_output(key).await?;
+    }
+    let mut planner = BeaconPlanner::new(&config.mission);
+    member.join(config.step_timeout).await?;
+    loop {
+        let step = tokio::select! {
+            step = member.next_step() => step?,
+            _ = shutdown.requested() => return Ok(()),
+        };
+        let inbox = match step {
+            Step::Stop(_) => return Ok(()),
+            Step::Run { inbox, .. } => inbox,
+        };
+        // Key order puts acoustic/rx (reports) before vehicle/beacon/nav: reports count for this decision.
+        for delivery in inbox {
+            let bad = |source| ProcessError::Decode { key: delivery.key.clone(), source };
+            if delivery.key == rx_key {
+                let reception: Reception = decode(&delivery.payload).map_err(bad)?;
+                match decode::<AcousticFrame>(&reception.frame).map_err(bad)? {
+                    AcousticFrame::Report(report) => {
+                        planner.on_report(&report).map_err(|e| ProcessError::Failed(e.to_string()))?
+                    }
+                    AcousticFrame::Ping(_) => {}
+                }
+            } else {
+                let nav: NavFix = decode(&delivery.payload).map_err(bad)?;
+                let outcome = planner.on_nav(&nav).map_err(|e| ProcessError::Failed(e.to_string()))?;
+                member.publish(&tx_key, encode(&outcome.ping)).await?;
+                if let Some(command) = &outcome.command {
+                    member.publish(&command_key, encode(command)).await?;
+                }
+                member.publish(&state_key, encode(&outcome.state)).await?;
+            }
+        }
+        member.done(None, planner.digest()).await?;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn mission(mode: &str) -> Mission {
+        let text = include_str!("../../../config/paper-1auv.toml").replace("mode = \"online\"", &format!("mode = \"{mode}\""));
+        Mission::parse(&text, "t").expect("valid")
+    }
+
+    fn nav(k: u64, position: Vec2, heading: f64) -> NavFix {
+        NavFix { header: Header { t_ns: k * 10_000_000_000, seq: k }, position_m: [position.x, position.y], heading_rad: heading }
+    }
+
+    #[test]
+    fn with_every_report_as_predicted_online_follows_the_offline_plan() {
+        let offline = mission("offline");
+        let plan = plan_mission(
+            &offline.scenario(),
+            offline.planner.strategy,
+            offline.beacon_start(),
+            &offline.initial_ellipses(),
+            SearchMethod::BranchAndBound,
+        );
+        let mut online = BeaconPlanner::new(&mission("online"));
+        for k in 0..40u64 {
+            let b = plan.beacon[k as usize];
+            let out = online.on_nav(&nav(k, b.position_m, b.heading_rad)).unwrap();
+            assert_eq!(out.command.unwrap().turn_rad, plan.decisions[k as usize].turn_rad, "step {k}");
+            // The AUV reports exactly the model's ellipse, right at the ping.
+            let e = plan.ellipses_at(k as usize)[0];
+            online.beliefs[0] = Belief { t_s: k as f64 * 10.0, ellipse: e };
+        }
+    }
+
+    #[test]
+    fn an_auv_not_heard_from_grows_in_both_axes() {
+        let m = mission("online");
+        let mut p = BeaconPlanner::new(&m);
+        let b = m.beacon_start();
+        let first = p.on_nav(&nav(1, b.position_m, 0.0)).unwrap().state.model[0].clone();
+        let later = p.on_nav(&nav(30, b.position_m, 0.0)).unwrap().state.model[0].clone();
+        // 29 more periods of dead reckoning: ε̄² grows by about 29 ατ.
+        assert!(later.epsbar_m.powi(2) > first.epsbar_m.powi(2) + 25.0, "{first:?} -> {later:?}");
+        assert!((later.eps_m - 1.0).abs() < 1e-9, "the ping at t_k still fixes ε");
+    }
+
+    #[test]
+    fn reports_replace_the_model_and_unknown_senders_are_errors() {
+        let m = mission("online");
+        let mut p = BeaconPlanner::new(&m);
+        let report = ErrorReport {
+            auv: 1,
+            seq: 0,
+            time_us: 100_000_000,
+            position_cm: [0, 0],
+            minor_sigma_cm: 100,
+            major_sigma_cm: 500,
+            minor_axis_angle: 0,
+        };
+        p.on_report(&report).unwrap();
+        assert_eq!(p.beliefs[0].t_s, 100.0);
+        assert!((p.beliefs[0].ellipse.epsbar_m() - 5.0).abs() < 1e-12);
+        assert_eq!(p.on_report(&ErrorReport { auv: 9, ..report }), Err(PlannerError::UnknownAuv(9)));
+        assert_eq!(p.on_report(&ErrorReport { auv: 0, ..report }), Err(PlannerError::UnknownAuv(0)));
+    }
+
+    #[test]
+    fn pings_carry_position_and_time_and_fit_a_frame() {
+        let m = mission("online");
+        let mut p = BeaconPlanner::new(&m);
+        let out = p.on_nav(&nav(0, Vec2::new(100.0, 100.0), 0.0)).unwrap();
+        assert!(out.ping.frame.len() <= acoustic::MAX_PING_BYTES);
+        match decode::<AcousticFrame>(&out.ping.frame).unwrap() {
+            AcousticFrame::Ping(ping) => {
+                assert_eq!(ping.position_cm, [10_000, 10_000]);
+                assert_eq!(ping.tx_time_us, 0);
+            }
+            other => panic!("{other:?}"),
+        }
+        assert!(p.on_nav(&nav(720, Vec2::new(0.0, 0.0), 0.0)).unwrap().command.is_none(), "no turn after the last step");
+        let off = NavFix { header: Header { t_ns: 5_000_000_000, seq: 0 }, position_m: [0.0, 0.0], heading_rad: 0.0 };
+        assert!(matches!(p.on_nav(&off), Err(PlannerError::NotAStep { .. })));
+    }
+}
