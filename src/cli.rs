@@ -15,6 +15,8 @@ pub struct Cli {
 
 #[derive(Debug, Subcommand)]
 pub enum Command {
+    /// Run the whole stack as separate processes on an embedded Zenoh router, and report.
+    Run(RunArgs),
     /// Plan the beacon's path offline with the error model alone, and report the errors it predicts.
     Plan(PlanArgs),
     /// Reproduce published experiments.
@@ -57,6 +59,21 @@ pub struct PlanArgs {
     /// Search every path instead of the exact branch and bound (same decisions, much slower).
     #[arg(long)]
     pub exhaustive: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct RunArgs {
+    /// Mission file (TOML). Without one, the built-in default mission (config/default.toml).
+    pub mission: Option<PathBuf>,
+    /// Directory for the results (default: runs/<mission>-<UTC time>/).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Overrides the mission's seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// No progress bar (for scripts).
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

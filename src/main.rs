@@ -6,15 +6,18 @@ use std::process::ExitCode;
 use clap::Parser;
 
 mod cli;
+mod evaluator;
 mod experiment;
 mod missions;
 mod plan_cmd;
 mod plot;
+mod run_cmd;
 mod summary;
 
 fn main() -> ExitCode {
     let cli = cli::Cli::parse();
     let result = match cli.command {
+        cli::Command::Run(args) => run_cmd::run(&args),
         cli::Command::Plan(args) => plan_cmd::run(&args),
         cli::Command::Experiment(cli::ExperimentCommand::Paper(args)) => {
             experiment::run_paper(&args)

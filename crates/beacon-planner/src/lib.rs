@@ -45,7 +45,9 @@ pub struct NavOutcome {
 #[derive(Debug, thiserror::Error, PartialEq)]
 pub enum PlannerError {
     /// A fix at a time that is not a step of the mission.
-    #[error("navigation fix at t = {t_s} s, which is not a step of τ = {tau_s} s within the mission")]
+    #[error(
+        "navigation fix at t = {t_s} s, which is not a step of τ = {tau_s} s within the mission"
+    )]
     NotAStep {
         /// The fix's time (s).
         t_s: f64,
@@ -104,7 +106,9 @@ impl BeaconPlanner {
 
     /// An AUV's error report, received at `t_s`: it replaces the model of that AUV.
     pub fn on_report(&mut self, report: &ErrorReport) -> Result<(), PlannerError> {
-        let j = usize::from(report.auv).checked_sub(1).filter(|&j| j < self.beliefs.len());
+        let j = usize::from(report.auv)
+            .checked_sub(1)
+            .filter(|&j| j < self.beliefs.len());
         let j = j.ok_or(PlannerError::UnknownAuv(report.auv))?;
         let t_s = acoustic::s_from_us(report.time_us);
         if t_s >= self.beliefs[j].t_s {
@@ -157,13 +161,19 @@ impl BeaconPlanner {
         let k = k as usize;
         let position = Vec2::new(nav.position_m[0], nav.position_m[1]);
         let ping = Transmit {
-            header: Header { t_ns: nav.header.t_ns, seq: k as u64 },
+            header: Header {
+                t_ns: nav.header.t_ns,
+                seq: k as u64,
+            },
             from: BEACON_ADDRESS,
             frame: encode(&AcousticFrame::Ping(BeaconPing {
                 beacon: BEACON_ADDRESS,
                 seq: k as u16,
                 tx_time_us: nav.header.t_ns / 1000,
-                position_cm: [acoustic::cm_from_m(position.x), acoustic::cm_from_m(position.y)],
+                position_cm: [
+                    acoustic::cm_from_m(position.x),
+                    acoustic::cm_from_m(position.y),
+                ],
             })),
         };
         let (model, decision) = match &self.offline {
@@ -174,12 +184,15 @@ impl BeaconPlanner {
             None => {
                 let model = self.model_at(k, position);
                 let beacon = BeaconState::new(position, nav.heading_rad);
-                let decision =
-                    (k < self.scenario.steps()).then(|| self.planner.decide(&self.scenario, k, &beacon, &model));
+                let decision = (k < self.scenario.steps())
+                    .then(|| self.planner.decide(&self.scenario, k, &beacon, &model));
                 (model, decision)
             }
         };
-        let header = Header { t_ns: nav.header.t_ns, seq: k as u64 };
+        let header = Header {
+            t_ns: nav.header.t_ns,
+            seq: k as u64,
+        };
         let command = decision.map(|d| BeaconCommand {
             header,
             step: k as u64,
@@ -204,7 +217,11 @@ impl BeaconPlanner {
                 })
                 .collect(),
         };
-        Ok(NavOutcome { ping, command, state })
+        Ok(NavOutcome {
+            ping,
+            command,
+            state,
+        })
     }
 
     /// A digest of the planner's beliefs.
@@ -212,7 +229,9 @@ impl BeaconPlanner {
         self.beliefs.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
             [b.t_s, b.ellipse.eps_sq_m2, b.ellipse.epsbar_sq_m2]
                 .iter()
-                .fold(h, |h, v| (h ^ v.to_bits()).wrapping_mul(0x0000_0100_0000_01b3))
+                .fold(h, |h, v| {
+                    (h ^ v.to_bits()).wrapping_mul(0x0000_0100_0000_01b3)
+                })
         })
     }
 }
@@ -227,12 +246,20 @@ pub struct Config {
 }
 
 /// Runs the planner on the bus until the run stops or shutdown.
-pub async fn run(config: Config, session: Session, mut shutdown: Shutdown) -> Result<(), ProcessError> {
+pub async fn run(
+    config: Config,
+    session: Session,
+    mut shutdown: Shutdown,
+) -> Result<(), ProcessError> {
     let name = config.mission.name.clone();
-    let mut member = Member::new(session, &name, members::BEACON_PLANNER, config.step_timeout).await?;
+    let mut member =
+        Member::new(session, &name, members::BEACON_PLANNER, config.step_timeout).await?;
     let (rx_key, nav_key) = (keys::acoustic_rx(&name, "beacon"), keys::beacon_nav(&name));
-    let (tx_key, command_key, state_key) =
-        (keys::acoustic_tx(&name, "beacon"), keys::beacon_command(&name), keys::planner_state(&name));
+    let (tx_key, command_key, state_key) = (
+        keys::acoustic_tx(&name, "beacon"),
+        keys::beacon_command(&name),
+        keys::planner_state(&name),
+    );
     member.subscribe(&rx_key).await?;
     member.subscribe(&nav_key).await?;
     for key in [&tx_key, &command_key, &state_key] {
@@ -251,18 +278,23 @@ pub async fn run(config: Config, session: Session, mut shutdown: Shutdown) -> Re
         };
         // Key order puts acoustic/rx (reports) before vehicle/beacon/nav: reports count for this decision.
         for delivery in inbox {
-            let bad = |source| ProcessError::Decode { key: delivery.key.clone(), source };
+            let bad = |source| ProcessError::Decode {
+                key: delivery.key.clone(),
+                source,
+            };
             if delivery.key == rx_key {
                 let reception: Reception = decode(&delivery.payload).map_err(bad)?;
                 match decode::<AcousticFrame>(&reception.frame).map_err(bad)? {
-                    AcousticFrame::Report(report) => {
-                        planner.on_report(&report).map_err(|e| ProcessError::Failed(e.to_string()))?
-                    }
+                    AcousticFrame::Report(report) => planner
+                        .on_report(&report)
+                        .map_err(|e| ProcessError::Failed(e.to_string()))?,
                     AcousticFrame::Ping(_) => {}
                 }
             } else {
                 let nav: NavFix = decode(&delivery.payload).map_err(bad)?;
-                let outcome = planner.on_nav(&nav).map_err(|e| ProcessError::Failed(e.to_string()))?;
+                let outcome = planner
+                    .on_nav(&nav)
+                    .map_err(|e| ProcessError::Failed(e.to_string()))?;
                 member.publish(&tx_key, encode(&outcome.ping)).await?;
                 if let Some(command) = &outcome.command {
                     member.publish(&command_key, encode(command)).await?;
@@ -279,12 +311,20 @@ mod tests {
     use super::*;
 
     fn mission(mode: &str) -> Mission {
-        let text = include_str!("../../../config/paper-1auv.toml").replace("mode = \"online\"", &format!("mode = \"{mode}\""));
+        let text = include_str!("../../../config/paper-1auv.toml")
+            .replace("mode = \"online\"", &format!("mode = \"{mode}\""));
         Mission::parse(&text, "t").expect("valid")
     }
 
     fn nav(k: u64, position: Vec2, heading: f64) -> NavFix {
-        NavFix { header: Header { t_ns: k * 10_000_000_000, seq: k }, position_m: [position.x, position.y], heading_rad: heading }
+        NavFix {
+            header: Header {
+                t_ns: k * 10_000_000_000,
+                seq: k,
+            },
+            position_m: [position.x, position.y],
+            heading_rad: heading,
+        }
     }
 
     #[test]
@@ -301,10 +341,17 @@ mod tests {
         for k in 0..40u64 {
             let b = plan.beacon[k as usize];
             let out = online.on_nav(&nav(k, b.position_m, b.heading_rad)).unwrap();
-            assert_eq!(out.command.unwrap().turn_rad, plan.decisions[k as usize].turn_rad, "step {k}");
+            assert_eq!(
+                out.command.unwrap().turn_rad,
+                plan.decisions[k as usize].turn_rad,
+                "step {k}"
+            );
             // The AUV reports exactly the model's ellipse, right at the ping.
             let e = plan.ellipses_at(k as usize)[0];
-            online.beliefs[0] = Belief { t_s: k as f64 * 10.0, ellipse: e };
+            online.beliefs[0] = Belief {
+                t_s: k as f64 * 10.0,
+                ellipse: e,
+            };
         }
     }
 
@@ -316,8 +363,14 @@ mod tests {
         let first = p.on_nav(&nav(1, b.position_m, 0.0)).unwrap().state.model[0].clone();
         let later = p.on_nav(&nav(30, b.position_m, 0.0)).unwrap().state.model[0].clone();
         // 29 more periods of dead reckoning: ε̄² grows by about 29 ατ.
-        assert!(later.epsbar_m.powi(2) > first.epsbar_m.powi(2) + 25.0, "{first:?} -> {later:?}");
-        assert!((later.eps_m - 1.0).abs() < 1e-9, "the ping at t_k still fixes ε");
+        assert!(
+            later.epsbar_m.powi(2) > first.epsbar_m.powi(2) + 25.0,
+            "{first:?} -> {later:?}"
+        );
+        assert!(
+            (later.eps_m - 1.0).abs() < 1e-9,
+            "the ping at t_k still fixes ε"
+        );
     }
 
     #[test]
@@ -336,8 +389,14 @@ mod tests {
         p.on_report(&report).unwrap();
         assert_eq!(p.beliefs[0].t_s, 100.0);
         assert!((p.beliefs[0].ellipse.epsbar_m() - 5.0).abs() < 1e-12);
-        assert_eq!(p.on_report(&ErrorReport { auv: 9, ..report }), Err(PlannerError::UnknownAuv(9)));
-        assert_eq!(p.on_report(&ErrorReport { auv: 0, ..report }), Err(PlannerError::UnknownAuv(0)));
+        assert_eq!(
+            p.on_report(&ErrorReport { auv: 9, ..report }),
+            Err(PlannerError::UnknownAuv(9))
+        );
+        assert_eq!(
+            p.on_report(&ErrorReport { auv: 0, ..report }),
+            Err(PlannerError::UnknownAuv(0))
+        );
     }
 
     #[test]
@@ -353,8 +412,21 @@ mod tests {
             }
             other => panic!("{other:?}"),
         }
-        assert!(p.on_nav(&nav(720, Vec2::new(0.0, 0.0), 0.0)).unwrap().command.is_none(), "no turn after the last step");
-        let off = NavFix { header: Header { t_ns: 5_000_000_000, seq: 0 }, position_m: [0.0, 0.0], heading_rad: 0.0 };
+        assert!(
+            p.on_nav(&nav(720, Vec2::new(0.0, 0.0), 0.0))
+                .unwrap()
+                .command
+                .is_none(),
+            "no turn after the last step"
+        );
+        let off = NavFix {
+            header: Header {
+                t_ns: 5_000_000_000,
+                seq: 0,
+            },
+            position_m: [0.0, 0.0],
+            heading_rad: 0.0,
+        };
         assert!(matches!(p.on_nav(&off), Err(PlannerError::NotAStep { .. })));
     }
 }

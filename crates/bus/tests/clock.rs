@@ -91,7 +91,10 @@ async fn messages_arrive_in_the_next_step_at_their_time_and_time_jumps_to_events
     .await
     .unwrap()
     .unwrap();
-    master.stop(true, "done", summary.steps, summary.digest).await.unwrap();
+    master
+        .stop(true, "done", summary.steps, summary.digest)
+        .await
+        .unwrap();
     let _ = a.await.unwrap().unwrap();
     let received = b.await.unwrap().unwrap();
 
@@ -142,7 +145,10 @@ async fn the_same_run_gives_the_same_digest() {
         let b = tokio::spawn(run_member(b, None, vec![], None));
         master.wait_joined(TIMEOUT).await.unwrap();
         let summary = master.run(0, u64::MAX, |_, _| {}).await.unwrap();
-        master.stop(true, "done", summary.steps, summary.digest).await.unwrap();
+        master
+            .stop(true, "done", summary.steps, summary.digest)
+            .await
+            .unwrap();
         a.await.unwrap().unwrap();
         assert_eq!(b.await.unwrap().unwrap().len(), 50);
         digests.push(summary.digest);

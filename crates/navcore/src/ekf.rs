@@ -169,6 +169,21 @@ impl RangeEkf {
         Ok(())
     }
 
+    /// Shifts the estimate by `delta_m` without touching its covariance or its time.
+    ///
+    /// This is for dead-reckoning corrections: a localizer that must fuse a range as soon as it arrives
+    /// predicts up to it with the latest velocity it knows, and only learns the velocity measured over
+    /// that interval afterwards. The correction (v_measured − v_used) × (time predicted with v_used) makes
+    /// the mean exactly what dead reckoning with the measured velocity gives; the covariance needs none,
+    /// since the process noise α Δt of [`Self::predict`] does not depend on the velocity.
+    ///
+    /// `delta_m` must be finite (the caller computes it from inputs [`Self::predict`] has already
+    /// accepted); this is only checked by a debug assertion.
+    pub fn translate(&mut self, delta_m: Vec2) {
+        debug_assert!(delta_m.iter().all(|c| c.is_finite()));
+        self.position_m += delta_m;
+    }
+
     /// A range `range_m` (standard deviation `sigma_m`) from a beacon at `beacon_m`, measured at the
     /// filter's current time (predict to the reception time first): h(x) = |x − b|, H = (x − b)ᵀ/|x − b|;
     /// Joseph-form covariance update; innovation gating.
@@ -299,6 +314,16 @@ mod tests {
         assert!((minor - 1.0).abs() < 1e-12, "{minor}");
         assert!((major - 4.0).abs() < 1e-12, "{major}");
         assert!((dir - theta).abs() < 1e-12, "{dir}");
+    }
+
+    #[test]
+    fn translate_moves_the_mean_only() {
+        let mut f = RangeEkf::new(Vec2::new(1.0, 2.0), 3.0, 5.0, 9.0);
+        f.predict(7.0, Vec2::new(0.5, 0.0), 0.1).unwrap();
+        let (covariance, t_s) = (f.covariance_m2(), f.t_s());
+        f.translate(Vec2::new(-0.25, 4.0));
+        assert_eq!(f.position_m(), Vec2::new(1.75, 6.0));
+        assert_eq!((f.covariance_m2(), f.t_s()), (covariance, t_s));
     }
 
     #[test]

@@ -77,7 +77,11 @@ impl World {
             alpha_m2_per_s: mission.model.alpha_m2_per_s,
             beacon_speed_mps: mission.beacon.speed_mps,
             max_turn_rad: mission.beacon.max_turn_rate_rad_per_s * mission.model.tau_s,
-            auvs: mission.auvs.iter().map(|a| (a.id.clone(), a.path.clone())).collect(),
+            auvs: mission
+                .auvs
+                .iter()
+                .map(|a| (a.id.clone(), a.path.clone()))
+                .collect(),
             beacon: mission.beacon_start(),
             step: 0,
             turn_rad: 0.0,
@@ -109,12 +113,17 @@ impl World {
     /// Applies the planner's command for the period after the current step.
     pub fn on_command(&mut self, command: &BeaconCommand) -> Result<(), WorldError> {
         if command.step != self.step {
-            return Err(WorldError::WrongStep { expected: self.step, got: command.step });
+            return Err(WorldError::WrongStep {
+                expected: self.step,
+                got: command.step,
+            });
         }
         if !command.turn_rad.is_finite() {
             return Err(WorldError::NonFinite(command.turn_rad));
         }
-        let turn = command.turn_rad.clamp(-self.max_turn_rad, self.max_turn_rad);
+        let turn = command
+            .turn_rad
+            .clamp(-self.max_turn_rad, self.max_turn_rad);
         if turn != command.turn_rad {
             self.clamped += 1;
         }
@@ -126,7 +135,10 @@ impl World {
     pub fn beacon_truth(&self, seq: u64) -> Truth {
         let velocity = crate::heading_after(&self.beacon, self.turn_rad) * self.beacon_speed_mps;
         Truth {
-            header: Header { t_ns: self.time_ns(self.step), seq },
+            header: Header {
+                t_ns: self.time_ns(self.step),
+                seq,
+            },
             position_m: [self.beacon.position_m.x, self.beacon.position_m.y],
             velocity_mps: [velocity.x, velocity.y],
         }
@@ -134,16 +146,28 @@ impl World {
 
     /// Advances to step `k` (the next one, or 0 at the start) and returns what the sensors report there.
     pub fn advance_to(&mut self, k: u64) -> Outputs {
-        assert!(k == self.step + 1 || (k == 0 && self.step == 0), "steps advance one at a time");
+        assert!(
+            k == self.step + 1 || (k == 0 && self.step == 0),
+            "steps advance one at a time"
+        );
         if k > self.step {
             let (s, c) = self.turn_rad.sin_cos();
-            let turn = Turn { angle_rad: self.turn_rad, rotation: Vec2::new(c, s) };
-            self.beacon = self.beacon.after(&turn, self.tau_s * self.beacon_speed_mps).renormalised();
+            let turn = Turn {
+                angle_rad: self.turn_rad,
+                rotation: Vec2::new(c, s),
+            };
+            self.beacon = self
+                .beacon
+                .after(&turn, self.tau_s * self.beacon_speed_mps)
+                .renormalised();
             self.step = k;
             self.turn_rad = 0.0;
         }
         let t_s = k as f64 * self.tau_s;
-        let header = Header { t_ns: self.time_ns(k), seq: k };
+        let header = Header {
+            t_ns: self.time_ns(k),
+            seq: k,
+        };
         let mut truths = vec![("beacon".to_owned(), self.beacon_truth(2 * k))];
         let mut dead_reckoning = Vec::new();
         let noise_sigma = (self.alpha_m2_per_s / self.tau_s).sqrt();
@@ -153,15 +177,24 @@ impl World {
             let velocity = (path.position_at(t_s + 1e-3) - position) / 1e-3;
             truths.push((
                 id.clone(),
-                Truth { header, position_m: [position.x, position.y], velocity_mps: [velocity.x, velocity.y] },
+                Truth {
+                    header,
+                    position_m: [position.x, position.y],
+                    velocity_mps: [velocity.x, velocity.y],
+                },
             ));
             if k > 0 {
                 let mean = (position - path.position_at(t_s - self.tau_s)) / self.tau_s;
                 let stream = self.dead_reckoning.child(j as u64);
-                let measured = mean + Vec2::new(stream.normal(2 * k), stream.normal(2 * k + 1)) * noise_sigma;
+                let measured =
+                    mean + Vec2::new(stream.normal(2 * k), stream.normal(2 * k + 1)) * noise_sigma;
                 dead_reckoning.push((
                     id.clone(),
-                    DeadReckoning { header, interval_s: self.tau_s, velocity_mps: [measured.x, measured.y] },
+                    DeadReckoning {
+                        header,
+                        interval_s: self.tau_s,
+                        velocity_mps: [measured.x, measured.y],
+                    },
                 ));
             }
         }
@@ -170,14 +203,25 @@ impl World {
             position_m: [self.beacon.position_m.x, self.beacon.position_m.y],
             heading_rad: self.beacon.heading_rad,
         };
-        Outputs { truths, nav, dead_reckoning }
+        Outputs {
+            truths,
+            nav,
+            dead_reckoning,
+        }
     }
 
     /// A digest of the world's state.
     pub fn digest(&self) -> u64 {
-        [self.beacon.position_m.x, self.beacon.position_m.y, self.beacon.heading_rad, self.turn_rad]
-            .iter()
-            .fold(0xcbf2_9ce4_8422_2325u64, |h, v| (h ^ v.to_bits()).wrapping_mul(0x0000_0100_0000_01b3))
+        [
+            self.beacon.position_m.x,
+            self.beacon.position_m.y,
+            self.beacon.heading_rad,
+            self.turn_rad,
+        ]
+        .iter()
+        .fold(0xcbf2_9ce4_8422_2325u64, |h, v| {
+            (h ^ v.to_bits()).wrapping_mul(0x0000_0100_0000_01b3)
+        })
     }
 }
 
@@ -201,25 +245,46 @@ pub struct Config {
 /// The members of a mission's clock: world-sim, the planner, the channel, one localizer per AUV, and
 /// `extra`.
 pub fn clock_members(mission: &Mission, extra: &[String]) -> Vec<String> {
-    let mut all = vec![members::WORLD_SIM.to_owned(), members::BEACON_PLANNER.to_owned(), members::CHANNEL.to_owned()];
+    let mut all = vec![
+        members::WORLD_SIM.to_owned(),
+        members::BEACON_PLANNER.to_owned(),
+        members::CHANNEL.to_owned(),
+    ];
     all.extend(mission.auvs.iter().map(|a| members::localizer(&a.id)));
     all.extend(extra.iter().cloned());
     all
 }
 
 /// Runs the world and the clock until the mission ends, a member fails, or shutdown.
-pub async fn run(config: Config, session: Session, mut shutdown: Shutdown) -> Result<RunSummary, ProcessError> {
+pub async fn run(
+    config: Config,
+    session: Session,
+    mut shutdown: Shutdown,
+) -> Result<RunSummary, ProcessError> {
     let mission = &config.mission;
     let name = &mission.name;
-    let mut master =
-        Master::new(&session, name, clock_members(mission, &config.extra_members), config.step_timeout).await?;
-    let mut member = Member::new(session.clone(), name, members::WORLD_SIM, config.step_timeout).await?;
+    let mut master = Master::new(
+        &session,
+        name,
+        clock_members(mission, &config.extra_members),
+        config.step_timeout,
+    )
+    .await?;
+    let mut member = Member::new(
+        session.clone(),
+        name,
+        members::WORLD_SIM,
+        config.step_timeout,
+    )
+    .await?;
     member.subscribe(&keys::beacon_command(name)).await?;
     member.declare_output(&keys::truth(name, "beacon")).await?;
     member.declare_output(&keys::beacon_nav(name)).await?;
     for auv in &mission.auvs {
         member.declare_output(&keys::truth(name, &auv.id)).await?;
-        member.declare_output(&keys::dead_reckoning(name, &auv.id)).await?;
+        member
+            .declare_output(&keys::dead_reckoning(name, &auv.id))
+            .await?;
     }
     let world = World::new(mission);
     let end_ns = world.time_ns(world.steps() + 1);
@@ -228,7 +293,9 @@ pub async fn run(config: Config, session: Session, mut shutdown: Shutdown) -> Re
         master.wait_joined(join_timeout).await?;
         match master.run(0, end_ns, |_, _| {}).await {
             Ok(summary) => {
-                master.stop(true, "mission complete", summary.steps, summary.digest).await?;
+                master
+                    .stop(true, "mission complete", summary.steps, summary.digest)
+                    .await?;
                 Ok(summary)
             }
             Err(err) => {
@@ -261,20 +328,33 @@ async fn simulate(mut member: Member, mut world: World) -> Result<(), ProcessErr
         };
         for delivery in &inbox {
             let command: BeaconCommand =
-                decode(&delivery.payload).map_err(|source| ProcessError::Decode { key: delivery.key.clone(), source })?;
-            world.on_command(&command).map_err(|e| ProcessError::Failed(e.to_string()))?;
+                decode(&delivery.payload).map_err(|source| ProcessError::Decode {
+                    key: delivery.key.clone(),
+                    source,
+                })?;
+            world
+                .on_command(&command)
+                .map_err(|e| ProcessError::Failed(e.to_string()))?;
             // The beacon's velocity for the period ahead changed: say so, for the channel's extrapolation.
             let truth = world.beacon_truth(2 * world.step + 1);
-            member.publish(&keys::truth(&mission, "beacon"), encode(&truth)).await?;
+            member
+                .publish(&keys::truth(&mission, "beacon"), encode(&truth))
+                .await?;
         }
         if next_step <= world.steps() && grant.t_ns >= world.time_ns(next_step) {
             let outputs = world.advance_to(next_step);
             for (node, truth) in &outputs.truths {
-                member.publish(&keys::truth(&mission, node), encode(truth)).await?;
+                member
+                    .publish(&keys::truth(&mission, node), encode(truth))
+                    .await?;
             }
-            member.publish(&keys::beacon_nav(&mission), encode(&outputs.nav)).await?;
+            member
+                .publish(&keys::beacon_nav(&mission), encode(&outputs.nav))
+                .await?;
             for (auv, dr) in &outputs.dead_reckoning {
-                member.publish(&keys::dead_reckoning(&mission, auv), encode(dr)).await?;
+                member
+                    .publish(&keys::dead_reckoning(&mission, auv), encode(dr))
+                    .await?;
             }
             next_step += 1;
         }

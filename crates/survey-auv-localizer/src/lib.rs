@@ -1,0 +1,574 @@
+//! The survey-auv-localizer process (DESIGN.md section 1; one per survey AUV): dead reckoning from the
+//! velocity the AUV's sensors measure, fused with one-way-travel-time ranges to the beacon in
+//! [`navcore::ekf::RangeEkf`]. It publishes the estimate and its covariance for everyone, and answers each
+//! ping with a compact [`wire::acoustic::ErrorReport`] sent back to the beacon through the acoustic channel,
+//! so that an online planner can replace its model of this AUV's error.
+//!
+//! The estimator is sans-IO: [`Localizer`] turns one step's inbox into the messages to publish with one
+//! pure call ([`Localizer::step`]), so tests drive it without a bus. [`run`] only joins the lockstep clock,
+//! decodes, calls and publishes.
+//!
+//! Timing. A [`DeadReckoning`] message reports the mean velocity measured over (t_end − interval, t_end],
+//! and it arrives at t_end, after the ranges of that interval. Rather than hold the ranges back, the
+//! localizer predicts to a range's arrival time with the latest velocity it knows (zero before the first
+//! DR), fuses the range at once, and when the interval's DR arrives moves the mean by
+//! (v_measured − v_used) × (time predicted since the previous DR's end) with
+//! [`navcore::ekf::RangeEkf::translate`] before predicting on to t_end. The dead-reckoned part of the mean
+//! is then exactly what dead reckoning with the measured velocities gives, and every range is used at
+//! its own time (linearised about the estimate as it stood then).
+
+use std::time::Duration;
+
+use bus::clock::{Delivery, Member, Step};
+use bus::process::{members, ProcessError, Shutdown};
+use navcore::ekf::{EkfError, RangeEkf, RangeOutcome};
+use navcore::mission::Mission;
+use navcore::Vec2;
+use wire::acoustic::{self, AcousticFrame, BeaconPing, ErrorReport};
+use wire::channel::{Reception, Transmit};
+use wire::nav::Estimate;
+use wire::vehicle::DeadReckoning;
+use wire::{keys, s_from_ns, Header, NS_PER_S};
+
+/// The innovation gate on the normalised innovation squared: 9 is a 3-σ range residual, beyond which a
+/// range is taken for an outlier or a multipath arrival and discarded.
+pub const GATE_NIS: f64 = 9.0;
+
+/// How far (s) a DR interval's start may be from the previous DR's end and still count as contiguous: bus
+/// times are whole nanoseconds and intervals are f64 seconds, so they never agree to the last bit.
+const INTERVAL_TOLERANCE_S: f64 = 1e-6;
+
+/// FNV-1a 64-bit offset basis and prime, for [`Localizer::digest`].
+const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
+const FNV_PRIME: u64 = 0x0000_0100_0000_01b3;
+
+/// What the process needs besides the bus: which mission, which AUV, and how long a step may take.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Config {
+    /// The validated mission, the same for every process of the run.
+    pub mission: Mission,
+    /// The AUV's id, as in the mission file (one localizer process per AUV).
+    pub auv: String,
+    /// How long a simulation step may take (wall clock) before the run is declared stalled.
+    pub step_timeout: Duration,
+}
+
+/// Why the localizer cannot go on. Any of these stops the process: each one is a broken contract
+/// upstream (a bad mission argument, a corrupt frame, messages out of order), which must not pass
+/// silently.
+#[derive(Debug, PartialEq, thiserror::Error)]
+pub enum LocalizerError {
+    /// The AUV id is not one of the mission's AUVs.
+    #[error("AUV `{auv}` is not in the mission (its AUVs are {known:?})")]
+    UnknownAuv {
+        /// The id asked for.
+        auv: String,
+        /// The mission's AUV ids, in order.
+        known: Vec<String>,
+    },
+    /// The AUV's modem address (its index in the mission + 1) does not fit the frames' one-byte field.
+    #[error(
+        "AUV `{auv}` is number {index} (0-based) of the mission: its modem address {index} + 1 does \
+         not fit in a byte"
+    )]
+    NoModemAddress {
+        /// The AUV's id.
+        auv: String,
+        /// Its 0-based index in the mission.
+        index: usize,
+    },
+    /// A received acoustic frame does not decode.
+    #[error("acoustic frame from modem address {from}, arriving at t = {arrival_s} s: {source}")]
+    Frame {
+        /// The sender's modem address.
+        from: u8,
+        /// The frame's arrival time (s).
+        arrival_s: f64,
+        /// Why it does not decode.
+        source: wire::DecodeError,
+    },
+    /// A dead-reckoning interval that does not start where the previous one ended (or is empty): the
+    /// velocity of the time in between, or of the overlap, would be unknown or counted twice.
+    #[error(
+        "dead reckoning ending at t = {t_end_s} s over {interval_s} s: expected a positive interval \
+         starting where the previous one ended, at t = {previous_end_s} s"
+    )]
+    DeadReckoningInterval {
+        /// The interval's end (s).
+        t_end_s: f64,
+        /// Its length as reported (s).
+        interval_s: f64,
+        /// Where the previous interval ended (s; 0 before the first).
+        previous_end_s: f64,
+    },
+    /// The filter refused an input (time going backwards, a non-finite velocity, a beacon exactly at the
+    /// estimate, ...).
+    #[error("{context}: {source}")]
+    Ekf {
+        /// The input being handled.
+        context: String,
+        /// The filter's reason.
+        source: EkfError,
+    },
+}
+
+/// A range the localizer took from a ping, and what the filter did with it (for logs and tests).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RangeFix {
+    /// When the ping arrived (ns since the mission start).
+    pub arrival_ns: u64,
+    /// The beacon's position at transmission, from the ping (m).
+    pub beacon_m: Vec2,
+    /// The one-way-travel-time range, c × (arrival − transmit) (m).
+    pub range_m: f64,
+    /// Fused or gated out, with the innovation.
+    pub outcome: RangeOutcome,
+}
+
+/// What a ping leads to: the range, the estimate after it, and the error report to send to the beacon.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Outcome {
+    /// The range and the filter's verdict on it.
+    pub fix: RangeFix,
+    /// The estimate after the range, to publish on [`wire::keys::estimate`].
+    pub estimate: Estimate,
+    /// The report, as it goes on the modem (also encoded in `transmit.frame`).
+    pub report: ErrorReport,
+    /// The report handed to the modem, to publish on [`wire::keys::acoustic_tx`].
+    pub transmit: Transmit,
+}
+
+/// One message of a step's inbox, decoded.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Input {
+    /// From the AUV's dead-reckoning sensors ([`wire::keys::dead_reckoning`]).
+    DeadReckoning(DeadReckoning),
+    /// From the AUV's modem ([`wire::keys::acoustic_rx`]).
+    Reception(Reception),
+}
+
+impl Input {
+    /// The time the estimator handles the input at: a DR interval's end, a frame's arrival (ns).
+    pub fn time_ns(&self) -> u64 {
+        match self {
+            Input::DeadReckoning(dr) => dr.header.t_ns,
+            Input::Reception(rx) => rx.arrival_ns,
+        }
+    }
+
+    /// Orders inputs at the same time: dead reckoning first, so that a range arriving exactly at an
+    /// interval's end is fused after that interval's velocity is known.
+    fn rank(&self) -> u8 {
+        match self {
+            Input::DeadReckoning(_) => 0,
+            Input::Reception(_) => 1,
+        }
+    }
+}
+
+/// Sorts a step's inbox into the order the estimator must see it: by time (DR by its interval's end,
+/// receptions by arrival), DR first on ties. The sort is stable, so equal inputs keep the bus's
+/// deterministic order (key order, then publication order).
+pub fn sort_inbox(inbox: &mut [Input]) {
+    inbox.sort_by_key(|input| (input.time_ns(), input.rank()));
+}
+
+/// A message the localizer wants published, in the order it produced them.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Publication {
+    /// On [`wire::keys::estimate`] for this AUV.
+    Estimate(Estimate),
+    /// An error report for the modem, on [`wire::keys::acoustic_tx`] for this AUV.
+    Transmit(Transmit),
+}
+
+/// One survey AUV's estimator: the EKF and the dead-reckoning bookkeeping around it, with no I/O.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Localizer {
+    /// The position filter.
+    ekf: RangeEkf,
+    /// This AUV's modem address (its index in the mission + 1).
+    address: u8,
+    /// α, the DR variance growth (m²/s).
+    alpha_m2_per_s: f64,
+    /// σ of a range (m).
+    range_sigma_m: f64,
+    /// c (m/s).
+    sound_speed_mps: f64,
+    /// The estimate's time (ns), the EKF's time kept exactly.
+    t_ns: u64,
+    /// The end of the last DR interval (ns; 0 before the first).
+    dr_end_ns: u64,
+    /// The latest DR velocity (m/s; zero before the first DR): what the filter predicts with until the
+    /// next DR says what the velocity really was.
+    velocity_mps: Vec2,
+    /// Estimates produced so far (the next one's sequence number).
+    estimates: u64,
+    /// Error reports produced so far (the next one's sequence number).
+    reports: u64,
+}
+
+/// Nanoseconds to microseconds, rounded to the nearest.
+fn us_from_ns(t_ns: u64) -> u64 {
+    t_ns.saturating_add(500) / 1000
+}
+
+impl Localizer {
+    /// The localizer of AUV `auv` in `mission`: the EKF starts at the AUV's planned start with
+    /// σ = ε0 (the mission's initial error) in each axis at t = 0, gated at [`GATE_NIS`].
+    ///
+    /// An id that is not one of the mission's AUVs is an error naming it (and the ids there are).
+    pub fn new(mission: &Mission, auv: &str) -> Result<Self, LocalizerError> {
+        let index = mission
+            .auvs
+            .iter()
+            .position(|a| a.id == auv)
+            .ok_or_else(|| LocalizerError::UnknownAuv {
+                auv: auv.to_owned(),
+                known: mission.auvs.iter().map(|a| a.id.clone()).collect(),
+            })?;
+        let address = index
+            .checked_add(1)
+            .and_then(|a| u8::try_from(a).ok())
+            .ok_or_else(|| LocalizerError::NoModemAddress {
+                auv: auv.to_owned(),
+                index,
+            })?;
+        let start_m = mission.auvs[index].path.position_at(0.0);
+        Ok(Self {
+            ekf: RangeEkf::new(start_m, mission.model.initial_error_m, 0.0, GATE_NIS),
+            address,
+            alpha_m2_per_s: mission.model.alpha_m2_per_s,
+            range_sigma_m: mission.model.range_sigma_m,
+            sound_speed_mps: mission.channel.sound_speed_mps,
+            t_ns: 0,
+            dr_end_ns: 0,
+            velocity_mps: Vec2::zeros(),
+            estimates: 0,
+            reports: 0,
+        })
+    }
+
+    /// Handles one step's inbox: sorts it ([`sort_inbox`]), feeds each input to
+    /// [`Self::on_dead_reckoning`] or [`Self::on_reception`], and returns what to publish, in order.
+    pub fn step(&mut self, mut inbox: Vec<Input>) -> Result<Vec<Publication>, LocalizerError> {
+        sort_inbox(&mut inbox);
+        let mut out = Vec::with_capacity(2 * inbox.len());
+        for input in &inbox {
+            match input {
+                Input::DeadReckoning(dr) => {
+                    out.push(Publication::Estimate(self.on_dead_reckoning(dr)?));
+                }
+                Input::Reception(rx) => {
+                    if let Some(outcome) = self.on_reception(rx)? {
+                        out.push(Publication::Estimate(outcome.estimate));
+                        out.push(Publication::Transmit(outcome.transmit));
+                    }
+                }
+            }
+        }
+        Ok(out)
+    }
+
+    /// Dead reckoning for the interval ending at `dr.header.t_ns`; returns the Estimate to publish.
+    ///
+    /// The interval must start where the previous one ended (at 0 for the first). The time the filter
+    /// has already predicted into this interval (to fuse ranges) used the previous velocity: the mean is
+    /// corrected by the difference, then predicted to the interval's end with the measured velocity.
+    pub fn on_dead_reckoning(&mut self, dr: &DeadReckoning) -> Result<Estimate, LocalizerError> {
+        let t_end_ns = dr.header.t_ns;
+        let t_end_s = s_from_ns(t_end_ns);
+        let previous_end_s = s_from_ns(self.dr_end_ns);
+        let contiguous = dr.interval_s.is_finite()
+            && dr.interval_s > 0.0
+            && t_end_ns > self.dr_end_ns
+            && (t_end_s - dr.interval_s - previous_end_s).abs() <= INTERVAL_TOLERANCE_S;
+        if !contiguous {
+            return Err(LocalizerError::DeadReckoningInterval {
+                t_end_s,
+                interval_s: dr.interval_s,
+                previous_end_s,
+            });
+        }
+        let velocity_mps = Vec2::new(dr.velocity_mps[0], dr.velocity_mps[1]);
+        // Time already predicted past the previous DR's end with the velocity then known (≥ 0: the
+        // filter never goes back before a DR's end).
+        let predicted_s = self.t_ns.saturating_sub(self.dr_end_ns) as f64 / NS_PER_S;
+        // Predict first: it validates the velocity and the time (leaving the state untouched when it
+        // refuses them), and on the mean it commutes with the translation.
+        self.ekf
+            .predict(t_end_s, velocity_mps, self.alpha_m2_per_s)
+            .map_err(|source| LocalizerError::Ekf {
+                context: format!("dead reckoning ending at t = {t_end_s} s"),
+                source,
+            })?;
+        self.ekf
+            .translate((velocity_mps - self.velocity_mps) * predicted_s);
+        self.velocity_mps = velocity_mps;
+        self.dr_end_ns = t_end_ns;
+        self.t_ns = t_end_ns;
+        Ok(self.next_estimate())
+    }
+
+    /// A received frame; for a ping: the range fix, the estimate after it, and the ErrorReport (already
+    /// encoded through [`wire::encode`] in the returned Transmit) to send back to the beacon.
+    ///
+    /// Reports (other AUVs' frames) are not for us: `Ok(None)`. A frame that does not decode is an error
+    /// naming the sender.
+    ///
+    /// The range is c × (arrival − transmit) from the ping's transmit time; the filter predicts to the
+    /// arrival with the latest DR velocity and fuses it there (gated; a rejected range still gets a
+    /// report). A frame that arrived before the filter's time (delivered after the DR of its interval,
+    /// e.g. with a long modem latency) is fused at the filter's time against the beacon moved by the
+    /// AUV's dead-reckoned motion since the arrival, which is the same range seen from where the AUV is
+    /// now.
+    pub fn on_reception(&mut self, rx: &Reception) -> Result<Option<Outcome>, LocalizerError> {
+        let arrival_s = s_from_ns(rx.arrival_ns);
+        let frame =
+            wire::decode::<AcousticFrame>(&rx.frame).map_err(|source| LocalizerError::Frame {
+                from: rx.from,
+                arrival_s,
+                source,
+            })?;
+        let ping: BeaconPing = match frame {
+            AcousticFrame::Ping(ping) => ping,
+            AcousticFrame::Report(_) => return Ok(None),
+        };
+        // Signed: noise or an outlier may put the arrival before the transmission; the gate judges it.
+        let travel_ns = i128::from(rx.arrival_ns) - i128::from(ping.tx_time_us) * 1000;
+        let range_m = self.sound_speed_mps * (travel_ns as f64 / NS_PER_S);
+        let beacon_m = Vec2::new(
+            acoustic::m_from_cm(ping.position_cm[0]),
+            acoustic::m_from_cm(ping.position_cm[1]),
+        );
+        let context = || {
+            format!(
+                "ping {} from modem address {} arriving at t = {arrival_s} s",
+                ping.seq, rx.from
+            )
+        };
+        let seen_from_m = if rx.arrival_ns >= self.t_ns {
+            self.ekf
+                .predict(arrival_s, self.velocity_mps, self.alpha_m2_per_s)
+                .map_err(|source| LocalizerError::Ekf {
+                    context: context(),
+                    source,
+                })?;
+            self.t_ns = rx.arrival_ns;
+            beacon_m
+        } else {
+            let lag_s = (self.t_ns - rx.arrival_ns) as f64 / NS_PER_S;
+            beacon_m + self.velocity_mps * lag_s
+        };
+        let outcome = self
+            .ekf
+            .update_range(seen_from_m, range_m, self.range_sigma_m)
+            .map_err(|source| LocalizerError::Ekf {
+                context: context(),
+                source,
+            })?;
+        if let RangeOutcome::Rejected { innovation_m, nis } = outcome {
+            tracing::debug!(
+                auv = self.address,
+                ping = ping.seq,
+                innovation_m,
+                nis,
+                "range gated out"
+            );
+        }
+        let estimate = self.next_estimate();
+        let report = self.report();
+        let transmit = Transmit {
+            // The node answers when its modem hands it the frame (the step it handles it in), never
+            // before: with zero latency that is the arrival itself.
+            header: Header {
+                t_ns: rx.header.t_ns.max(rx.arrival_ns),
+                seq: self.reports,
+            },
+            from: self.address,
+            frame: wire::encode(&AcousticFrame::Report(report)),
+        };
+        debug_assert!(transmit.frame.len() <= acoustic::MAX_REPORT_BYTES);
+        self.reports += 1;
+        Ok(Some(Outcome {
+            fix: RangeFix {
+                arrival_ns: rx.arrival_ns,
+                beacon_m,
+                range_m,
+                outcome,
+            },
+            estimate,
+            report,
+            transmit,
+        }))
+    }
+
+    /// The current estimate as published, numbered with the next estimate sequence number.
+    fn next_estimate(&mut self) -> Estimate {
+        let p = self.ekf.position_m();
+        let c = self.ekf.covariance_m2();
+        let estimate = Estimate {
+            header: Header {
+                t_ns: self.t_ns,
+                seq: self.estimates,
+            },
+            position_m: [p.x, p.y],
+            covariance_m2: [c[(0, 0)], c[(0, 1)], c[(1, 1)]],
+            ranges_accepted: self.ekf.ranges_accepted(),
+            ranges_rejected: self.ekf.ranges_rejected(),
+        };
+        self.estimates += 1;
+        estimate
+    }
+
+    /// The current estimate quantised into an error report, numbered with the next report number.
+    fn report(&self) -> ErrorReport {
+        let p = self.ekf.position_m();
+        let (minor_m, major_m, minor_dir_rad) = self.ekf.ellipse();
+        ErrorReport {
+            auv: self.address,
+            // The frame's sequence number wraps at 2¹⁶.
+            seq: self.reports as u16,
+            time_us: us_from_ns(self.t_ns),
+            position_cm: [acoustic::cm_from_m(p.x), acoustic::cm_from_m(p.y)],
+            minor_sigma_cm: acoustic::sigma_cm_from_m(minor_m),
+            major_sigma_cm: acoustic::sigma_cm_from_m(major_m),
+            minor_axis_angle: acoustic::angle_from_rad(minor_dir_rad),
+        }
+    }
+
+    /// The filter, for inspection (tests, logs).
+    pub fn ekf(&self) -> &RangeEkf {
+        &self.ekf
+    }
+
+    /// This AUV's modem address (its index in the mission + 1).
+    pub fn address(&self) -> u8 {
+        self.address
+    }
+
+    /// The estimate's time (ns since the mission start).
+    pub fn t_ns(&self) -> u64 {
+        self.t_ns
+    }
+
+    /// A hash of the whole state (FNV-1a over the bits of every field), for the clock's reproducibility
+    /// check: equal runs give equal digests at every step.
+    pub fn digest(&self) -> u64 {
+        let p = self.ekf.position_m();
+        let c = self.ekf.covariance_m2();
+        [
+            p.x.to_bits(),
+            p.y.to_bits(),
+            c[(0, 0)].to_bits(),
+            c[(0, 1)].to_bits(),
+            c[(1, 1)].to_bits(),
+            self.ekf.t_s().to_bits(),
+            u64::from(self.ekf.ranges_accepted()),
+            u64::from(self.ekf.ranges_rejected()),
+            self.t_ns,
+            self.dr_end_ns,
+            self.velocity_mps.x.to_bits(),
+            self.velocity_mps.y.to_bits(),
+            self.estimates,
+            self.reports,
+        ]
+        .iter()
+        .flat_map(|word| word.to_le_bytes())
+        .fold(FNV_OFFSET, |h, b| {
+            (h ^ u64::from(b)).wrapping_mul(FNV_PRIME)
+        })
+    }
+}
+
+/// Decodes one delivery of the localizer's inbox; a payload that does not decode is
+/// [`ProcessError::Decode`] naming the key.
+fn decode_delivery(delivery: &Delivery, dr_key: &str, rx_key: &str) -> Result<Input, ProcessError> {
+    let decode_error = |source| ProcessError::Decode {
+        key: delivery.key.clone(),
+        source,
+    };
+    if delivery.key == dr_key {
+        wire::decode::<DeadReckoning>(&delivery.payload)
+            .map(Input::DeadReckoning)
+            .map_err(decode_error)
+    } else if delivery.key == rx_key {
+        wire::decode::<Reception>(&delivery.payload)
+            .map(Input::Reception)
+            .map_err(decode_error)
+    } else {
+        Err(ProcessError::Failed(format!(
+            "a message on `{}`, which the localizer did not subscribe to",
+            delivery.key
+        )))
+    }
+}
+
+/// Runs one AUV's localizer on the lockstep clock until the run stops or shutdown is requested.
+///
+/// Member `localizer-<auv>`; subscribes to the AUV's dead reckoning and acoustic receptions, publishes its
+/// estimates and its error reports (as [`Transmit`]s from its modem address). Purely reactive: it never
+/// asks the clock for an event of its own.
+pub async fn run(
+    config: Config,
+    session: bus::Session,
+    mut shutdown: Shutdown,
+) -> Result<(), ProcessError> {
+    let Config {
+        mission,
+        auv,
+        step_timeout,
+    } = config;
+    let mut localizer =
+        Localizer::new(&mission, &auv).map_err(|e| ProcessError::BadInput(e.to_string()))?;
+    let dr_key = keys::dead_reckoning(&mission.name, &auv);
+    let rx_key = keys::acoustic_rx(&mission.name, &auv);
+    let estimate_key = keys::estimate(&mission.name, &auv);
+    let tx_key = keys::acoustic_tx(&mission.name, &auv);
+
+    let name = members::localizer(&auv);
+    let mut member = Member::new(session, &mission.name, &name, step_timeout).await?;
+    member.subscribe(&dr_key).await?;
+    member.subscribe(&rx_key).await?;
+    member.declare_output(&estimate_key).await?;
+    member.declare_output(&tx_key).await?;
+    member.join(step_timeout).await?;
+    tracing::info!(member = %name, address = localizer.address(), "joined the clock");
+
+    loop {
+        let step = tokio::select! {
+            step = member.next_step() => step?,
+            () = shutdown.requested() => {
+                tracing::info!(member = %name, "shutdown requested");
+                return Ok(());
+            }
+        };
+        let inbox = match step {
+            Step::Run { inbox, .. } => inbox,
+            Step::Stop(stop) => {
+                tracing::info!(member = %name, completed = stop.completed, reason = %stop.reason, "run stopped");
+                return Ok(());
+            }
+        };
+        let inputs = inbox
+            .iter()
+            .map(|delivery| decode_delivery(delivery, &dr_key, &rx_key))
+            .collect::<Result<Vec<_>, _>>()?;
+        let publications = localizer
+            .step(inputs)
+            .map_err(|e| ProcessError::Failed(e.to_string()))?;
+        for publication in publications {
+            match publication {
+                Publication::Estimate(estimate) => {
+                    member
+                        .publish(&estimate_key, wire::encode(&estimate))
+                        .await?;
+                }
+                Publication::Transmit(transmit) => {
+                    member.publish(&tx_key, wire::encode(&transmit)).await?;
+                }
+            }
+        }
+        member.done(None, localizer.digest()).await?;
+    }
+}
