@@ -71,9 +71,12 @@ pub struct RunArgs {
     /// Overrides the mission's seed.
     #[arg(long)]
     pub seed: Option<u64>,
-    /// No progress bar (for scripts).
+    /// Print report.json to stdout instead of the summary table (and no progress bar).
     #[arg(long)]
     pub json: bool,
+    /// Start the processes in reverse order (for determinism tests: results must not depend on it).
+    #[arg(long, hide = true)]
+    pub reverse_start: bool,
 }
 
 #[derive(Debug, Args)]

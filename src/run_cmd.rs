@@ -97,7 +97,11 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     let (obs, processes) = runtime.block_on(launch(&mission, &mission_file, &out, args))?;
     let wall_time_s = started.elapsed().as_secs_f64();
     let report = write_outputs(&mission, &obs, processes, wall_time_s, &out)?;
-    print_summary(&report, &out);
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        print_summary(&report, &out);
+    }
     Ok(())
 }
 
@@ -133,6 +137,9 @@ async fn launch(
             "survey-auv-localizer",
             vec!["--auv".into(), auv.id.clone()],
         ));
+    }
+    if args.reverse_start {
+        specs.reverse();
     }
     let mut processes = Vec::new();
     for (name, bin, extra) in specs {
@@ -179,7 +186,11 @@ async fn launch(
         _ = tokio::signal::ctrl_c() => Err(anyhow::anyhow!("interrupted")),
     };
     progress.finish_and_clear();
-    let reports = finish(&mut processes, outcome.is_ok()).await;
+    let mut reports = finish(&mut processes, outcome.is_ok()).await;
+    if args.reverse_start {
+        // The report lists the processes in the same order whatever order they started in.
+        reports.reverse();
+    }
     let obs = outcome.map_err(|e| {
         let logs = out.join("logs");
         e.context(format!(

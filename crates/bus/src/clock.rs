@@ -318,6 +318,7 @@ impl Member {
             }
         }
         self.last_step = Some(grant.step);
+        tracing::debug!(member = %self.name, step = grant.step, t_s = s_from_ns(grant.t_ns), "step granted");
         Ok(Step::Run { grant, inbox })
     }
 

@@ -1,0 +1,299 @@
+//! System tests of `navstack run`: the real binaries as separate OS processes on the embedded Zenoh
+//! router. Every wait is on a fact (a process's exit, a line in its log) under a deadline.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+
+fn out_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("navstack-run-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    dir
+}
+
+fn navstack(args: &[&str]) -> Command {
+    let mut c = Command::new(env!("CARGO_BIN_EXE_navstack"));
+    c.args(args).current_dir(env!("CARGO_MANIFEST_DIR"));
+    c
+}
+
+fn run_mission(mission: Option<&str>, out: &Path, extra: &[&str]) -> Value {
+    let mut args = vec!["run"];
+    if let Some(m) = mission {
+        args.push(m);
+    }
+    args.extend(["--out", out.to_str().unwrap(), "--json"]);
+    args.extend(extra);
+    let output = navstack(&args).output().expect("navstack runs");
+    assert!(
+        output.status.success(),
+        "navstack run failed: {}\n{}",
+        String::from_utf8_lossy(&output.stderr),
+        logs(out)
+    );
+    let report: Value = serde_json::from_slice(&output.stdout).expect("report JSON on stdout");
+    let on_disk: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("report.json")).unwrap()).unwrap();
+    assert_eq!(report, on_disk, "stdout and report.json agree");
+    report
+}
+
+fn logs(out: &Path) -> String {
+    let mut all = String::new();
+    if let Ok(entries) = std::fs::read_dir(out.join("logs")) {
+        for e in entries.flatten() {
+            all += &format!(
+                "--- {}\n{}",
+                e.path().display(),
+                std::fs::read_to_string(e.path()).unwrap_or_default()
+            );
+        }
+    }
+    all
+}
+
+fn f(v: &Value) -> f64 {
+    v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
+}
+
+/// The report without the fields that depend on the wall clock or the OS.
+fn deterministic_part(report: &Value) -> Value {
+    let mut r = report.clone();
+    let o = r.as_object_mut().unwrap();
+    for key in ["wall_time_s", "real_time_factor"] {
+        o.remove(key);
+    }
+    for p in o["processes"].as_array_mut().unwrap() {
+        p.as_object_mut().unwrap().remove("pid");
+    }
+    r
+}
+
+#[test]
+fn the_default_mission_runs_through_separate_processes() {
+    let out = out_dir("default");
+    let r = run_mission(None, &out, &[]);
+    assert_eq!(r["mission"], "default");
+    assert_eq!(r["mode"], "online");
+    assert_eq!(f(&r["sim_time_s"]), 7200.0);
+    assert!(
+        f(&r["real_time_factor"]) > 100.0,
+        "{}",
+        r["real_time_factor"]
+    );
+    let auv = &r["auvs"][0];
+    // Dead reckoning alone would reach about 27 m per axis (38 m radial); with the beacon a few metres.
+    assert!(f(&auv["true_error_m"]["rms"]) < 6.0, "{auv}");
+    assert!(f(&auv["true_error_m"]["max"]) < 15.0, "{auv}");
+    assert!(f(&auv["ekf_sigma_m"]["rms"]) < 6.0, "{auv}");
+    assert!(f(&auv["model_error_m"]["rms"]) < 6.0, "{auv}");
+    // 10 % dropout per frame and receiver on both links.
+    let links = r["links"].as_array().unwrap();
+    let ping = links
+        .iter()
+        .find(|l| l["from"] == "beacon" && l["to"] == "auv1")
+        .expect("beacon -> auv1");
+    assert_eq!(ping["sent"], 721);
+    let loss = f(&ping["dropped"]) / f(&ping["sent"]);
+    assert!((0.05..0.15).contains(&loss), "loss {loss}");
+    assert!(
+        links
+            .iter()
+            .any(|l| l["from"] == "auv1" && l["to"] == "beacon"),
+        "reports flow back"
+    );
+    let procs = r["processes"].as_array().unwrap();
+    assert_eq!(procs.len(), 4);
+    assert!(procs.iter().all(|p| p["exit_code"] == 0), "{procs:?}");
+    for file in [
+        "track-auv1.csv",
+        "track-beacon.csv",
+        "run.svg",
+        "run.png",
+        "mission.toml",
+    ] {
+        assert!(out.join(file).exists(), "{file}");
+    }
+    let track = std::fs::read_to_string(out.join("track-auv1.csv")).unwrap();
+    assert_eq!(
+        track.lines().count(),
+        721,
+        "a header and one row per step 1..=T"
+    );
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn two_auvs_are_both_kept_localised() {
+    let out = out_dir("two");
+    let r = run_mission(Some("config/paper-2auv.toml"), &out, &[]);
+    let auvs = r["auvs"].as_array().unwrap();
+    assert_eq!(auvs.len(), 2);
+    for auv in auvs {
+        assert!(f(&auv["true_error_m"]["rms"]) < 8.0, "{auv}");
+        assert!(f(&auv["model_error_m"]["rms"]) < 8.0, "{auv}");
+    }
+    assert_eq!(r["processes"].as_array().unwrap().len(), 5);
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn with_30_percent_dropout_the_error_stays_bounded() {
+    let out = out_dir("dropout");
+    let r = run_mission(Some("tests/missions/dropout-30.toml"), &out, &[]);
+    let auv = &r["auvs"][0];
+    assert!(f(&auv["true_error_m"]["rms"]) < 10.0, "{auv}");
+    assert!(f(&auv["true_error_m"]["max"]) < 25.0, "{auv}");
+    let ping = r["links"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|l| l["from"] == "beacon")
+        .unwrap()
+        .clone();
+    let loss = f(&ping["dropped"]) / f(&ping["sent"]);
+    assert!((0.22..0.38).contains(&loss), "loss {loss}");
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn the_ideal_channel_brings_the_true_error_to_the_models() {
+    let out = out_dir("ideal");
+    let r = run_mission(Some("tests/missions/ideal-channel.toml"), &out, &[]);
+    let auv = &r["auvs"][0];
+    let (true_rms, model_rms) = (
+        f(&auv["true_error_m"]["rms"]),
+        f(&auv["model_error_m"]["rms"]),
+    );
+    assert!(true_rms < 6.0 && model_rms < 6.0, "{auv}");
+    assert!(
+        (true_rms - model_rms).abs() < 2.0,
+        "the EKF's error is of the order of the model's: {auv}"
+    );
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn the_same_mission_and_seed_give_the_same_report_whatever_the_start_order_and_load() {
+    let first = run_mission(None, &out_dir("det-a"), &["--seed", "11"]);
+    // Load both cores while the second run starts its processes in the opposite order.
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let burners: Vec<_> = (0..2)
+        .map(|_| {
+            let stop = stop.clone();
+            std::thread::spawn(move || {
+                let mut x = 0u64;
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+                }
+                x
+            })
+        })
+        .collect();
+    let second = run_mission(
+        None,
+        &out_dir("det-b"),
+        &["--seed", "11", "--reverse-start"],
+    );
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    for b in burners {
+        b.join().unwrap();
+    }
+    assert_eq!(first["seed"], 11);
+    assert_eq!(deterministic_part(&first), deterministic_part(&second));
+    // And another seed gives other numbers.
+    let other = run_mission(None, &out_dir("det-c"), &["--seed", "12"]);
+    assert_ne!(
+        deterministic_part(&first)["auvs"],
+        deterministic_part(&other)["auvs"]
+    );
+    for d in ["det-a", "det-b", "det-c"] {
+        let _ = std::fs::remove_dir_all(out_dir(d));
+    }
+}
+
+/// The pid of the process whose command line holds all of `needles`.
+fn find_process(needles: &[&str]) -> Option<u32> {
+    for entry in std::fs::read_dir("/proc").ok()?.flatten() {
+        let Ok(pid) = entry.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(cmdline) = std::fs::read(entry.path().join("cmdline")) else {
+            continue;
+        };
+        let cmdline = String::from_utf8_lossy(&cmdline).replace('\0', " ");
+        if needles.iter().all(|n| cmdline.contains(n)) {
+            return Some(pid);
+        }
+    }
+    None
+}
+
+#[test]
+fn a_process_killed_mid_run_ends_the_run_with_an_error_naming_it() {
+    let out = out_dir("kill");
+    let child = navstack(&["run", "--out", out.to_str().unwrap(), "--json"])
+        .env("NAVSTACK_LOG", "bus=debug")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("navstack starts");
+    let log = out.join("logs").join("localizer-auv1.log");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    // Wait until the localizer has taken a few hundred steps: the run is under way.
+    let pid = loop {
+        assert!(
+            Instant::now() < deadline,
+            "the localizer never got going:\n{}",
+            logs(&out)
+        );
+        let steps = std::fs::read_to_string(&log)
+            .map(|t| t.matches("step granted").count())
+            .unwrap_or(0);
+        if steps > 300 {
+            if let Some(pid) = find_process(&["survey-auv-localizer", out.to_str().unwrap()]) {
+                break pid;
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    let killed = Command::new("kill")
+        .args(["-9", &pid.to_string()])
+        .status()
+        .unwrap();
+    assert!(killed.success());
+    let output = child.wait_with_output().unwrap();
+    assert_eq!(output.status.code(), Some(1), "the run fails");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("localizer-auv1"),
+        "the error names the killed process: {stderr}"
+    );
+    assert!(output.stdout.is_empty(), "no report for a failed run");
+    assert!(!out.join("report.json").exists());
+    // Every other process is gone too.
+    assert_eq!(find_process(&["world-sim", out.to_str().unwrap()]), None);
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn a_bad_mission_file_is_refused_before_any_process_starts() {
+    let out = out_dir("bad");
+    let output: Output = navstack(&[
+        "run",
+        "crates/navcore/tests/missions/invalid-min-range.toml",
+        "--out",
+        out.to_str().unwrap(),
+    ])
+    .output()
+    .unwrap();
+    assert_eq!(output.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("invalid-min-range.toml") && stderr.contains("planner.min_range_m"),
+        "{stderr}"
+    );
+    assert!(!out.exists(), "nothing written");
+}
