@@ -17,6 +17,8 @@ pub struct Cli {
 pub enum Command {
     /// Run the whole stack as separate processes on an embedded Zenoh router, and report.
     Run(RunArgs),
+    /// Run a Zenoh router for processes started by hand, on this or other hosts, until Ctrl-C.
+    Router(RouterArgs),
     /// Plan the beacon's path offline with the error model alone, and report the errors it predicts.
     Plan(PlanArgs),
     /// Reproduce published experiments.
@@ -59,6 +61,24 @@ pub struct PlanArgs {
     /// Search every path instead of the exact branch and bound (same decisions, much slower).
     #[arg(long)]
     pub exhaustive: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct RouterArgs {
+    /// Endpoint to listen on (repeatable).
+    #[arg(
+        long = "listen",
+        short = 'l',
+        value_name = "ENDPOINT",
+        default_value = "tcp/0.0.0.0:7447"
+    )]
+    pub listen: Vec<String>,
+    /// Another router to connect to, e.g. on the ship's network (repeatable).
+    #[arg(long = "connect", short = 'e', value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// A Zenoh JSON5 configuration file; the flags above override it.
+    #[arg(long, value_name = "FILE", env = "ZENOH_CONFIG")]
+    pub zenoh_config: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]

@@ -105,6 +105,34 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// `navstack router`: a Zenoh router until Ctrl-C.
+pub fn router(args: &crate::cli::RouterArgs) -> anyhow::Result<()> {
+    let bus_args = bus::session::BusArgs {
+        connect: args.connect.clone(),
+        listen: args.listen.clone(),
+        mode: bus::session::Mode::Router,
+        zenoh_config: args.zenoh_config.clone(),
+        multicast_scouting: false,
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    runtime.block_on(async {
+        let session = bus::session::open(&bus_args).await?;
+        eprintln!(
+            "navstack router listening on {:?}; Ctrl-C to stop",
+            args.listen
+        );
+        tokio::signal::ctrl_c().await?;
+        session
+            .close()
+            .await
+            .map_err(|e| anyhow::anyhow!("closing the router: {e}"))?;
+        Ok(())
+    })
+}
+
 /// The binaries sit next to `navstack` (cargo builds them all into one directory).
 fn binary(name: &str) -> anyhow::Result<PathBuf> {
     let exe = std::env::current_exe().context("locating the navstack executable")?;
