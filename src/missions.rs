@@ -22,20 +22,7 @@ pub struct BadInput(pub String);
 pub fn load(path: Option<&Path>) -> Result<Mission, BadInput> {
     match path {
         None => parse_builtin(DEFAULT_MISSION, "config/default.toml"),
-        Some(path) => {
-            let text = std::fs::read_to_string(path).map_err(|e| {
-                BadInput(format!(
-                    "mission file `{}`: cannot read it: {e}",
-                    path.display()
-                ))
-            })?;
-            let stem = path
-                .file_stem()
-                .and_then(|s| s.to_str())
-                .unwrap_or("mission");
-            Mission::parse(&text, stem)
-                .map_err(|e| BadInput(format!("mission file `{}`: {e}", path.display())))
-        }
+        Some(path) => bus::process::load_mission(path).map_err(|e| BadInput(e.to_string())),
     }
 }
 

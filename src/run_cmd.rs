@@ -69,13 +69,7 @@ struct Report {
 
 pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     let started = Instant::now();
-    let (mut mission, text) = match &args.mission {
-        Some(path) => {
-            let mission = missions::load(Some(path))?;
-            (mission, std::fs::read_to_string(path)?)
-        }
-        None => (missions::load(None)?, missions::DEFAULT_MISSION.to_owned()),
-    };
+    let mut mission = missions::load(args.mission.as_deref())?;
     if let Some(seed) = args.seed {
         mission.seed = seed;
     }
@@ -87,8 +81,11 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         .with_context(|| format!("creating `{}`", out.display()))?;
     // Every process reads the same file, kept with the results.
     let mission_file = out.join("mission.toml");
-    std::fs::write(&mission_file, text)
-        .with_context(|| format!("writing `{}`", mission_file.display()))?;
+    match &args.mission {
+        Some(path) => std::fs::copy(path, &mission_file).map(|_| ()),
+        None => std::fs::write(&mission_file, missions::DEFAULT_MISSION),
+    }
+    .with_context(|| format!("writing `{}`", mission_file.display()))?;
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
