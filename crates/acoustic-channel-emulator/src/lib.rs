@@ -161,15 +161,9 @@ pub struct Channel {
 }
 
 impl Channel {
-    /// The channel of `mission`, with the loss model the mission file configures (a constant dropout
-    /// probability).
+    /// The channel of `mission`, with the loss model its `[channel]` table configures.
     pub fn new(mission: &Mission) -> Self {
-        Self::with_dropout(
-            mission,
-            DropoutModel::Constant {
-                probability: mission.channel.dropout_probability,
-            },
-        )
+        Self::with_dropout(mission, mission.channel.dropout)
     }
 
     /// The channel of `mission` with another loss model than the mission's (range-dependent, bursts),

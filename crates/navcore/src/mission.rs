@@ -4,6 +4,7 @@
 use serde::Deserialize;
 
 use crate::beacon::BeaconState;
+use crate::channel::DropoutModel;
 use crate::ellipse::ErrorEllipse;
 use crate::geometry::Vec2;
 use crate::planner::Strategy;
@@ -108,10 +109,13 @@ pub struct ChannelParams {
     pub range_noise_m: f64,
     /// Probability that a range is an outlier.
     pub outlier_probability: f64,
-    /// Probability that a frame is lost, per frame and receiver.
+    /// Probability that a frame is lost, per frame and receiver (the constant model's p, the range
+    /// model's p at range 0, the burst model's loss between bursts).
     pub dropout_probability: f64,
     /// Beyond this range nothing is heard (m).
     pub max_range_m: f64,
+    /// How frames are lost, built from the `dropout_*` and `burst_*` keys.
+    pub dropout: DropoutModel,
 }
 
 /// One survey AUV.
@@ -286,6 +290,11 @@ struct RawChannel {
     outlier_probability: f64,
     dropout_probability: f64,
     max_range_m: f64,
+    dropout_model: String,
+    dropout_at_max_range: f64,
+    dropout_range_exponent: f64,
+    burst_mean_frames: f64,
+    burst_fraction: f64,
 }
 
 impl Default for RawChannel {
@@ -297,6 +306,11 @@ impl Default for RawChannel {
             outlier_probability: 0.0,
             dropout_probability: 0.0,
             max_range_m: 3000.0,
+            dropout_model: "constant".into(),
+            dropout_at_max_range: 1.0,
+            dropout_range_exponent: 2.0,
+            burst_mean_frames: 5.0,
+            burst_fraction: 0.1,
         }
     }
 }
@@ -483,13 +497,56 @@ impl RawMission {
             mode: p.mode,
         };
         let c = &self.channel;
+        let dropout_probability =
+            probability("channel.dropout_probability", c.dropout_probability)?;
+        let max_range_m = positive("channel.max_range_m", c.max_range_m, "metres")?;
+        let dropout = match c.dropout_model.as_str() {
+            "constant" => DropoutModel::Constant {
+                probability: dropout_probability,
+            },
+            "range" => DropoutModel::RangeDependent {
+                at_zero: dropout_probability,
+                at_max_range: probability("channel.dropout_at_max_range", c.dropout_at_max_range)?,
+                exponent: positive(
+                    "channel.dropout_range_exponent",
+                    c.dropout_range_exponent,
+                    "exponent",
+                )?,
+                max_range_m,
+            },
+            "burst" => DropoutModel::Burst {
+                loss_good: dropout_probability,
+                loss_bad: 1.0,
+                mean_burst_frames: positive(
+                    "channel.burst_mean_frames",
+                    c.burst_mean_frames,
+                    "frames",
+                )?,
+                bad_fraction: probability("channel.burst_fraction", c.burst_fraction)?,
+            },
+            other => {
+                return Err(invalid(
+                    "channel.dropout_model",
+                    format!("expected \"constant\", \"range\" or \"burst\", got {other:?}"),
+                ))
+            }
+        };
+        if let Err(e) = dropout.check() {
+            let key = match e.parameter {
+                "mean_burst_frames" => "channel.burst_mean_frames",
+                "bad_fraction" => "channel.burst_fraction",
+                _ => "channel.dropout_model",
+            };
+            return Err(invalid(key, e.to_string()));
+        }
         let channel = ChannelParams {
             sound_speed_mps: positive("channel.sound_speed_mps", c.sound_speed_mps, "m/s")?,
             latency_s: non_negative("channel.latency_s", c.latency_s, "seconds")?,
             range_noise_m: non_negative("channel.range_noise_m", c.range_noise_m, "metres")?,
             outlier_probability: probability("channel.outlier_probability", c.outlier_probability)?,
-            dropout_probability: probability("channel.dropout_probability", c.dropout_probability)?,
-            max_range_m: positive("channel.max_range_m", c.max_range_m, "metres")?,
+            dropout_probability,
+            max_range_m,
+            dropout,
         };
         if self.auv.is_empty() {
             return Err(invalid("auv", "expected at least one [[auv]] table"));

@@ -107,3 +107,32 @@ fn the_paper_geometry_is_what_the_files_say() {
         "AUV 2 goes +x, steps +y"
     );
 }
+
+#[test]
+fn the_channel_table_builds_the_loss_model() {
+    use navcore::channel::DropoutModel;
+    let base = "[beacon]\nstart_m = [0.0, 0.0]\n[[auv]]\nid = \"a\"\nwaypoints_m = [[0.0, 0.0]]\n";
+    let with = |channel: &str| {
+        Mission::parse(&format!("{base}[channel]\n{channel}\n"), "x")
+            .unwrap()
+            .channel
+            .dropout
+    };
+    assert_eq!(
+        with("dropout_probability = 0.2"),
+        DropoutModel::Constant { probability: 0.2 }
+    );
+    assert_eq!(
+        with("dropout_probability = 0.1\ndropout_model = \"range\"\nmax_range_m = 2000.0\ndropout_at_max_range = 0.9"),
+        DropoutModel::RangeDependent { at_zero: 0.1, at_max_range: 0.9, exponent: 2.0, max_range_m: 2000.0 }
+    );
+    assert_eq!(
+        with("dropout_model = \"burst\"\nburst_mean_frames = 4.0\nburst_fraction = 0.25"),
+        DropoutModel::Burst {
+            loss_good: 0.0,
+            loss_bad: 1.0,
+            mean_burst_frames: 4.0,
+            bad_fraction: 0.25
+        }
+    );
+}
