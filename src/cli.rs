@@ -85,7 +85,7 @@ pub struct RouterArgs {
 pub struct RunArgs {
     /// Mission file (TOML). Without one, the built-in default mission (config/default.toml).
     pub mission: Option<PathBuf>,
-    /// Directory for the results (default: runs/<mission>-<UTC time>/).
+    /// Directory for the results (default: `runs/<mission>-<UTC time>/`).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// Overrides the mission's seed.
