@@ -69,7 +69,10 @@ mod tests {
         assert_eq!(default.beacon, paper.beacon);
         assert_eq!(default.auvs, paper.auvs);
         assert_eq!(default.planner.mode, navcore::mission::Mode::Online);
-        assert_eq!(default.channel.dropout_probability, 0.1);
+        assert_eq!(
+            default.channel.dropout,
+            navcore::channel::DropoutModel::Constant { probability: 0.1 }
+        );
         assert_eq!(default.channel.range_noise_m, 1.0);
         assert_eq!(default.channel.sound_speed_mps, 1500.0);
     }

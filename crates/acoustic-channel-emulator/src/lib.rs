@@ -590,7 +590,7 @@ mod tests {
                     [[auv]]\nid = \"auv1\"\nwaypoints_m = [[0.0, 0.0]]\n";
         let mut m = Mission::parse(text, "t").expect("test mission parses");
         m.channel.range_noise_m = 0.0;
-        m.channel.dropout_probability = 0.0;
+        m.channel.dropout = navcore::channel::DropoutModel::Constant { probability: 0.0 };
         m
     }
 

@@ -23,7 +23,7 @@ fn mission(auvs: usize) -> Mission {
     m.channel.sound_speed_mps = C_MPS;
     m.channel.range_noise_m = 0.0;
     m.channel.outlier_probability = 0.0;
-    m.channel.dropout_probability = 0.0;
+    m.channel.dropout = navcore::channel::DropoutModel::Constant { probability: 0.0 };
     m.channel.latency_s = 0.0;
     m.channel.max_range_m = 3000.0;
     m
@@ -153,7 +153,7 @@ fn positions_are_extrapolated_from_the_latest_truth_and_the_receiver_moves_durin
 
 fn lost_count(probability: f64, n: u64) -> (u64, u64, u64) {
     let mut m = mission(1);
-    m.channel.dropout_probability = probability;
+    m.channel.dropout = navcore::channel::DropoutModel::Constant { probability };
     let mut ch = static_channel(&m, &[[1000.0, 0.0]]);
     let delivered = ping_many(&mut ch, n).len() as u64;
     let s = stats(&ch, "beacon", "auv1");
@@ -183,7 +183,7 @@ fn dropout_0_3_loses_about_30_percent_and_the_same_frames_on_every_run() {
 #[test]
 fn another_seed_loses_other_frames() {
     let mut m = mission(1);
-    m.channel.dropout_probability = 0.5;
+    m.channel.dropout = navcore::channel::DropoutModel::Constant { probability: 0.5 };
     let run = |m: &Mission| {
         let mut ch = static_channel(m, &[[1000.0, 0.0]]);
         ping_many(&mut ch, 200)
@@ -199,7 +199,7 @@ fn another_seed_loses_other_frames() {
 #[test]
 fn beyond_max_range_nothing_is_delivered_and_it_counts_as_out_of_range() {
     let mut m = mission(2);
-    m.channel.dropout_probability = 0.3;
+    m.channel.dropout = navcore::channel::DropoutModel::Constant { probability: 0.3 };
     let mut ch = static_channel(&m, &[[3000.5, 0.0], [2999.0, 0.0]]);
     let out = ping_many(&mut ch, 100);
     assert!(out.iter().all(|(to, _)| to == "auv2"));

@@ -109,12 +109,11 @@ pub struct ChannelParams {
     pub range_noise_m: f64,
     /// Probability that a range is an outlier.
     pub outlier_probability: f64,
-    /// Probability that a frame is lost, per frame and receiver (the constant model's p, the range
-    /// model's p at range 0, the burst model's loss between bursts).
-    pub dropout_probability: f64,
     /// Beyond this range nothing is heard (m).
     pub max_range_m: f64,
-    /// How frames are lost, built from the `dropout_*` and `burst_*` keys.
+    /// How frames are lost, per frame and receiver, built from the `dropout_*` and `burst_*` keys
+    /// (`dropout_probability` is the constant model's p, the range model's p at range 0, and the burst
+    /// model's loss between bursts).
     pub dropout: DropoutModel,
 }
 
@@ -544,7 +543,6 @@ impl RawMission {
             latency_s: non_negative("channel.latency_s", c.latency_s, "seconds")?,
             range_noise_m: non_negative("channel.range_noise_m", c.range_noise_m, "metres")?,
             outlier_probability: probability("channel.outlier_probability", c.outlier_probability)?,
-            dropout_probability,
             max_range_m,
             dropout,
         };
