@@ -297,3 +297,57 @@ fn a_bad_mission_file_is_refused_before_any_process_starts() {
     );
     assert!(!out.exists(), "nothing written");
 }
+
+#[test]
+fn offline_mode_follows_the_plan_the_model_predicts() {
+    let out = out_dir("offline");
+    let r = run_mission(Some("tests/missions/offline.toml"), &out, &[]);
+    assert_eq!(r["mode"], "offline");
+    let auv = &r["auvs"][0];
+    // The planner's model is the offline plan's, exactly as `navstack plan` reports it (3.59 / 4.54 m).
+    let planned = navstack(&["plan", "tests/missions/offline.toml", "--json"])
+        .output()
+        .unwrap();
+    let planned: Value = serde_json::from_slice(&planned.stdout).unwrap();
+    assert!(
+        (f(&auv["model_error_m"]["rms"]) - f(&planned["auvs"][0]["rms_error_m"])).abs() < 1e-9,
+        "{auv}"
+    );
+    assert!(
+        (f(&auv["model_error_m"]["max"]) - f(&planned["auvs"][0]["max_error_m"])).abs() < 1e-9,
+        "{auv}"
+    );
+    assert!(f(&auv["true_error_m"]["rms"]) < 6.0, "{auv}");
+    // And the beacon went where the plan said: its track is the plan's path.
+    let track = std::fs::read_to_string(out.join("track-beacon.csv")).unwrap();
+    let last: Vec<f64> = track
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .map(|x| x.parse().unwrap())
+        .collect();
+    let csv = out.join("plan.csv");
+    assert!(navstack(&[
+        "plan",
+        "tests/missions/offline.toml",
+        "--out",
+        csv.to_str().unwrap()
+    ])
+    .status()
+    .unwrap()
+    .success());
+    let plan = std::fs::read_to_string(&csv).unwrap();
+    let plan_last: Vec<f64> = plan
+        .lines()
+        .last()
+        .unwrap()
+        .split(',')
+        .map(|x| x.parse().unwrap())
+        .collect();
+    assert!(
+        (last[2] - plan_last[2]).abs() < 1e-6 && (last[3] - plan_last[3]).abs() < 1e-6,
+        "{last:?} vs {plan_last:?}"
+    );
+    std::fs::remove_dir_all(&out).unwrap();
+}

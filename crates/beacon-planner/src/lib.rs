@@ -23,7 +23,7 @@ use bus::process::{members, ProcessError, Shutdown};
 use bus::Session;
 use wire::acoustic::{self, AcousticFrame, BeaconPing, ErrorReport};
 use wire::channel::{Reception, Transmit};
-use wire::nav::{ModelEllipse, PlannerState};
+use wire::nav::{ModelEllipse, PlannedPath, PlannerState};
 use wire::vehicle::{BeaconCommand, NavFix};
 use wire::{decode, encode, keys, s_from_ns, Header};
 
@@ -224,6 +224,20 @@ impl BeaconPlanner {
         })
     }
 
+    /// The whole planned path, in offline mode (none online).
+    pub fn planned_path(&self, header: Header) -> Option<PlannedPath> {
+        self.offline.as_ref().map(|plan| PlannedPath {
+            header,
+            tau_s: self.mission.model.tau_s,
+            positions_m: plan
+                .beacon
+                .iter()
+                .map(|b| [b.position_m.x, b.position_m.y])
+                .collect(),
+            turns_rad: plan.decisions.iter().map(|d| d.turn_rad).collect(),
+        })
+    }
+
     /// A digest of the planner's beliefs.
     pub fn digest(&self) -> u64 {
         self.beliefs.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
@@ -260,22 +274,37 @@ pub async fn run(
         keys::beacon_command(&name),
         keys::planner_state(&name),
     );
+    let plan_key = keys::planned_path(&name);
     member.subscribe(&rx_key).await?;
     member.subscribe(&nav_key).await?;
     for key in [&tx_key, &command_key, &state_key] {
         member.declare_output(key).await?;
     }
     let mut planner = BeaconPlanner::new(&config.mission);
+    if planner.offline.is_some() {
+        member.declare_output(&plan_key).await?;
+    }
+    let mut plan_published = false;
     member.join(config.step_timeout).await?;
     loop {
         let step = tokio::select! {
             step = member.next_step() => step?,
             _ = shutdown.requested() => return Ok(()),
         };
-        let inbox = match step {
+        let (grant, inbox) = match step {
             Step::Stop(_) => return Ok(()),
-            Step::Run { inbox, .. } => inbox,
+            Step::Run { grant, inbox } => (grant, inbox),
         };
+        if !plan_published {
+            // Offline: the whole path goes out with the first step, before the beacon follows it.
+            if let Some(path) = planner.planned_path(Header {
+                t_ns: grant.t_ns,
+                seq: 0,
+            }) {
+                member.publish(&plan_key, encode(&path)).await?;
+            }
+            plan_published = true;
+        }
         // Key order puts acoustic/rx (reports) before vehicle/beacon/nav: reports count for this decision.
         for delivery in inbox {
             let bad = |source| ProcessError::Decode {

@@ -67,6 +67,12 @@ pub fn planner_state(mission: &str) -> String {
     format!("navstack/{mission}/beacon/state")
 }
 
+/// `navstack/<mission>/beacon/plan`: [`crate::nav::PlannedPath`].
+/// Published once by beacon-planner in offline mode, before it follows the plan; subscribed by anyone.
+pub fn planned_path(mission: &str) -> String {
+    format!("navstack/{mission}/beacon/plan")
+}
+
 /// `navstack/<mission>/sim/grant`: [`crate::sim::Grant`]. Published by the clock master (world-sim);
 /// subscribed by every member.
 pub fn sim_grant(mission: &str) -> String {

@@ -56,3 +56,21 @@ pub struct PlannerState {
 impl Message for PlannerState {
     const NAME: &'static str = "PlannerState";
 }
+
+/// An offline plan: the beacon's whole path, published once before the beacon starts to follow it, so
+/// that other vehicles (or the AUVs, with limited acoustic bandwidth) can know where the beacon will be.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct PlannedPath {
+    /// When the plan was published.
+    pub header: Header,
+    /// τ, the period between the plan's points (s).
+    pub tau_s: f64,
+    /// The beacon's planned position at every step t_k = kτ, k = 0..=T, east and north (m).
+    pub positions_m: Vec<[f64; 2]>,
+    /// The planned turn at every step k = 0..T (rad).
+    pub turns_rad: Vec<f64>,
+}
+
+impl Message for PlannedPath {
+    const NAME: &'static str = "PlannedPath";
+}

@@ -3,7 +3,7 @@
 
 use wire::acoustic::{AcousticFrame, BeaconPing, ErrorReport};
 use wire::channel::{Reception, Transmit};
-use wire::nav::{Estimate, ModelEllipse, PlannerState};
+use wire::nav::{Estimate, ModelEllipse, PlannedPath, PlannerState};
 use wire::sim::{Grant, Ready, Stop};
 use wire::vehicle::{BeaconCommand, DeadReckoning, NavFix, Truth};
 use wire::{decode, encode, Header, Message};
@@ -137,6 +137,15 @@ fn nav_messages() {
         },
         GOLDEN_PLANNER_STATE,
     );
+    check(
+        PlannedPath {
+            header: HEADER,
+            tau_s: 10.0,
+            positions_m: vec![[100.0, 100.0], [115.0, 100.0]],
+            turns_rad: vec![-0.7],
+        },
+        GOLDEN_PLANNED_PATH,
+    );
 }
 
 #[test]
@@ -194,6 +203,8 @@ const GOLDEN_TRUTH: &str =
     "018080c58bc6d101cf05000000000000f03f00000000000000400000000000000000000000000000f8bf";
 const GOLDEN_ESTIMATE: &str = "018080c58bc6d101cf0500000000000024400000000000003440000000000000f03f000000000000e03f0000000000001040bc0503";
 const GOLDEN_PLANNER_STATE: &str = "018080c58bc6d101cf05cf05000000000000000001010461757631000000000000f03f0000000000000c40000000000000f0bf";
+const GOLDEN_PLANNED_PATH: &str =
+    "018080c58bc6d101cf05000000000000244002000000000000594000000000000059400000000000c05c40000000000000594001666666666666e6bf";
 const GOLDEN_GRANT: &str = "010380d88ee16f011261636f75737469632f74782f626561636f6e03";
 const GOLDEN_READY: &str = "0109776f726c642d73696d030180a0be81950100edfd03";
 const GOLDEN_READY_JOINED: &str = "010161ffffffffffffffffff01000000";
