@@ -19,6 +19,18 @@ pub enum Command {
     Run(RunArgs),
     /// Run a Zenoh router for processes started by hand, on this or other hosts, until Ctrl-C.
     Router(RouterArgs),
+    /// The world-sim process (the same as the `world-sim` binary).
+    #[command(name = "world-sim")]
+    WorldSim(world_sim::Args),
+    /// The beacon-planner process (the same as the `beacon-planner` binary).
+    #[command(name = "beacon-planner")]
+    BeaconPlanner(beacon_planner::Args),
+    /// The acoustic-channel-emulator process (the same as the `acoustic-channel-emulator` binary).
+    #[command(name = "acoustic-channel-emulator")]
+    AcousticChannelEmulator(acoustic_channel_emulator::Args),
+    /// The survey-auv-localizer process (the same as the `survey-auv-localizer` binary).
+    #[command(name = "survey-auv-localizer")]
+    SurveyAuvLocalizer(survey_auv_localizer::Args),
     /// Plan the beacon's path offline with the error model alone, and report the errors it predicts.
     Plan(PlanArgs),
     /// Reproduce published experiments.

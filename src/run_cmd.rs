@@ -130,16 +130,6 @@ pub fn router(args: &crate::cli::RouterArgs) -> anyhow::Result<()> {
     })
 }
 
-/// The binaries sit next to `navstack` (cargo builds them all into one directory).
-fn binary(name: &str) -> anyhow::Result<PathBuf> {
-    let exe = std::env::current_exe().context("locating the navstack executable")?;
-    let path = exe.with_file_name(name);
-    if !path.exists() {
-        bail!("process binary `{}` not found next to `{}`: build the workspace (cargo build --release)", name, exe.display());
-    }
-    Ok(path)
-}
-
 async fn launch(
     mission: &Mission,
     mission_file: &Path,
@@ -166,11 +156,15 @@ async fn launch(
     if args.reverse_start {
         specs.reverse();
     }
+    // Each process is this same executable running one of its process subcommands, so that the stack
+    // needs nothing but `navstack` (the standalone binaries are the same code, for the field).
+    let exe = std::env::current_exe().context("locating the navstack executable")?;
     let mut processes = Vec::new();
-    for (name, bin, extra) in specs {
+    for (name, subcommand, extra) in specs {
         let log = out.join("logs").join(format!("{name}.log"));
-        let mut command = Command::new(binary(bin)?);
+        let mut command = Command::new(&exe);
         command
+            .arg(subcommand)
             .arg("--mission")
             .arg(mission_file)
             .args(["--connect", &endpoint, "--seed", &mission.seed.to_string()])
@@ -181,7 +175,7 @@ async fn launch(
             .kill_on_drop(true);
         let child = command
             .spawn()
-            .with_context(|| format!("starting `{bin}`"))?;
+            .with_context(|| format!("starting `{name}`"))?;
         processes.push(Process { name, child, log });
     }
 

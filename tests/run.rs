@@ -231,10 +231,11 @@ fn find_process(needles: &[&str]) -> Option<u32> {
     None
 }
 
-#[test]
-fn a_process_killed_mid_run_ends_the_run_with_an_error_naming_it() {
-    let out = out_dir("kill");
-    let child = navstack(&["run", "--out", out.to_str().unwrap(), "--json"])
+/// Starts `navstack run` on the default mission and waits until its localizer has taken `steps` steps.
+/// The caller owns the child and waits for it.
+#[allow(clippy::zombie_processes)]
+fn start_and_wait_for_steps(out: &Path, steps: usize) -> std::process::Child {
+    let mut child = navstack(&["run", "--out", out.to_str().unwrap(), "--json"])
         .env("NAVSTACK_LOG", "bus=debug")
         .stdout(Stdio::piped())
         .stderr(Stdio::piped())
@@ -242,23 +243,58 @@ fn a_process_killed_mid_run_ends_the_run_with_an_error_naming_it() {
         .expect("navstack starts");
     let log = out.join("logs").join("localizer-auv1.log");
     let deadline = Instant::now() + Duration::from_secs(60);
-    // Wait until the localizer has taken a few hundred steps: the run is under way.
-    let pid = loop {
-        assert!(
-            Instant::now() < deadline,
-            "the localizer never got going:\n{}",
-            logs(&out)
-        );
-        let steps = std::fs::read_to_string(&log)
+    loop {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("the localizer never got going:\n{}", logs(out));
+        }
+        let taken = std::fs::read_to_string(&log)
             .map(|t| t.matches("step granted").count())
             .unwrap_or(0);
-        if steps > 300 {
-            if let Some(pid) = find_process(&["survey-auv-localizer", out.to_str().unwrap()]) {
-                break pid;
-            }
+        if taken > steps {
+            return child;
         }
         std::thread::sleep(Duration::from_millis(5));
-    };
+    }
+}
+
+#[test]
+fn ctrl_c_stops_every_process() {
+    let out = out_dir("interrupt");
+    let child = start_and_wait_for_steps(&out, 300);
+    let launcher = child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-INT", &launcher])
+        .status()
+        .unwrap()
+        .success());
+    let output = child.wait_with_output().unwrap();
+    assert_eq!(output.status.code(), Some(1));
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("interrupted"), "{stderr}");
+    for process in [
+        "world-sim",
+        "beacon-planner",
+        "acoustic-channel-emulator",
+        "survey-auv-localizer",
+    ] {
+        assert_eq!(
+            find_process(&[process, out.to_str().unwrap()]),
+            None,
+            "{process} still runs"
+        );
+    }
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
+fn a_process_killed_mid_run_ends_the_run_with_an_error_naming_it() {
+    let out = out_dir("kill");
+    // A few hundred steps in, the run is under way.
+    let child = start_and_wait_for_steps(&out, 300);
+    let pid =
+        find_process(&["survey-auv-localizer", out.to_str().unwrap()]).expect("the localizer runs");
     let killed = Command::new("kill")
         .args(["-9", &pid.to_string()])
         .status()

@@ -1,28 +1,15 @@
 //! acoustic-channel-emulator: the water between the vehicles, in simulation.
 
-use std::process::ExitCode;
-
 use clap::Parser;
 
 /// Delivers acoustic frames with propagation delay, dropout and range noise.
 #[derive(Debug, Parser)]
 #[command(name = "acoustic-channel-emulator", version, about)]
-struct Args {
+struct Cli {
     #[command(flatten)]
-    process: bus::process::ProcessArgs,
+    args: acoustic_channel_emulator::Args,
 }
 
-fn main() -> ExitCode {
-    let args = Args::parse();
-    bus::process::main(
-        "acoustic-channel-emulator",
-        args.process,
-        |ctx| async move {
-            let config = acoustic_channel_emulator::Config {
-                mission: ctx.mission,
-                step_timeout: ctx.step_timeout,
-            };
-            acoustic_channel_emulator::run(config, ctx.session, ctx.shutdown).await
-        },
-    )
+fn main() -> std::process::ExitCode {
+    acoustic_channel_emulator::main(Cli::parse().args)
 }

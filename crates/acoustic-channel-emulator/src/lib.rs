@@ -580,6 +580,28 @@ pub async fn run(
     }
 }
 
+/// acoustic-channel-emulator's command line (also `navstack acoustic-channel-emulator`).
+#[derive(Clone, Debug, clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    pub process: bus::process::ProcessArgs,
+}
+
+/// The process: run until the clock stops, report.
+pub fn main(args: Args) -> std::process::ExitCode {
+    bus::process::main(
+        "acoustic-channel-emulator",
+        args.process,
+        |ctx| async move {
+            let config = Config {
+                mission: ctx.mission,
+                step_timeout: ctx.step_timeout,
+            };
+            run(config, ctx.session, ctx.shutdown).await
+        },
+    )
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -335,6 +335,24 @@ pub async fn run(
     }
 }
 
+/// beacon-planner's command line (also `navstack beacon-planner`).
+#[derive(Clone, Debug, clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    pub process: bus::process::ProcessArgs,
+}
+
+/// The process: run until the clock stops, report.
+pub fn main(args: Args) -> std::process::ExitCode {
+    bus::process::main("beacon-planner", args.process, |ctx| async move {
+        let config = Config {
+            mission: ctx.mission,
+            step_timeout: ctx.step_timeout,
+        };
+        run(config, ctx.session, ctx.shutdown).await
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -572,3 +572,25 @@ pub async fn run(
         member.done(None, localizer.digest()).await?;
     }
 }
+
+/// survey-auv-localizer's command line (also `navstack survey-auv-localizer`).
+#[derive(Clone, Debug, clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    pub process: bus::process::ProcessArgs,
+    /// The AUV's id, as in the mission file.
+    #[arg(long, value_name = "ID")]
+    pub auv: String,
+}
+
+/// The process: run until the clock stops, report.
+pub fn main(args: Args) -> std::process::ExitCode {
+    bus::process::main("survey-auv-localizer", args.process, |ctx| async move {
+        let config = Config {
+            mission: ctx.mission,
+            auv: args.auv,
+            step_timeout: ctx.step_timeout,
+        };
+        run(config, ctx.session, ctx.shutdown).await
+    })
+}

@@ -362,3 +362,30 @@ async fn simulate(mut member: Member, mut world: World) -> Result<(), ProcessErr
         member.done(next_event, world.digest()).await?;
     }
 }
+
+/// world-sim's command line (also `navstack world-sim`).
+#[derive(Clone, Debug, clap::Args)]
+pub struct Args {
+    #[command(flatten)]
+    pub process: bus::process::ProcessArgs,
+    /// A clock member beyond the mission's processes, e.g. the launcher's `evaluator` (repeatable).
+    #[arg(long = "member", value_name = "NAME")]
+    pub members: Vec<String>,
+    /// How long to wait for every member to join (s).
+    #[arg(long, value_name = "SECONDS", default_value_t = 30.0)]
+    pub join_timeout_s: f64,
+}
+
+/// The process: parse nothing more, run until the mission ends, report.
+pub fn main(args: Args) -> std::process::ExitCode {
+    let join_timeout = Duration::from_secs_f64(args.join_timeout_s.max(0.1));
+    bus::process::main("world-sim", args.process, |ctx| async move {
+        let config = Config {
+            mission: ctx.mission,
+            step_timeout: ctx.step_timeout,
+            join_timeout,
+            extra_members: args.members,
+        };
+        run(config, ctx.session, ctx.shutdown).await.map(|_| ())
+    })
+}
