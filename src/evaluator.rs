@@ -7,7 +7,6 @@ use std::collections::BTreeMap;
 use bus::clock::{Member, Step};
 use bus::process::{members, ProcessError};
 use bus::Session;
-use navcore::metrics::ErrorStats;
 use navcore::mission::Mission;
 use serde::Serialize;
 use wire::acoustic::AcousticFrame;
@@ -28,6 +27,15 @@ pub struct AuvSample {
     pub ekf_sigma_m: f64,
     /// The planner's model error sqrt(ε² + ε̄²) at step k (m).
     pub model_error_m: f64,
+}
+
+impl AuvSample {
+    /// |estimate − truth| (m).
+    pub fn true_error_m(&self) -> f64 {
+        ((self.estimate_m[0] - self.truth_m[0]).powi(2)
+            + (self.estimate_m[1] - self.truth_m[1]).powi(2))
+        .sqrt()
+    }
 }
 
 /// Frames on one link.
@@ -182,9 +190,4 @@ pub async fn evaluate(
         })
         .collect();
     Ok(obs)
-}
-
-/// RMS and maximum of `values` (NaN-free).
-pub fn stats(values: impl IntoIterator<Item = f64>) -> ErrorStats {
-    ErrorStats::from_errors(values)
 }

@@ -15,9 +15,10 @@ use serde::Serialize;
 use tokio::process::{Child, Command};
 
 use crate::cli::RunArgs;
-use crate::evaluator::{self, LinkCount, Observations};
+use crate::evaluator::{self, AuvSample, LinkCount, Observations};
 use crate::missions;
 use crate::plot::{self, Figure, Series};
+use navcore::metrics::ErrorStats;
 
 /// How long a step may take before the run is declared stalled (wall-clock).
 const STEP_TIMEOUT: Duration = Duration::from_secs(30);
@@ -305,19 +306,18 @@ fn write_outputs(
     let mut auvs = Vec::new();
     for (j, auv) in mission.auvs.iter().enumerate() {
         let samples = &obs.auvs[j];
-        let error = |s: &evaluator::AuvSample| {
-            ((s.estimate_m[0] - s.truth_m[0]).powi(2) + (s.estimate_m[1] - s.truth_m[1]).powi(2))
-                .sqrt()
-        };
-        let pack = |st: navcore::metrics::ErrorStats| Stats {
-            rms: st.rms_m,
-            max: st.max_m,
+        let stats = |values: Vec<f64>| {
+            let st = ErrorStats::from_errors(values);
+            Stats {
+                rms: st.rms_m,
+                max: st.max_m,
+            }
         };
         auvs.push(AuvReport {
             id: auv.id.clone(),
-            true_error_m: pack(evaluator::stats(samples.iter().map(error))),
-            ekf_sigma_m: pack(evaluator::stats(samples.iter().map(|s| s.ekf_sigma_m))),
-            model_error_m: pack(evaluator::stats(samples.iter().map(|s| s.model_error_m))),
+            true_error_m: stats(samples.iter().map(AuvSample::true_error_m).collect()),
+            ekf_sigma_m: stats(samples.iter().map(|s| s.ekf_sigma_m).collect()),
+            model_error_m: stats(samples.iter().map(|s| s.model_error_m).collect()),
         });
         let path = out.join(format!("track-{}.csv", auv.id));
         let mut csv = BufWriter::new(
@@ -337,7 +337,7 @@ fn write_outputs(
                 s.truth_m[1],
                 s.estimate_m[0],
                 s.estimate_m[1],
-                error(s),
+                s.true_error_m(),
                 s.ekf_sigma_m,
                 s.model_error_m
             )?;
@@ -397,14 +397,7 @@ fn figure(mission: &Mission, obs: &Observations) -> Figure {
             points: s
                 .iter()
                 .enumerate()
-                .map(|(i, x)| {
-                    (
-                        t(i),
-                        ((x.estimate_m[0] - x.truth_m[0]).powi(2)
-                            + (x.estimate_m[1] - x.truth_m[1]).powi(2))
-                        .sqrt(),
-                    )
-                })
+                .map(|(i, x)| (t(i), x.true_error_m()))
                 .collect(),
         });
         errors.push(Series {

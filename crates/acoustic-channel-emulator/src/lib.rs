@@ -17,7 +17,7 @@
 use std::collections::BTreeMap;
 use std::time::Duration;
 
-use bus::clock::{Member, Step};
+use bus::clock::{Digest, Member, Step};
 use bus::process::{members, ProcessError, Shutdown};
 use navcore::channel::{arrival_time_s, range_error_m, DropoutModel, LinkState};
 use navcore::mission::{ChannelParams, Mission};
@@ -361,10 +361,12 @@ impl Channel {
     /// A hash of the whole state (truths, link counters and states, the queue, reception counts), for
     /// the clock's reproducibility check: equal inputs give equal digests on every run and machine.
     pub fn digest(&self) -> u64 {
-        let mut hash = Fnv::new();
+        let mut hash = Digest::new();
         for truth in &self.truths {
             match truth {
-                None => hash.u64(0),
+                None => {
+                    hash.u64(0);
+                }
                 Some(t) => {
                     hash.u64(1);
                     hash.u64(t.header.t_ns);
@@ -404,7 +406,7 @@ impl Channel {
             }
             hash.bytes(&in_flight.frame);
         }
-        hash.0
+        hash.value()
     }
 
     /// Where node `address` is at `t_ns` and how fast it moves: its latest truth extrapolated with its
@@ -432,25 +434,6 @@ impl Channel {
         let position_m = Vec2::new(truth.position_m[0], truth.position_m[1]);
         let velocity_mps = Vec2::new(truth.velocity_mps[0], truth.velocity_mps[1]);
         Ok((position_m + velocity_mps * dt_s, velocity_mps))
-    }
-}
-
-/// FNV-1a, 64 bits: a stable hash for [`Channel::digest`].
-struct Fnv(u64);
-
-impl Fnv {
-    fn new() -> Self {
-        Self(0xcbf2_9ce4_8422_2325)
-    }
-
-    fn bytes(&mut self, bytes: &[u8]) {
-        for b in bytes {
-            self.0 = (self.0 ^ u64::from(*b)).wrapping_mul(0x0000_0100_0000_01b3);
-        }
-    }
-
-    fn u64(&mut self, value: u64) {
-        self.bytes(&value.to_le_bytes());
     }
 }
 

@@ -240,13 +240,14 @@ impl BeaconPlanner {
 
     /// A digest of the planner's beliefs.
     pub fn digest(&self) -> u64 {
-        self.beliefs.iter().fold(0xcbf2_9ce4_8422_2325u64, |h, b| {
-            [b.t_s, b.ellipse.eps_sq_m2, b.ellipse.epsbar_sq_m2]
-                .iter()
-                .fold(h, |h, v| {
-                    (h ^ v.to_bits()).wrapping_mul(0x0000_0100_0000_01b3)
-                })
-        })
+        let mut digest = bus::clock::Digest::new();
+        for b in &self.beliefs {
+            digest
+                .f64(b.t_s)
+                .f64(b.ellipse.eps_sq_m2)
+                .f64(b.ellipse.epsbar_sq_m2);
+        }
+        digest.value()
     }
 }
 

@@ -481,7 +481,7 @@ impl Master {
         let mut step = 0u64;
         let mut t_ns = start_ns;
         let mut microsteps = 0u32;
-        let mut digest = 0xcbf2_9ce4_8422_2325u64;
+        let mut digest = Digest::new();
         loop {
             on_step(step, t_ns);
             let before = self.counts.clone();
@@ -497,7 +497,7 @@ impl Master {
             let readies = self.collect_readies(step, t_ns).await?;
             let mut next: Option<u64> = None;
             for (member, ready) in &readies {
-                digest = fold(fold(digest, member.len() as u64), ready.digest);
+                digest.u64(member.len() as u64).u64(ready.digest);
                 for (key, n) in &ready.published {
                     let count = self.counts.entry(key.clone()).or_insert(0);
                     *count = (*count).max(*n);
@@ -524,7 +524,7 @@ impl Master {
                     return Ok(RunSummary {
                         steps: step,
                         final_t_ns: t_ns,
-                        digest,
+                        digest: digest.value(),
                     })
                 }
             }
@@ -614,9 +614,43 @@ impl Master {
     }
 }
 
-/// FNV-1a over the bytes of `value`, continuing from `hash`.
-fn fold(hash: u64, value: u64) -> u64 {
-    value.to_le_bytes().iter().fold(hash, |h, b| {
-        (h ^ u64::from(*b)).wrapping_mul(0x0000_0100_0000_01b3)
-    })
+/// A stable hash (FNV-1a, 64 bits) of a member's state, for the digest it reports in every
+/// [`Ready`]: equal states give equal digests on every run and machine.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Digest(u64);
+
+impl Default for Digest {
+    fn default() -> Self {
+        Self(0xcbf2_9ce4_8422_2325)
+    }
+}
+
+impl Digest {
+    /// An empty digest.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Folds in `bytes`.
+    pub fn bytes(&mut self, bytes: &[u8]) -> &mut Self {
+        for b in bytes {
+            self.0 = (self.0 ^ u64::from(*b)).wrapping_mul(0x0000_0100_0000_01b3);
+        }
+        self
+    }
+
+    /// Folds in `value`.
+    pub fn u64(&mut self, value: u64) -> &mut Self {
+        self.bytes(&value.to_le_bytes())
+    }
+
+    /// Folds in the bits of `value`.
+    pub fn f64(&mut self, value: f64) -> &mut Self {
+        self.u64(value.to_bits())
+    }
+
+    /// The digest so far.
+    pub fn value(&self) -> u64 {
+        self.0
+    }
 }

@@ -38,10 +38,6 @@ pub const GATE_NIS: f64 = 9.0;
 /// times are whole nanoseconds and intervals are f64 seconds, so they never agree to the last bit.
 const INTERVAL_TOLERANCE_S: f64 = 1e-6;
 
-/// FNV-1a 64-bit offset basis and prime, for [`Localizer::digest`].
-const FNV_OFFSET: u64 = 0xcbf2_9ce4_8422_2325;
-const FNV_PRIME: u64 = 0x0000_0100_0000_01b3;
-
 /// What the process needs besides the bus: which mission, which AUV, and how long a step may take.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Config {
@@ -474,10 +470,11 @@ impl Localizer {
             self.reports,
         ]
         .iter()
-        .flat_map(|word| word.to_le_bytes())
-        .fold(FNV_OFFSET, |h, b| {
-            (h ^ u64::from(b)).wrapping_mul(FNV_PRIME)
+        .fold(bus::clock::Digest::new(), |mut d, &word| {
+            d.u64(word);
+            d
         })
+        .value()
     }
 }
 

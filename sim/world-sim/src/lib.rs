@@ -212,16 +212,12 @@ impl World {
 
     /// A digest of the world's state.
     pub fn digest(&self) -> u64 {
-        [
-            self.beacon.position_m.x,
-            self.beacon.position_m.y,
-            self.beacon.heading_rad,
-            self.turn_rad,
-        ]
-        .iter()
-        .fold(0xcbf2_9ce4_8422_2325u64, |h, v| {
-            (h ^ v.to_bits()).wrapping_mul(0x0000_0100_0000_01b3)
-        })
+        bus::clock::Digest::new()
+            .f64(self.beacon.position_m.x)
+            .f64(self.beacon.position_m.y)
+            .f64(self.beacon.heading_rad)
+            .f64(self.turn_rad)
+            .value()
     }
 }
 
