@@ -21,16 +21,16 @@ pub enum Command {
     Router(RouterArgs),
     /// The world-sim process (the same as the `world-sim` binary).
     #[command(name = "world-sim")]
-    WorldSim(world_sim::Args),
+    WorldSim(navstack::processes::WorldSimArgs),
     /// The beacon-planner process (the same as the `beacon-planner` binary).
     #[command(name = "beacon-planner")]
-    BeaconPlanner(beacon_planner::Args),
+    BeaconPlanner(navstack::processes::BeaconPlannerArgs),
     /// The acoustic-channel-emulator process (the same as the `acoustic-channel-emulator` binary).
     #[command(name = "acoustic-channel-emulator")]
-    AcousticChannelEmulator(acoustic_channel_emulator::Args),
+    AcousticChannelEmulator(navstack::processes::ChannelArgs),
     /// The survey-auv-localizer process (the same as the `survey-auv-localizer` binary).
     #[command(name = "survey-auv-localizer")]
-    SurveyAuvLocalizer(survey_auv_localizer::Args),
+    SurveyAuvLocalizer(navstack::processes::LocalizerArgs),
     /// Plan the beacon's path offline with the error model alone, and report the errors it predicts.
     Plan(PlanArgs),
     /// Reproduce published experiments.
@@ -109,6 +109,20 @@ pub struct RunArgs {
     /// Start the processes in reverse order (for determinism tests: results must not depend on it).
     #[arg(long, hide = true)]
     pub reverse_start: bool,
+    /// The clock: lockstep (simulation, reproducible, as fast as the processes go) or wall (every
+    /// process on UTC from a shared epoch, as in the field; crashed processes are restarted).
+    #[arg(long, value_enum, default_value_t = bus::process::Clock::Lockstep)]
+    pub clock: bus::process::Clock,
+    /// Wall clock: mission seconds per UTC second (e.g. 100 runs the 2-hour mission in 72 s).
+    #[arg(long, value_name = "K", default_value_t = 1.0)]
+    pub time_scale: f64,
+    /// Make the run's router also listen on ENDPOINT, for outside tools (repeatable), e.g.
+    /// tcp/0.0.0.0:7447.
+    #[arg(long = "listen", value_name = "ENDPOINT")]
+    pub listen: Vec<String>,
+    /// Lockstep: how long a process may be away from the bus before the run gives up on it (s).
+    #[arg(long, value_name = "SECONDS", default_value_t = 60.0)]
+    pub partition_grace_s: f64,
 }
 
 #[derive(Debug, Args)]

@@ -1,20 +1,21 @@
-//! The launcher's evaluator: a clock member that sees everything the processes publish (and the truth),
-//! and scores the run: true error |estimate − truth|, the EKF's 1-σ, the planner's model error, and the
-//! frames sent, delivered and dropped on every link.
+//! The evaluator: a node that sees everything the processes publish (and the truth), and scores the run:
+//! true error |estimate − truth|, the EKF's 1-σ, the planner's model error, and the frames sent,
+//! delivered and dropped on every link. In lockstep it is a clock member (`evaluator`), on the wall clock
+//! an observer; `navstack run` embeds it, `navstack evaluate` runs it against a run started by hand.
 
 use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
 
-use bus::clock::{Member, Step};
-use bus::process::{members, ProcessError};
-use bus::Session;
 use navcore::mission::Mission;
 use serde::Serialize;
 use wire::acoustic::AcousticFrame;
 use wire::channel::{Reception, Transmit};
 use wire::nav::{Estimate, PlannerState};
+use wire::node::{decode_checked, Node, NodeError, Outbox, Refusal};
 use wire::sim::Stop;
+use wire::table::{members, NodeTable, BEACON};
 use wire::vehicle::Truth;
-use wire::{decode, keys, Message};
+use wire::{decode, keys};
 
 /// One AUV at one step t_k = kτ, k = 1..=T.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -68,126 +69,213 @@ pub struct Observations {
     pub sim_time_s: f64,
 }
 
-fn get<T: Message>(key: &str, payload: &[u8]) -> Result<T, ProcessError> {
-    decode(payload).map_err(|source| ProcessError::Decode {
-        key: key.to_owned(),
-        source,
-    })
+/// One input of the evaluator.
+#[derive(Clone, Debug)]
+pub enum Input {
+    /// A node's truth.
+    Truth(String, Truth),
+    /// An AUV's estimate.
+    Estimate(String, Estimate),
+    /// The planner's state.
+    State(PlannerState),
+    /// A node's transmission, with its frame.
+    Transmit(String, AcousticFrame),
+    /// A node's reception.
+    Reception(String, Reception),
 }
 
-/// Scores a run of `mission` on `session`; `on_time` sees every granted time (s), for progress.
-pub async fn evaluate(
-    mission: &Mission,
-    session: Session,
-    step_timeout: std::time::Duration,
-    mut on_time: impl FnMut(f64),
-) -> Result<Observations, ProcessError> {
-    let name = &mission.name;
-    let mut member = Member::new(session, name, members::EVALUATOR, step_timeout).await?;
-    for key in [
-        keys::truth(name, "*"),
-        keys::estimate(name, "*"),
-        keys::planner_state(name),
-        keys::acoustic_tx_any(name),
-        keys::acoustic_rx(name, "*"),
-    ] {
-        member.subscribe(&key).await?;
-    }
-    member.join(step_timeout).await?;
+/// The last estimate of every AUV seen so far (mission order): what a restarted localizer resumes from.
+pub type LastEstimates = Arc<Mutex<Vec<Option<Estimate>>>>;
 
-    let tau_ns = wire::ns_from_s(mission.model.tau_s);
-    let steps = mission.model.steps;
-    let index: BTreeMap<&str, usize> = mission
-        .auvs
-        .iter()
-        .enumerate()
-        .map(|(j, a)| (a.id.as_str(), j))
-        .collect();
-    let node_of = |address: u8| -> String {
-        match address {
-            0 => "beacon".to_owned(),
-            a => mission
-                .auvs
-                .get(usize::from(a) - 1)
-                .map_or_else(|| format!("address-{a}"), |x| x.id.clone()),
-        }
-    };
-    let mut obs = Observations {
-        auvs: vec![vec![AuvSample::default(); steps]; mission.auvs.len()],
-        beacon_m: vec![[f64::NAN; 2]; steps + 1],
-        ..Default::default()
-    };
-    let mut links: BTreeMap<(String, String), LinkCount> = BTreeMap::new();
-    let step_of = |t_ns: u64| (t_ns % tau_ns == 0).then_some((t_ns / tau_ns) as usize);
-    loop {
-        let (grant, inbox) = match member.next_step().await? {
-            Step::Stop(stop) => {
-                obs.stop = Some(stop);
-                break;
+/// The evaluator as a node.
+pub struct Evaluator {
+    mission: Mission,
+    table: NodeTable,
+    tau_ns: u64,
+    obs: Observations,
+    links: BTreeMap<(String, String), LinkCount>,
+    last_estimates: LastEstimates,
+    on_time: Box<dyn FnMut(f64) + Send>,
+}
+
+impl Evaluator {
+    /// The evaluator of `mission`; `on_time` sees every step's time (s), for progress.
+    pub fn new(
+        mission: &Mission,
+        on_time: impl FnMut(f64) + Send + 'static,
+    ) -> anyhow::Result<Self> {
+        let steps = mission.model.steps;
+        Ok(Self {
+            table: NodeTable::new(mission.auvs.iter().map(|a| a.id.as_str()))?,
+            tau_ns: wire::ns_from_s(mission.model.tau_s),
+            obs: Observations {
+                auvs: vec![vec![AuvSample::default(); steps]; mission.auvs.len()],
+                beacon_m: vec![[f64::NAN; 2]; steps + 1],
+                ..Default::default()
+            },
+            links: BTreeMap::new(),
+            last_estimates: Arc::new(Mutex::new(vec![None; mission.auvs.len()])),
+            on_time: Box::new(on_time),
+            mission: mission.clone(),
+        })
+    }
+
+    /// The last estimates, shared with whoever restarts localizers.
+    pub fn last_estimates(&self) -> LastEstimates {
+        self.last_estimates.clone()
+    }
+
+    /// Everything seen, with the links counted and the run's stop.
+    pub fn observations(&self, stop: Option<Stop>) -> Observations {
+        let mut obs = self.obs.clone();
+        obs.links = self
+            .links
+            .iter()
+            .map(|((from, to), c)| LinkCount {
+                from: from.clone(),
+                to: to.clone(),
+                sent: c.sent,
+                delivered: c.delivered,
+                dropped: c.sent.saturating_sub(c.delivered),
+            })
+            .collect();
+        obs.stop = stop;
+        obs
+    }
+
+    fn step_of(&self, t_ns: u64) -> Option<usize> {
+        (t_ns % self.tau_ns == 0)
+            .then_some((t_ns / self.tau_ns) as usize)
+            .filter(|&k| k <= self.mission.model.steps)
+    }
+
+    fn record(&mut self, input: Input) {
+        let steps = self.mission.model.steps;
+        match input {
+            Input::Truth(node, truth) => {
+                let Some(k) = self.step_of(truth.header.t_ns) else {
+                    return;
+                };
+                if node == BEACON {
+                    self.obs.beacon_m[k] = truth.position_m;
+                } else if let (Some(address), true) = (self.table.address(&node), k >= 1) {
+                    let j = usize::from(address) - 1;
+                    self.obs.auvs[j][k - 1].truth_m = truth.position_m;
+                }
             }
-            Step::Run { grant, inbox } => (grant, inbox),
-        };
-        obs.sim_time_s = wire::s_from_ns(grant.t_ns);
-        on_time(obs.sim_time_s);
-        for d in inbox {
-            let node = keys::last_chunk(&d.key).to_owned();
-            if d.key.contains("/truth/") {
-                let truth: Truth = get(&d.key, &d.payload)?;
-                let Some(k) = step_of(truth.header.t_ns).filter(|&k| k <= steps) else {
-                    continue;
+            Input::Estimate(auv, estimate) => {
+                let Some(j) = self
+                    .table
+                    .address(&auv)
+                    .and_then(|a| self.table.auv_index(a))
+                else {
+                    return;
                 };
-                if node == "beacon" {
-                    obs.beacon_m[k] = truth.position_m;
-                } else if let (Some(&j), true) = (index.get(node.as_str()), k >= 1) {
-                    obs.auvs[j][k - 1].truth_m = truth.position_m;
+                if let Ok(mut last) = self.last_estimates.lock() {
+                    if last[j].is_none_or(|e| e.header.t_ns <= estimate.header.t_ns) {
+                        last[j] = Some(estimate);
+                    }
                 }
-            } else if d.key.ends_with("/estimate") {
-                let auv = d.key.rsplit('/').nth(1).unwrap_or_default();
-                let estimate: Estimate = get(&d.key, &d.payload)?;
-                let (Some(&j), Some(k)) = (index.get(auv), step_of(estimate.header.t_ns)) else {
-                    continue;
+                let Some(k) = self.step_of(estimate.header.t_ns).filter(|&k| k >= 1) else {
+                    return;
                 };
-                if (1..=steps).contains(&k) {
-                    let s = &mut obs.auvs[j][k - 1];
-                    s.estimate_m = estimate.position_m;
-                    s.ekf_sigma_m = (estimate.covariance_m2[0] + estimate.covariance_m2[2]).sqrt();
-                }
-            } else if d.key.ends_with("/beacon/state") {
-                let state: PlannerState = get(&d.key, &d.payload)?;
+                let s = &mut self.obs.auvs[j][k - 1];
+                s.estimate_m = estimate.position_m;
+                s.ekf_sigma_m = (estimate.covariance_m2[0] + estimate.covariance_m2[2]).sqrt();
+            }
+            Input::State(state) => {
                 let k = state.step as usize;
                 if (1..=steps).contains(&k) {
-                    for (j, e) in state.model.iter().enumerate().take(mission.auvs.len()) {
-                        obs.auvs[j][k - 1].model_error_m =
+                    for (j, e) in state.model.iter().enumerate().take(self.mission.auvs.len()) {
+                        self.obs.auvs[j][k - 1].model_error_m =
                             (e.eps_m.powi(2) + e.epsbar_m.powi(2)).sqrt();
                     }
                 }
-            } else if d.key.contains("/acoustic/tx/") {
-                let tx: Transmit = get(&d.key, &d.payload)?;
-                let receivers: Vec<String> = match get::<AcousticFrame>(&d.key, &tx.frame)? {
-                    AcousticFrame::Ping(_) => mission.auvs.iter().map(|a| a.id.clone()).collect(),
-                    AcousticFrame::Report(_) => vec!["beacon".to_owned()],
+            }
+            Input::Transmit(node, frame) => {
+                let receivers: Vec<String> = match frame {
+                    AcousticFrame::Ping(_) => self.table.auvs().to_vec(),
+                    AcousticFrame::Report(_) => vec![BEACON.to_owned()],
                 };
                 for to in receivers {
-                    links.entry((node.clone(), to)).or_default().sent += 1;
+                    self.links.entry((node.clone(), to)).or_default().sent += 1;
                 }
-            } else if d.key.contains("/acoustic/rx/") {
-                let rx: Reception = get(&d.key, &d.payload)?;
-                links
-                    .entry((node_of(rx.from), node.clone()))
-                    .or_default()
-                    .delivered += 1;
+            }
+            Input::Reception(node, rx) => {
+                let from = self
+                    .table
+                    .node(rx.from)
+                    .map_or_else(|| format!("address-{}", rx.from), str::to_owned);
+                self.links.entry((from, node)).or_default().delivered += 1;
             }
         }
-        member.done(None, 0).await?;
     }
-    obs.links = links
-        .into_iter()
-        .map(|((from, to), c)| LinkCount {
-            dropped: c.sent.saturating_sub(c.delivered),
-            from,
-            to,
-            ..c
-        })
-        .collect();
-    Ok(obs)
+}
+
+impl Node for Evaluator {
+    type Input = Input;
+
+    fn name(&self) -> &str {
+        members::EVALUATOR
+    }
+
+    fn subscriptions(&self) -> Vec<String> {
+        let name = &self.mission.name;
+        vec![
+            keys::truth(name, "*"),
+            keys::estimate(name, "*"),
+            keys::planner_state(name),
+            keys::acoustic_tx_any(name),
+            keys::acoustic_rx(name, "*"),
+        ]
+    }
+
+    fn outputs(&self) -> Vec<String> {
+        Vec::new()
+    }
+
+    fn decode(&self, key: &str, payload: &[u8]) -> Result<Input, Refusal> {
+        match keys::parse(&self.mission.name, key) {
+            Some(keys::Key::Truth(node)) => {
+                decode_checked(payload).map(|t| Input::Truth(node.to_owned(), t))
+            }
+            Some(keys::Key::Estimate(auv)) => {
+                decode_checked(payload).map(|e| Input::Estimate(auv.to_owned(), e))
+            }
+            Some(keys::Key::PlannerState) => decode_checked(payload).map(Input::State),
+            Some(keys::Key::AcousticTx(node)) => {
+                let tx: Transmit = decode_checked(payload)?;
+                let frame = decode::<AcousticFrame>(&tx.frame)?;
+                Ok(Input::Transmit(node.to_owned(), frame))
+            }
+            Some(keys::Key::AcousticRx(node)) => {
+                decode_checked(payload).map(|r| Input::Reception(node.to_owned(), r))
+            }
+            _ => Err(Refusal::Unexpected(format!(
+                "`{key}` is not read by the evaluator"
+            ))),
+        }
+    }
+
+    fn step(
+        &mut self,
+        now_ns: u64,
+        inputs: Vec<Input>,
+        _out: &mut Outbox,
+    ) -> Result<(), NodeError> {
+        self.obs.sim_time_s = wire::s_from_ns(now_ns);
+        (self.on_time)(self.obs.sim_time_s);
+        for input in inputs {
+            self.record(input);
+        }
+        Ok(())
+    }
+
+    fn next_event_ns(&self) -> Option<u64> {
+        None
+    }
+
+    fn digest(&self) -> u64 {
+        0
+    }
 }

@@ -4,6 +4,7 @@
 use std::process::ExitCode;
 
 use clap::Parser;
+use navstack::processes;
 
 mod cli;
 mod evaluator;
@@ -18,12 +19,12 @@ fn main() -> ExitCode {
     let cli = cli::Cli::parse();
     let result = match cli.command {
         // The processes of `navstack run`: the launcher starts this same executable once per process.
-        cli::Command::WorldSim(args) => return world_sim::main(args),
-        cli::Command::BeaconPlanner(args) => return beacon_planner::main(args),
+        cli::Command::WorldSim(args) => return processes::world_sim(args),
+        cli::Command::BeaconPlanner(args) => return processes::beacon_planner(args),
         cli::Command::AcousticChannelEmulator(args) => {
-            return acoustic_channel_emulator::main(args)
+            return processes::acoustic_channel_emulator(args)
         }
-        cli::Command::SurveyAuvLocalizer(args) => return survey_auv_localizer::main(args),
+        cli::Command::SurveyAuvLocalizer(args) => return processes::survey_auv_localizer(args),
         cli::Command::Run(args) => run_cmd::run(&args),
         cli::Command::Router(args) => run_cmd::router(&args),
         cli::Command::Plan(args) => plan_cmd::run(&args),

@@ -1,21 +1,25 @@
 //! `navstack run`: the whole stack as separate OS processes on a Zenoh router embedded here on loopback,
 //! then the report (DESIGN.md 5.1, 5.4).
 
+use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
-use std::time::{Duration, Instant};
+use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{bail, Context};
-use bus::process::members;
+use bus::clock::Timing;
+use bus::driver::{drive, ClockMode, DriverConfig, WallClock};
+use bus::gate::Rejections;
+use bus::process::{members, Clock, Shutdown};
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use navcore::mission::{Mission, Mode};
 use serde::Serialize;
 use tokio::process::{Child, Command};
 
 use crate::cli::RunArgs;
-use crate::evaluator::{self, AuvSample, LinkCount, Observations};
+use crate::evaluator::{AuvSample, Evaluator, LinkCount, Observations};
 use crate::missions;
 use crate::plot::{self, Figure, Series};
 use navcore::metrics::ErrorStats;
@@ -23,11 +27,40 @@ use navcore::metrics::ErrorStats;
 /// How long a step may take before the run is declared stalled (wall-clock).
 const STEP_TIMEOUT: Duration = Duration::from_secs(30);
 
-/// One started process.
+/// The most restarts of crashed processes in one wall-clock mission.
+const MAX_RESTARTS: u32 = 5;
+
+/// One process of the run, as the launcher starts (and on the wall clock restarts) it.
 struct Process {
     name: String,
+    subcommand: &'static str,
+    /// Its arguments, `--mission` and the bus and clock flags included.
+    args: Vec<String>,
     child: Child,
     log: PathBuf,
+    status_file: PathBuf,
+    restarts: u32,
+    /// Payloads refused by earlier incarnations (restarted processes), per key.
+    carried: BTreeMap<String, u64>,
+}
+
+impl Process {
+    fn spawn(exe: &Path, subcommand: &str, args: &[String], log: &Path) -> anyhow::Result<Child> {
+        let log_file = std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(log)
+            .with_context(|| format!("creating `{}`", log.display()))?;
+        Command::new(exe)
+            .arg(subcommand)
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(log_file)
+            .kill_on_drop(true)
+            .spawn()
+            .with_context(|| format!("starting `{subcommand}`"))
+    }
 }
 
 #[derive(Serialize)]
@@ -49,6 +82,13 @@ struct ProcessReport {
     name: String,
     pid: u32,
     exit_code: Option<i32>,
+    /// Times the launcher restarted it (wall clock only).
+    restarts: u32,
+    /// Payloads it received and refused (bad version, bad encoding, wrong sender, stale), all
+    /// incarnations.
+    rejected_inputs: u64,
+    /// The same, per key.
+    rejected_by_key: BTreeMap<String, u64>,
 }
 
 #[derive(Serialize)]
@@ -56,16 +96,30 @@ struct Report {
     mission: String,
     seed: u64,
     mode: Mode,
+    clock: &'static str,
+    time_scale: f64,
+    /// Whether the mission ran to its end (false: interrupted; the report holds what was seen).
+    completed: bool,
     sim_time_s: f64,
     wall_time_s: f64,
     real_time_factor: f64,
     auvs: Vec<AuvReport>,
     links: Vec<LinkCount>,
     processes: Vec<ProcessReport>,
-    /// Clock steps, microsteps included.
+    /// Payloads the run's own evaluator refused.
+    evaluator_rejected_inputs: u64,
+    /// Clock steps, microsteps included (lockstep; 0 on the wall clock).
     steps: u64,
-    /// The clock's fold of every member's per-step digest: equal runs have equal digests.
+    /// The clock's fold of every member's per-step digest: equal runs have equal digests (lockstep).
     digest: String,
+}
+
+/// What the launch produced.
+struct Launched {
+    obs: Observations,
+    processes: Vec<ProcessReport>,
+    evaluator_rejected: u64,
+    completed: bool,
 }
 
 pub fn run(args: &RunArgs) -> anyhow::Result<()> {
@@ -74,12 +128,36 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     if let Some(seed) = args.seed {
         mission.seed = seed;
     }
+    if !(args.time_scale.is_finite() && args.time_scale > 0.0) {
+        return Err(missions::BadInput(format!(
+            "--time-scale: expected a positive factor, got {}",
+            args.time_scale
+        ))
+        .into());
+    }
+    if args.clock == Clock::Lockstep && args.time_scale != 1.0 {
+        return Err(missions::BadInput(
+            "--time-scale is for the wall clock: add --clock wall".into(),
+        )
+        .into());
+    }
+    if !(args.partition_grace_s.is_finite() && args.partition_grace_s > 0.0) {
+        return Err(missions::BadInput(format!(
+            "--partition-grace-s: expected a positive number of seconds, got {}",
+            args.partition_grace_s
+        ))
+        .into());
+    }
+    wire::table::NodeTable::new(mission.auvs.iter().map(|a| a.id.as_str()))
+        .map_err(|e| missions::BadInput(format!("the mission's AUVs: {e}")))?;
     let out = match &args.out {
         Some(dir) => dir.clone(),
         None => PathBuf::from("runs").join(format!("{}-{}", mission.name, timestamp())),
     };
-    std::fs::create_dir_all(out.join("logs"))
-        .with_context(|| format!("creating `{}`", out.display()))?;
+    for dir in ["logs", "status", "state"] {
+        std::fs::create_dir_all(out.join(dir))
+            .with_context(|| format!("creating `{}`", out.join(dir).display()))?;
+    }
     // Every process reads the same file, kept with the results.
     let mission_file = out.join("mission.toml");
     match &args.mission {
@@ -92,18 +170,24 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         .worker_threads(2)
         .enable_all()
         .build()?;
-    let (obs, processes) = runtime.block_on(launch(&mission, &mission_file, &out, args))?;
+    let launched = runtime.block_on(launch(&mission, &mission_file, &out, args))?;
     let wall_time_s = started.elapsed().as_secs_f64();
-    let report = write_outputs(&mission, &obs, processes, wall_time_s, &out)?;
+    let report = write_outputs(&mission, launched, args, wall_time_s, &out)?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
         print_summary(&report, &out);
     }
+    if !report.completed {
+        bail!(
+            "interrupted: the partial report is in `{}`",
+            out.join("report.json").display()
+        );
+    }
     Ok(())
 }
 
-/// `navstack router`: a Zenoh router until Ctrl-C.
+/// `navstack router`: a Zenoh router until Ctrl-C or SIGTERM.
 pub fn router(args: &crate::cli::RouterArgs) -> anyhow::Result<()> {
     let bus_args = bus::session::BusArgs {
         connect: args.connect.clone(),
@@ -122,7 +206,7 @@ pub fn router(args: &crate::cli::RouterArgs) -> anyhow::Result<()> {
             "navstack router listening on {:?}; Ctrl-C to stop",
             args.listen
         );
-        tokio::signal::ctrl_c().await?;
+        Shutdown::on_signals().requested().await;
         session
             .close()
             .await
@@ -131,18 +215,59 @@ pub fn router(args: &crate::cli::RouterArgs) -> anyhow::Result<()> {
     })
 }
 
+/// The flags every process of the run gets, after its own.
+fn common_args(
+    mission: &Mission,
+    mission_file: &Path,
+    endpoint: &str,
+    args: &RunArgs,
+    epoch: Option<SystemTime>,
+) -> Vec<String> {
+    let mut common = vec![
+        "--mission".to_owned(),
+        mission_file.display().to_string(),
+        "--connect".to_owned(),
+        endpoint.to_owned(),
+        "--seed".to_owned(),
+        mission.seed.to_string(),
+    ];
+    match epoch {
+        Some(epoch) => common.extend([
+            "--clock".to_owned(),
+            "wall".to_owned(),
+            "--time-scale".to_owned(),
+            args.time_scale.to_string(),
+            "--epoch".to_owned(),
+            bus::process::format_epoch(epoch),
+        ]),
+        None => common.extend([
+            "--partition-grace-s".to_owned(),
+            args.partition_grace_s.to_string(),
+        ]),
+    }
+    common
+}
+
 async fn launch(
     mission: &Mission,
     mission_file: &Path,
     out: &Path,
     args: &RunArgs,
-) -> anyhow::Result<(Observations, Vec<ProcessReport>)> {
-    let (router, endpoint) = bus::session::open_loopback_router().await?;
-    let mut specs: Vec<(String, &str, Vec<String>)> = vec![
+) -> anyhow::Result<Launched> {
+    let shutdown = Shutdown::on_signals();
+    let (router, endpoint) = bus::session::open_loopback_router(&args.listen).await?;
+    let wall = args.clock == Clock::Wall;
+    // On the wall clock every process shares an epoch a little ahead, so that all have started by then.
+    let epoch = wall.then(|| WallClock::next_whole_second() + Duration::from_secs(1));
+    let mut specs: Vec<(String, &'static str, Vec<String>)> = vec![
         (
             members::WORLD_SIM.into(),
             "world-sim",
-            vec!["--member".into(), members::EVALUATOR.into()],
+            if wall {
+                vec![]
+            } else {
+                vec!["--member".into(), members::EVALUATOR.into()]
+            },
         ),
         (members::BEACON_PLANNER.into(), "beacon-planner", vec![]),
         (members::CHANNEL.into(), "acoustic-channel-emulator", vec![]),
@@ -160,24 +285,28 @@ async fn launch(
     // Each process is this same executable running one of its process subcommands, so that the stack
     // needs nothing but `navstack` (the standalone binaries are the same code, for the field).
     let exe = std::env::current_exe().context("locating the navstack executable")?;
+    let common = common_args(mission, mission_file, &endpoint, args, epoch);
     let mut processes = Vec::new();
-    for (name, subcommand, extra) in specs {
+    for (name, subcommand, own) in specs {
         let log = out.join("logs").join(format!("{name}.log"));
-        let mut command = Command::new(&exe);
-        command
-            .arg(subcommand)
-            .arg("--mission")
-            .arg(mission_file)
-            .args(["--connect", &endpoint, "--seed", &mission.seed.to_string()])
-            .args(&extra)
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(File::create(&log).with_context(|| format!("creating `{}`", log.display()))?)
-            .kill_on_drop(true);
-        let child = command
-            .spawn()
-            .with_context(|| format!("starting `{name}`"))?;
-        processes.push(Process { name, child, log });
+        let status_file = out.join("status").join(format!("{name}.json"));
+        let mut process_args = own;
+        process_args.extend(common.iter().cloned());
+        process_args.extend([
+            "--status-file".to_owned(),
+            status_file.display().to_string(),
+        ]);
+        let child = Process::spawn(&exe, subcommand, &process_args, &log)?;
+        processes.push(Process {
+            name,
+            subcommand,
+            args: process_args,
+            child,
+            log,
+            status_file,
+            restarts: 0,
+            carried: BTreeMap::new(),
+        });
     }
 
     let total_s = mission.model.steps as f64 * mission.model.tau_s;
@@ -187,23 +316,61 @@ async fn launch(
         ProgressBar::with_draw_target(Some(total_s as u64), ProgressDrawTarget::stderr())
     };
     progress.set_style(
-        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} s simulated {msg}")
+        ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} s of mission time {msg}")
             .expect("a valid template")
             .progress_chars("=> "),
     );
     progress.set_prefix(mission.name.clone());
-    let evaluation = evaluator::evaluate(mission, router.clone(), STEP_TIMEOUT, |t_s| {
-        progress.set_position(t_s.min(total_s) as u64)
-    });
-    tokio::pin!(evaluation);
-
-    // Run until the evaluator has seen the end, a process fails, or Ctrl-C.
-    let outcome: anyhow::Result<Observations> = tokio::select! {
-        result = &mut evaluation => result.map_err(anyhow::Error::from),
-        (name, status, log) = first_failure(&mut processes) => {
-            Err(anyhow::anyhow!("process `{name}` exited with {status}: {}", last_line(&log)))
+    let bar = progress.clone();
+    let mut evaluator = Evaluator::new(mission, move |t_s| {
+        bar.set_position(t_s.min(total_s) as u64)
+    })?;
+    let last_estimates = evaluator.last_estimates();
+    let driver = DriverConfig {
+        mission: mission.name.clone(),
+        end_ns: bus::process::mission_end_ns(mission),
+        clock: match epoch {
+            Some(epoch) => ClockMode::Wall(WallClock {
+                epoch,
+                time_scale: args.time_scale,
+            }),
+            None => ClockMode::Lockstep(Timing {
+                step_timeout: STEP_TIMEOUT,
+                grace: Duration::from_secs_f64(args.partition_grace_s),
+            }),
+        },
+        status_file: None,
+    };
+    let rejections = Rejections::new();
+    // Run until the evaluator has seen the end, a process fails (lockstep) or fails too often (wall), or
+    // a signal.
+    let outcome: anyhow::Result<bus::driver::Finished> = {
+        let evaluation = drive(
+            &mut evaluator,
+            &router,
+            &driver,
+            rejections.clone(),
+            shutdown.clone(),
+        );
+        tokio::pin!(evaluation);
+        loop {
+            tokio::select! {
+                result = &mut evaluation => break result.map_err(anyhow::Error::from),
+                (i, status) = first_failure(&mut processes) => {
+                    let total: u32 = 1 + processes.iter().map(|p| p.restarts).sum::<u32>();
+                    let p = &mut processes[i];
+                    if !wall || total > MAX_RESTARTS {
+                        break Err(anyhow::anyhow!(
+                            "process `{}` exited with {status}: {}{}",
+                            p.name,
+                            last_line(&p.log),
+                            if wall { format!(" (after {MAX_RESTARTS} restarts)") } else { String::new() }
+                        ));
+                    }
+                    restart(p, &exe, &last_estimates, mission, out).await?;
+                }
+            }
         }
-        _ = tokio::signal::ctrl_c() => Err(anyhow::anyhow!("interrupted")),
     };
     progress.finish_and_clear();
     let mut reports = finish(&mut processes, outcome.is_ok()).await;
@@ -211,40 +378,106 @@ async fn launch(
         // The report lists the processes in the same order whatever order they started in.
         reports.reverse();
     }
-    let obs = outcome.map_err(|e| {
+    let finished = outcome.map_err(|e| {
         let logs = out.join("logs");
         e.context(format!(
             "the run stopped (process logs in `{}`)",
             logs.display()
         ))
     })?;
-    match &obs.stop {
-        Some(stop) if stop.completed => {}
-        Some(stop) => bail!(
-            "the run stopped: {} (process logs in `{}`)",
-            stop.reason,
-            out.join("logs").display()
-        ),
-        None => bail!("the run ended without a stop message"),
+    let completed = !finished.interrupted;
+    if completed && !wall {
+        match &finished.stop {
+            Some(stop) if stop.completed => {}
+            Some(stop) => bail!(
+                "the run stopped: {} (process logs in `{}`)",
+                stop.reason,
+                out.join("logs").display()
+            ),
+            None => bail!("the run ended without a stop message"),
+        }
     }
-    if let Some(failed) = reports.iter().find(|p| p.exit_code != Some(0)) {
-        bail!(
-            "process `{}` exited with {:?} after the run",
-            failed.name,
-            failed.exit_code
-        );
+    if completed {
+        if let Some(failed) = reports.iter().find(|p| p.exit_code != Some(0)) {
+            bail!(
+                "process `{}` exited with {:?} after the run",
+                failed.name,
+                failed.exit_code
+            );
+        }
     }
     drop(router);
-    Ok((obs, reports))
+    Ok(Launched {
+        obs: evaluator.observations(finished.stop),
+        processes: reports,
+        evaluator_rejected: rejections.rejected_total(),
+        completed,
+    })
 }
 
-/// Waits until some process exits unsuccessfully (never resolves while all run or exit cleanly).
-async fn first_failure(processes: &mut [Process]) -> (String, String, PathBuf) {
+/// Restarts a process that died, on the wall clock: a localizer resumes from its last published
+/// estimate; the others start afresh and catch up with the mission's time.
+async fn restart(
+    p: &mut Process,
+    exe: &Path,
+    last_estimates: &crate::evaluator::LastEstimates,
+    mission: &Mission,
+    out: &Path,
+) -> anyhow::Result<()> {
+    for (key, n) in read_status(&p.status_file).1 {
+        *p.carried.entry(key).or_insert(0) += n;
+    }
+    let _ = std::fs::remove_file(&p.status_file);
+    let mut args = p.args.clone();
+    if p.subcommand == "survey-auv-localizer" {
+        let j = mission
+            .auvs
+            .iter()
+            .position(|a| members::localizer(&a.id) == p.name);
+        let estimate = j.and_then(|j| last_estimates.lock().ok().and_then(|l| l[j]));
+        if let Some(estimate) = estimate {
+            let file = out.join("state").join(format!("{}.estimate", p.name));
+            std::fs::write(&file, wire::encode(&estimate))
+                .with_context(|| format!("writing `{}`", file.display()))?;
+            args.extend(["--resume-from".to_owned(), file.display().to_string()]);
+        }
+    }
+    p.restarts += 1;
+    eprintln!(
+        "navstack: restarting `{}` (restart {} of at most {MAX_RESTARTS} in this mission)",
+        p.name, p.restarts
+    );
+    p.child = Process::spawn(exe, p.subcommand, &args, &p.log)?;
+    Ok(())
+}
+
+/// A status file's refusal counts: the total and per key (none if it is missing or unreadable).
+fn read_status(path: &Path) -> (u64, BTreeMap<String, u64>) {
+    let Some(json) = std::fs::read_to_string(path)
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+    else {
+        return (0, BTreeMap::new());
+    };
+    let by_key: BTreeMap<String, u64> = json["rejected_by_key"]
+        .as_object()
+        .map(|o| {
+            o.iter()
+                .map(|(k, v)| (k.clone(), v.as_u64().unwrap_or(0)))
+                .collect()
+        })
+        .unwrap_or_default();
+    (by_key.values().sum(), by_key)
+}
+
+/// Waits until some process exits unsuccessfully (never resolves while all run or exit cleanly);
+/// returns its index and exit status.
+async fn first_failure(processes: &mut [Process]) -> (usize, String) {
     loop {
-        for p in processes.iter_mut() {
+        for (i, p) in processes.iter_mut().enumerate() {
             if let Ok(Some(status)) = p.child.try_wait() {
                 if !status.success() {
-                    return (p.name.clone(), status.to_string(), p.log.clone());
+                    return (i, status.to_string());
                 }
             }
         }
@@ -253,30 +486,47 @@ async fn first_failure(processes: &mut [Process]) -> (String, String, PathBuf) {
     }
 }
 
-/// Waits for every process to exit (after a normal stop they do so by themselves), killing the rest.
-async fn finish(processes: &mut [Process], wait: bool) -> Vec<ProcessReport> {
+/// Asks `pid` to stop (SIGTERM: every process stops cleanly on it).
+fn terminate(pid: u32) {
+    if let Ok(pid) = i32::try_from(pid) {
+        // SAFETY: kill(2) with a pid we started and a valid signal number has no memory effects.
+        unsafe {
+            libc::kill(pid, libc::SIGTERM);
+        }
+    }
+}
+
+/// Waits for every process to exit (after a normal end they do so by themselves; otherwise they are
+/// asked to stop with SIGTERM, and killed if they have not within 10 s).
+async fn finish(processes: &mut [Process], ended: bool) -> Vec<ProcessReport> {
+    if !ended {
+        for p in processes.iter() {
+            if let Some(pid) = p.child.id() {
+                terminate(pid);
+            }
+        }
+    }
     let mut reports = Vec::new();
     for p in processes.iter_mut() {
         let pid = p.child.id().unwrap_or(0);
-        let status = if wait {
-            match tokio::time::timeout(Duration::from_secs(10), p.child.wait()).await {
-                Ok(Ok(status)) => Some(status),
-                _ => None,
-            }
-        } else {
-            None
-        };
-        let status = match status {
-            Some(s) => Some(s),
-            None => {
+        let status = match tokio::time::timeout(Duration::from_secs(10), p.child.wait()).await {
+            Ok(Ok(status)) => Some(status),
+            _ => {
                 let _ = p.child.start_kill();
                 p.child.wait().await.ok()
             }
         };
+        let (_, mut by_key) = read_status(&p.status_file);
+        for (key, n) in &p.carried {
+            *by_key.entry(key.clone()).or_insert(0) += n;
+        }
         reports.push(ProcessReport {
             name: p.name.clone(),
             pid,
             exit_code: status.and_then(|s| s.code()),
+            restarts: p.restarts,
+            rejected_inputs: by_key.values().sum(),
+            rejected_by_key: by_key,
         });
     }
     reports
@@ -296,13 +546,13 @@ fn last_line(log: &Path) -> String {
 
 fn write_outputs(
     mission: &Mission,
-    obs: &Observations,
-    processes: Vec<ProcessReport>,
+    launched: Launched,
+    args: &RunArgs,
     wall_time_s: f64,
     out: &Path,
 ) -> anyhow::Result<Report> {
+    let obs = &launched.obs;
     let tau_s = mission.model.tau_s;
-    let stop = obs.stop.as_ref().expect("checked by launch");
     let mut auvs = Vec::new();
     for (j, auv) in mission.auvs.iter().enumerate() {
         let samples = &obs.auvs[j];
@@ -355,18 +605,30 @@ fn write_outputs(
     csv.flush()?;
 
     plot::write_figure(&figure(mission, obs), &out.join("run"))?;
+    let sim_time_s = if launched.completed {
+        mission.model.steps as f64 * tau_s
+    } else {
+        obs.sim_time_s
+    };
     let report = Report {
         mission: mission.name.clone(),
         seed: mission.seed,
         mode: mission.planner.mode,
-        sim_time_s: mission.model.steps as f64 * tau_s,
+        clock: match args.clock {
+            Clock::Lockstep => "lockstep",
+            Clock::Wall => "wall",
+        },
+        time_scale: args.time_scale,
+        completed: launched.completed,
+        sim_time_s,
         wall_time_s,
-        real_time_factor: mission.model.steps as f64 * tau_s / wall_time_s,
+        real_time_factor: sim_time_s / wall_time_s,
         auvs,
         links: obs.links.clone(),
-        processes,
-        steps: stop.steps,
-        digest: format!("{:016x}", stop.digest),
+        processes: launched.processes,
+        evaluator_rejected_inputs: launched.evaluator_rejected,
+        steps: obs.stop.as_ref().map_or(0, |s| s.steps),
+        digest: format!("{:016x}", obs.stop.as_ref().map_or(0, |s| s.digest)),
     };
     let path = out.join("report.json");
     std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")

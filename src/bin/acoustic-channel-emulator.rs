@@ -2,14 +2,13 @@
 
 use clap::Parser;
 
-/// Delivers acoustic frames with propagation delay, dropout and range noise.
 #[derive(Debug, Parser)]
 #[command(name = "acoustic-channel-emulator", version, about)]
 struct Cli {
     #[command(flatten)]
-    args: acoustic_channel_emulator::Args,
+    args: navstack::processes::ChannelArgs,
 }
 
 fn main() -> std::process::ExitCode {
-    acoustic_channel_emulator::main(Cli::parse().args)
+    navstack::processes::acoustic_channel_emulator(Cli::parse().args)
 }

@@ -2,14 +2,13 @@
 
 use clap::Parser;
 
-/// The beacon vehicle's planner.
 #[derive(Debug, Parser)]
 #[command(name = "beacon-planner", version, about)]
 struct Cli {
     #[command(flatten)]
-    args: beacon_planner::Args,
+    args: navstack::processes::BeaconPlannerArgs,
 }
 
 fn main() -> std::process::ExitCode {
-    beacon_planner::main(Cli::parse().args)
+    navstack::processes::beacon_planner(Cli::parse().args)
 }

@@ -2,14 +2,13 @@
 
 use clap::Parser;
 
-/// Localizes one survey AUV from its dead reckoning and ranges to the beacon.
 #[derive(Debug, Parser)]
 #[command(name = "survey-auv-localizer", version, about)]
 struct Cli {
     #[command(flatten)]
-    args: survey_auv_localizer::Args,
+    args: navstack::processes::LocalizerArgs,
 }
 
 fn main() -> std::process::ExitCode {
-    survey_auv_localizer::main(Cli::parse().args)
+    navstack::processes::survey_auv_localizer(Cli::parse().args)
 }

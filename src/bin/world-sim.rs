@@ -2,14 +2,13 @@
 
 use clap::Parser;
 
-/// The simulated world and its lockstep clock.
 #[derive(Debug, Parser)]
 #[command(name = "world-sim", version, about)]
 struct Cli {
     #[command(flatten)]
-    args: world_sim::Args,
+    args: navstack::processes::WorldSimArgs,
 }
 
 fn main() -> std::process::ExitCode {
-    world_sim::main(Cli::parse().args)
+    navstack::processes::world_sim(Cli::parse().args)
 }

@@ -10,28 +10,23 @@
 //! messages arrive:
 //! - [`Channel`], sans-IO: truths and transmissions in, receptions out, every random draw made at the
 //!   link's frame number (never in arrival order).
-//! - [`run`], the process: it takes lockstep steps, feeds the step's inbox to the [`Channel`] (truths
-//!   first, then transmissions), publishes what is due by the step's time, and asks the clock to wake it
-//!   at the next delivery.
+//! - [`ChannelNode`], the node the driver in `bus` runs on either clock: it feeds each step's inputs to
+//!   the [`Channel`] (truths first, then transmissions), publishes what is due by the step's time, and
+//!   asks to be woken at the next delivery.
 
 use std::collections::BTreeMap;
-use std::time::Duration;
 
-use bus::clock::{Digest, Member, Step};
-use bus::process::{members, ProcessError, Shutdown};
 use navcore::channel::{arrival_time_s, range_error_m, DropoutModel, LinkState};
 use navcore::mission::{ChannelParams, Mission};
 use navcore::rng::RandomStream;
 use navcore::Vec2;
 use wire::channel::{Reception, Transmit};
+use wire::node::{decode_checked, Digest, Node, NodeError, Outbox, Refusal};
+use wire::table::{members, NodeTable, TableError};
 use wire::vehicle::Truth;
 use wire::{keys, ns_from_s, s_from_ns, Header};
 
-/// The beacon's node name, as in its key expressions.
-pub const BEACON_NODE: &str = "beacon";
-
-/// The beacon's modem address; AUV number j (0-based, in mission order) has address j + 1.
-pub const BEACON_ADDRESS: u8 = 0;
+pub use wire::table::{BEACON as BEACON_NODE, BEACON_ADDRESS};
 
 /// The name of the channel's random stream: every link draws from a child of it, so that the channel's
 /// randomness is independent of every other process's.
@@ -40,14 +35,6 @@ pub const STREAM_NAME: &str = "acoustic-channel";
 /// The largest range outlier (m): outliers are uniform in ±this. The mission file does not configure it;
 /// 50 m is far outside any Gaussian error the missions use, so an innovation gate must catch it.
 pub const OUTLIER_MAX_M: f64 = 50.0;
-
-/// What the process needs besides the bus.
-pub struct Config {
-    /// The validated mission: its nodes, seed and channel parameters.
-    pub mission: Mission,
-    /// How long a simulation step may take (wall clock) before the run is declared stalled.
-    pub step_timeout: Duration,
-}
 
 /// Why the channel cannot handle a transmission.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -148,10 +135,8 @@ pub struct Channel {
     seed: u64,
     params: ChannelParams,
     dropout: DropoutModel,
-    /// Node names by modem address.
-    nodes: Vec<String>,
-    /// Modem addresses by node name.
-    addresses: BTreeMap<String, u8>,
+    /// The nodes and their modem addresses.
+    table: NodeTable,
     /// The latest truth of each node, by address.
     truths: Vec<Option<Truth>>,
     links: BTreeMap<(u8, u8), Link>,
@@ -162,25 +147,18 @@ pub struct Channel {
 
 impl Channel {
     /// The channel of `mission`, with the loss model its `[channel]` table configures.
-    pub fn new(mission: &Mission) -> Self {
+    pub fn new(mission: &Mission) -> Result<Self, TableError> {
         Self::with_dropout(mission, mission.channel.dropout)
     }
 
     /// The channel of `mission` with another loss model than the mission's (range-dependent, bursts),
     /// for the mission files of the future and for tests.
     ///
-    /// Nodes: the beacon at address 0, then the AUVs in mission order. A modem address is one byte, so
-    /// AUVs past the 255th get none and are not part of the channel ([`run`] refuses such a mission).
-    pub fn with_dropout(mission: &Mission, dropout: DropoutModel) -> Self {
-        let nodes: Vec<String> = std::iter::once(BEACON_NODE.to_owned())
-            .chain(mission.auvs.iter().map(|a| a.id.clone()))
-            .take(usize::from(u8::MAX) + 1)
-            .collect();
-        let addresses = nodes
-            .iter()
-            .zip(0u8..=u8::MAX)
-            .map(|(name, address)| (name.clone(), address))
-            .collect();
+    /// Nodes: the node table's, the beacon at address 0, then the AUVs in mission order; a mission the
+    /// table refuses (more than 255 AUVs, an AUV named `beacon`) is an error.
+    pub fn with_dropout(mission: &Mission, dropout: DropoutModel) -> Result<Self, TableError> {
+        let table = NodeTable::new(mission.auvs.iter().map(|a| a.id.as_str()))?;
+        let nodes = table.nodes();
         let mut links = BTreeMap::new();
         for auv in 1..=u8::MAX {
             if usize::from(auv) >= nodes.len() {
@@ -190,30 +168,29 @@ impl Channel {
                 links.insert(link, Link::new(mission.seed, link.0, link.1));
             }
         }
-        Self {
+        Ok(Self {
             seed: mission.seed,
             params: mission.channel,
             dropout,
             truths: vec![None; nodes.len()],
             receptions: vec![0; nodes.len()],
-            nodes,
-            addresses,
+            table,
             links,
             queue: BTreeMap::new(),
-        }
+        })
     }
 
     /// The node names by modem address: the beacon, then the AUVs in mission order. Every one of them
     /// receives, so the process declares an `acoustic_rx` output for each.
     pub fn nodes(&self) -> &[String] {
-        &self.nodes
+        self.table.nodes()
     }
 
     /// Records `node`'s latest true position and velocity, from which positions at later (or earlier)
     /// transmit times are extrapolated. A node that is not part of the mission is ignored: nothing is
     /// sent to it or expected from it.
     pub fn on_truth(&mut self, node: &str, truth: &Truth) {
-        if let Some(&address) = self.addresses.get(node) {
+        if let Some(address) = self.table.address(node) {
             self.truths[usize::from(address)] = Some(*truth);
         }
     }
@@ -227,24 +204,22 @@ impl Channel {
     pub fn on_transmit(&mut self, from_node: &str, tx: &Transmit) -> Result<(), ChannelError> {
         let t_ns = tx.header.t_ns;
         let from = tx.from;
-        let expected =
-            self.nodes
-                .get(usize::from(from))
-                .ok_or_else(|| ChannelError::UnknownAddress {
-                    node: from_node.to_owned(),
-                    address: from,
-                })?;
+        let expected = self
+            .table
+            .node(from)
+            .ok_or_else(|| ChannelError::UnknownAddress {
+                node: from_node.to_owned(),
+                address: from,
+            })?;
         if expected != from_node {
             return Err(ChannelError::SenderMismatch {
                 node: from_node.to_owned(),
                 address: from,
-                expected: expected.clone(),
+                expected: expected.to_owned(),
             });
         }
         let receivers: Vec<u8> = if from == BEACON_ADDRESS {
-            (1..=u8::MAX)
-                .take(self.nodes.len().saturating_sub(1))
-                .collect()
+            (1..=u8::MAX).take(self.table.auvs().len()).collect()
         } else {
             vec![BEACON_ADDRESS]
         };
@@ -322,7 +297,7 @@ impl Channel {
             let seq = self.receptions[receiver];
             self.receptions[receiver] += 1;
             out.push((
-                self.nodes[receiver].clone(),
+                self.table.nodes()[receiver].clone(),
                 Reception {
                     header: Header {
                         t_ns: delivery_ns,
@@ -347,8 +322,8 @@ impl Channel {
         self.links
             .iter()
             .map(|(&(from, to), link)| LinkStats {
-                from: self.nodes[usize::from(from)].clone(),
-                to: self.nodes[usize::from(to)].clone(),
+                from: self.table.nodes()[usize::from(from)].clone(),
+                to: self.table.nodes()[usize::from(to)].clone(),
                 sent: link.sent,
                 delivered: link.delivered,
                 lost_dropout: link.lost_dropout,
@@ -419,7 +394,7 @@ impl Channel {
     ) -> Result<(Vec2, Vec2), ChannelError> {
         let index = usize::from(address);
         let truth = self.truths.get(index).copied().flatten().ok_or_else(|| {
-            let node = self.nodes.get(index).cloned().unwrap_or_default();
+            let node = self.table.nodes().get(index).cloned().unwrap_or_default();
             ChannelError::NoTruth {
                 node,
                 sender: sender.to_owned(),
@@ -437,158 +412,149 @@ impl Channel {
     }
 }
 
-/// Refuses a mission whose nodes the channel cannot address: more AUVs than one-byte modem addresses,
-/// or an AUV named like the beacon (their keys would be the same).
-fn check_nodes(mission: &Mission) -> Result<(), ProcessError> {
-    if mission.auvs.len() > usize::from(u8::MAX) {
-        return Err(ProcessError::BadInput(format!(
-            "the acoustic channel addresses at most {} AUVs (one-byte modem addresses), the mission has {}",
-            u8::MAX,
-            mission.auvs.len()
-        )));
-    }
-    if let Some(auv) = mission.auvs.iter().find(|a| a.id == BEACON_NODE) {
-        return Err(ProcessError::BadInput(format!(
-            "AUV id `{}` is the beacon's node name: rename the AUV",
-            auv.id
-        )));
-    }
-    Ok(())
+/// One input of the channel: a node's truth or a node's transmission (the node named by the key).
+#[derive(Clone, Debug, PartialEq)]
+pub enum Input {
+    /// `truth/<node>`.
+    Truth(String, Truth),
+    /// `acoustic/tx/<node>`.
+    Transmit(String, Transmit),
 }
 
-/// Feeds one step's inbox to the channel: every truth first (so that transmissions of the step see the
-/// step's positions), then every transmission, each group in inbox (key, then publication) order.
-fn handle_inbox(
-    channel: &mut Channel,
-    mission: &str,
-    inbox: &[bus::clock::Delivery],
-) -> Result<(), ProcessError> {
-    let is_truth = |key: &str| key == keys::truth(mission, keys::last_chunk(key));
-    let is_transmit = |key: &str| key == keys::acoustic_tx(mission, keys::last_chunk(key));
-    for delivery in inbox {
-        let key = delivery.key.as_str();
-        if is_truth(key) {
-            let truth: Truth = decode(key, &delivery.payload)?;
-            channel.on_truth(keys::last_chunk(key), &truth);
-        } else if !is_transmit(key) {
-            return Err(ProcessError::Failed(format!(
-                "a message on `{key}`, which is neither a truth nor a transmission"
-            )));
+/// How long (mission time) a transmission may wait for the first truth of a node it involves: on the
+/// wall clock the first ping can arrive before the first truths.
+const HOLD_NS: u64 = 60_000_000_000;
+
+/// The emulator as a node of the driver: member `acoustic-channel-emulator`, reading every node's truth
+/// and transmissions, publishing receptions on `acoustic/rx/<receiver>`, and asking to be woken at the
+/// next delivery.
+#[derive(Clone, Debug)]
+pub struct ChannelNode {
+    channel: Channel,
+    mission: String,
+    /// Transmissions that came before a truth they need, retried when truths come.
+    held: Vec<(String, Transmit)>,
+}
+
+impl ChannelNode {
+    /// The emulator of `mission`; a mission the node table refuses is an error naming why.
+    pub fn new(mission: &Mission) -> Result<Self, TableError> {
+        Ok(Self {
+            channel: Channel::new(mission)?,
+            mission: mission.name.clone(),
+            held: Vec::new(),
+        })
+    }
+
+    /// The channel.
+    pub fn channel(&self) -> &Channel {
+        &self.channel
+    }
+
+    fn transmit(&mut self, now_ns: u64, node: String, tx: Transmit, out: &mut Outbox) {
+        match self.channel.on_transmit(&node, &tx) {
+            Ok(()) => {}
+            Err(ChannelError::NoTruth { .. }) if now_ns <= tx.header.t_ns + HOLD_NS => {
+                self.held.push((node, tx));
+            }
+            Err(e) => out.reject(keys::acoustic_tx(&self.mission, &node), e),
         }
     }
-    for delivery in inbox.iter().filter(|d| is_transmit(&d.key)) {
-        let key = delivery.key.as_str();
-        let tx: Transmit = decode(key, &delivery.payload)?;
-        channel
-            .on_transmit(keys::last_chunk(key), &tx)
-            .map_err(|e| ProcessError::Failed(format!("on `{key}`: {e}")))?;
-    }
-    Ok(())
 }
 
-fn decode<T: wire::Message>(key: &str, payload: &[u8]) -> Result<T, ProcessError> {
-    wire::decode(payload).map_err(|source| ProcessError::Decode {
-        key: key.to_owned(),
-        source,
-    })
-}
+impl Node for ChannelNode {
+    type Input = Input;
 
-/// Logs every link's traffic at the end of the run, so that a run's losses can be read from its log.
-fn log_link_stats(channel: &Channel) {
-    for s in channel.link_stats() {
-        tracing::info!(
-            from = %s.from,
-            to = %s.to,
-            sent = s.sent,
-            delivered = s.delivered,
-            lost_dropout = s.lost_dropout,
-            lost_out_of_range = s.lost_out_of_range,
-            in_flight = s.in_flight,
-            "acoustic link"
-        );
+    fn name(&self) -> &str {
+        members::CHANNEL
     }
-}
 
-/// Runs the emulator as the lockstep member [`members::CHANNEL`] until the clock stops the run (Ok) or
-/// shutdown is requested (Ok). Each step: truths, then transmissions of the inbox into the [`Channel`];
-/// every delivery due by the step's time published on `acoustic_rx/<receiver>`; then Ready with the next
-/// delivery as the next own event.
-pub async fn run(
-    config: Config,
-    session: bus::Session,
-    mut shutdown: Shutdown,
-) -> Result<(), ProcessError> {
-    let Config {
-        mission,
-        step_timeout,
-    } = config;
-    check_nodes(&mission)?;
-    let name = mission.name.as_str();
-    let mut channel = Channel::new(&mission);
-    let mut member = Member::new(session, name, members::CHANNEL, step_timeout).await?;
-    member.subscribe(&keys::acoustic_tx_any(name)).await?;
-    member.subscribe(&keys::truth(name, "*")).await?;
-    for node in channel.nodes() {
-        member
-            .declare_output(&keys::acoustic_rx(name, node))
-            .await?;
+    fn subscriptions(&self) -> Vec<String> {
+        vec![
+            keys::acoustic_tx_any(&self.mission),
+            keys::truth(&self.mission, "*"),
+        ]
     }
-    tokio::select! {
-        joined = member.join(step_timeout) => joined?,
-        () = shutdown.requested() => return Ok(()),
+
+    fn outputs(&self) -> Vec<String> {
+        self.channel
+            .nodes()
+            .iter()
+            .map(|n| keys::acoustic_rx(&self.mission, n))
+            .collect()
     }
-    loop {
-        let step = tokio::select! {
-            step = member.next_step() => step?,
-            () = shutdown.requested() => return Ok(()),
-        };
-        match step {
-            Step::Stop(stop) => {
-                tracing::info!(completed = stop.completed, reason = %stop.reason, "run stopped");
-                log_link_stats(&channel);
-                return Ok(());
+
+    fn decode(&self, key: &str, payload: &[u8]) -> Result<Input, Refusal> {
+        match keys::parse(&self.mission, key) {
+            Some(keys::Key::Truth(node)) => {
+                decode_checked(payload).map(|t| Input::Truth(node.to_owned(), t))
             }
-            Step::Run { grant, inbox } => {
-                handle_inbox(&mut channel, name, &inbox)?;
-                for (node, reception) in channel.due(grant.t_ns) {
-                    member
-                        .publish(&keys::acoustic_rx(name, &node), wire::encode(&reception))
-                        .await?;
+            Some(keys::Key::AcousticTx(node)) => {
+                decode_checked(payload).map(|t| Input::Transmit(node.to_owned(), t))
+            }
+            _ => Err(Refusal::Unexpected(format!(
+                "`{key}` is neither a truth nor a transmission"
+            ))),
+        }
+    }
+
+    /// Every truth first (so that transmissions of the step see the step's positions), then the
+    /// transmissions held for a truth, then the new ones, each group in delivery order; then every
+    /// delivery due by `now_ns`.
+    fn step(&mut self, now_ns: u64, inputs: Vec<Input>, out: &mut Outbox) -> Result<(), NodeError> {
+        let mut transmissions = Vec::new();
+        let mut new_truth = false;
+        for input in inputs {
+            match input {
+                Input::Truth(node, truth) => {
+                    self.channel.on_truth(&node, &truth);
+                    new_truth = true;
                 }
-                member
-                    .done(channel.next_delivery_ns(), channel.digest())
-                    .await?;
+                Input::Transmit(node, tx) => transmissions.push((node, tx)),
             }
         }
+        if new_truth {
+            for (node, tx) in std::mem::take(&mut self.held) {
+                self.transmit(now_ns, node, tx, out);
+            }
+        }
+        for (node, tx) in transmissions {
+            self.transmit(now_ns, node, tx, out);
+        }
+        for (node, reception) in self.channel.due(now_ns) {
+            out.publish(keys::acoustic_rx(&self.mission, &node), &reception);
+        }
+        Ok(())
     }
-}
 
-/// acoustic-channel-emulator's command line (also `navstack acoustic-channel-emulator`).
-#[derive(Clone, Debug, clap::Args)]
-pub struct Args {
-    #[command(flatten)]
-    pub process: bus::process::ProcessArgs,
-}
+    fn next_event_ns(&self) -> Option<u64> {
+        self.channel.next_delivery_ns()
+    }
 
-/// The process: run until the clock stops, report.
-pub fn main(args: Args) -> std::process::ExitCode {
-    bus::process::main(
-        "acoustic-channel-emulator",
-        args.process,
-        |ctx| async move {
-            let config = Config {
-                mission: ctx.mission,
-                step_timeout: ctx.step_timeout,
-            };
-            run(config, ctx.session, ctx.shutdown).await
-        },
-    )
+    fn digest(&self) -> u64 {
+        self.channel.digest()
+    }
+
+    /// Logs every link's traffic, so that a run's losses can be read from its log.
+    fn finish(&mut self) {
+        for s in self.channel.link_stats() {
+            tracing::info!(
+                from = %s.from,
+                to = %s.to,
+                sent = s.sent,
+                delivered = s.delivered,
+                lost_dropout = s.lost_dropout,
+                lost_out_of_range = s.lost_out_of_range,
+                in_flight = s.in_flight,
+                "acoustic link"
+            );
+        }
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use bus::clock::Delivery;
 
     fn mission() -> Mission {
         let text = "name = \"t\"\n[beacon]\nstart_m = [0.0, 0.0]\n\
@@ -599,70 +565,100 @@ mod tests {
         m
     }
 
-    fn truth(position_m: [f64; 2]) -> Vec<u8> {
-        wire::encode(&Truth {
+    fn truth(position_m: [f64; 2]) -> Truth {
+        Truth {
             header: Header { t_ns: 0, seq: 0 },
             position_m,
             velocity_mps: [0.0, 0.0],
-        })
+        }
     }
 
-    fn ping() -> Vec<u8> {
-        wire::encode(&Transmit {
+    fn ping() -> Transmit {
+        Transmit {
             header: Header { t_ns: 0, seq: 0 },
             from: BEACON_ADDRESS,
             frame: vec![1, 2, 3],
-        })
-    }
-
-    fn delivery(key: String, payload: Vec<u8>) -> Delivery {
-        Delivery { key, payload }
-    }
-
-    #[test]
-    fn truths_of_a_step_are_handled_before_its_transmissions() {
-        let m = mission();
-        let mut ch = Channel::new(&m);
-        // Key order puts `acoustic/tx/…` before `truth/…`: the ping comes first in the inbox.
-        let inbox = vec![
-            delivery(keys::acoustic_tx("t", "beacon"), ping()),
-            delivery(keys::truth("t", "auv1"), truth([1500.0, 0.0])),
-            delivery(keys::truth("t", "beacon"), truth([0.0, 0.0])),
-        ];
-        handle_inbox(&mut ch, "t", &inbox).expect("inbox handled");
-        assert_eq!(ch.next_delivery_ns(), Some(1_000_000_000));
-    }
-
-    #[test]
-    fn a_payload_that_does_not_decode_is_a_decode_error_naming_the_key() {
-        let m = mission();
-        let mut ch = Channel::new(&m);
-        let key = keys::truth("t", "beacon");
-        let inbox = vec![delivery(key.clone(), vec![wire::WIRE_VERSION, 0xff])];
-        match handle_inbox(&mut ch, "t", &inbox) {
-            Err(ProcessError::Decode { key: k, .. }) => assert_eq!(k, key),
-            other => panic!("expected a decode error, got {other:?}"),
         }
     }
 
     #[test]
-    fn a_transmission_without_truth_fails_the_step_naming_key_and_node() {
-        let m = mission();
-        let mut ch = Channel::new(&m);
-        let inbox = vec![delivery(keys::acoustic_tx("t", "beacon"), ping())];
-        let err = handle_inbox(&mut ch, "t", &inbox).unwrap_err().to_string();
+    fn truths_of_a_step_are_handled_before_its_transmissions() {
+        let mut node = ChannelNode::new(&mission()).unwrap();
+        // Key order puts `acoustic/tx/…` before `truth/…`: the ping comes first in the inbox.
+        let inputs = vec![
+            Input::Transmit("beacon".into(), ping()),
+            Input::Truth("auv1".into(), truth([1500.0, 0.0])),
+            Input::Truth("beacon".into(), truth([0.0, 0.0])),
+        ];
+        let mut out = Outbox::default();
+        node.step(0, inputs, &mut out).unwrap();
+        assert_eq!(out, Outbox::default());
+        assert_eq!(node.next_event_ns(), Some(1_000_000_000));
+    }
+
+    #[test]
+    fn a_payload_that_does_not_decode_is_refused_naming_the_message() {
+        let node = ChannelNode::new(&mission()).unwrap();
+        let err = node
+            .decode(&keys::truth("t", "beacon"), &[wire::WIRE_VERSION, 0xff])
+            .unwrap_err();
+        assert!(err.to_string().contains("Truth"), "{err}");
+        let nan = wire::encode(&truth([f64::NAN, 0.0]));
+        assert!(matches!(
+            node.decode(&keys::truth("t", "beacon"), &nan),
+            Err(Refusal::Invalid { .. })
+        ));
+        assert!(matches!(
+            node.decode("navstack/t/vehicle/auv1/dr", &nan),
+            Err(Refusal::Unexpected(_))
+        ));
+    }
+
+    #[test]
+    fn a_transmission_without_truth_waits_for_it_then_is_refused_naming_the_node() {
+        let mut node = ChannelNode::new(&mission()).unwrap();
+        let mut out = Outbox::default();
+        node.step(0, vec![Input::Transmit("beacon".into(), ping())], &mut out)
+            .unwrap();
+        assert_eq!(out, Outbox::default(), "held for a truth");
+        node.step(
+            0,
+            vec![
+                Input::Truth("auv1".into(), truth([1500.0, 0.0])),
+                Input::Truth("beacon".into(), truth([0.0, 0.0])),
+            ],
+            &mut out,
+        )
+        .unwrap();
+        assert_eq!(
+            node.next_event_ns(),
+            Some(1_000_000_000),
+            "delivered once truths came"
+        );
+
+        let mut late = ChannelNode::new(&mission()).unwrap();
+        late.step(
+            HOLD_NS + 1,
+            vec![Input::Transmit("beacon".into(), ping())],
+            &mut out,
+        )
+        .unwrap();
+        let r = &out.rejections[0];
         assert!(
-            err.contains("acoustic/tx/beacon") && err.contains("`beacon`"),
-            "{err}"
+            r.key.ends_with("acoustic/tx/beacon") && r.reason.contains("`beacon`"),
+            "{r:?}"
         );
     }
 
     #[test]
     fn missions_whose_nodes_cannot_be_addressed_are_refused() {
         let mut m = mission();
-        assert!(check_nodes(&m).is_ok());
+        assert!(ChannelNode::new(&m).is_ok());
         m.auvs[0].id = BEACON_NODE.to_owned();
-        assert!(matches!(check_nodes(&m), Err(ProcessError::BadInput(_))));
+        assert!(matches!(
+            ChannelNode::new(&m),
+            Err(TableError::BeaconName(_))
+        ));
         let auv = m.auvs[0].clone();
         m.auvs = (0..256)
             .map(|j| navcore::mission::AuvSpec {
@@ -670,6 +666,9 @@ mod tests {
                 ..auv.clone()
             })
             .collect();
-        assert!(matches!(check_nodes(&m), Err(ProcessError::BadInput(_))));
+        assert!(matches!(
+            ChannelNode::new(&m),
+            Err(TableError::TooMany(256))
+        ));
     }
 }

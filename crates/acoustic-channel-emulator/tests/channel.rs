@@ -68,7 +68,7 @@ fn report(t_ns: u64, auv: u8, k: u64) -> Transmit {
 
 /// A static beacon at the origin and static AUVs at the given positions, all with truth at t = 0.
 fn static_channel(m: &Mission, auv_positions_m: &[[f64; 2]]) -> Channel {
-    let mut ch = Channel::new(m);
+    let mut ch = Channel::new(m).unwrap();
     ch.on_truth("beacon", &truth(0, [0.0, 0.0], [0.0, 0.0]));
     for (j, p) in auv_positions_m.iter().enumerate() {
         ch.on_truth(&format!("auv{}", j + 1), &truth(0, *p, [0.0, 0.0]));
@@ -136,7 +136,7 @@ fn latency_delays_delivery_but_not_arrival() {
 #[test]
 fn positions_are_extrapolated_from_the_latest_truth_and_the_receiver_moves_during_flight() {
     let m = mission(1);
-    let mut ch = Channel::new(&m);
+    let mut ch = Channel::new(&m).unwrap();
     // The beacon drifts east at 1 m/s from the origin; the AUV moves away east at 1.5 m/s from 1505 m.
     ch.on_truth("beacon", &truth(0, [0.0, 0.0], [1.0, 0.0]));
     ch.on_truth("auv1", &truth(0, [1505.0, 0.0], [1.5, 0.0]));
@@ -322,7 +322,7 @@ fn deliveries_come_out_in_time_order_with_per_receiver_sequence_numbers() {
 #[test]
 fn a_transmission_before_any_truth_is_an_error_naming_the_node() {
     let m = mission(2);
-    let mut ch = Channel::new(&m);
+    let mut ch = Channel::new(&m).unwrap();
     let err = ch.on_transmit("beacon", &ping(0, 0)).unwrap_err();
     assert!(matches!(&err, ChannelError::NoTruth { node, .. } if node == "beacon"));
     assert!(err.to_string().contains("`beacon`"), "{err}");
@@ -362,7 +362,7 @@ fn other_loss_models_plug_in() {
         exponent: 1.0,
         max_range_m: 2000.0,
     };
-    let mut ch = Channel::with_dropout(&m, model);
+    let mut ch = Channel::with_dropout(&m, model).unwrap();
     ch.on_truth("beacon", &truth(0, [0.0, 0.0], [0.0, 0.0]));
     ch.on_truth("auv1", &truth(0, [1000.0, 0.0], [0.0, 0.0]));
     let n = 2000;

@@ -6,9 +6,7 @@
 //! mode the whole path is planned up front from the AUVs' planned paths and followed. In online mode each
 //! step is decided from the model of every AUV's error, and that model follows the AUVs' reports: the
 //! latest report replaces the model, aged by its delay, and an AUV that has not been heard from keeps
-//! growing in both axes. [`run`] adapts it to the bus.
-
-use std::time::Duration;
+//! growing in both axes. [`PlannerNode`] is the node the driver in `bus` runs on either clock.
 
 use navcore::beacon::BeaconState;
 use navcore::ellipse::ErrorEllipse;
@@ -18,17 +16,15 @@ use navcore::planner::Planner;
 use navcore::scenario::Scenario;
 use navcore::Vec2;
 
-use bus::clock::{Member, Step};
-use bus::process::{members, ProcessError, Shutdown};
-use bus::Session;
 use wire::acoustic::{self, AcousticFrame, BeaconPing, ErrorReport};
 use wire::channel::{Reception, Transmit};
 use wire::nav::{ModelEllipse, PlannedPath, PlannerState};
+use wire::node::{decode_checked, Digest, Node, NodeError, Outbox, Refusal};
+use wire::table::{members, BEACON};
 use wire::vehicle::{BeaconCommand, NavFix};
 use wire::{decode, encode, keys, s_from_ns, Header};
 
-/// The beacon's modem address.
-pub const BEACON_ADDRESS: u8 = 0;
+pub use wire::table::BEACON_ADDRESS;
 
 /// What the planner sends in answer to one navigation fix.
 #[derive(Clone, Debug, PartialEq)]
@@ -57,6 +53,12 @@ pub enum PlannerError {
     /// A report from an address that is no AUV of the mission.
     #[error("error report from modem address {0}, which is no AUV of the mission")]
     UnknownAuv(u8),
+    /// A fix for a step already decided (a late or repeated fix).
+    #[error("navigation fix for step {step}, which was already decided")]
+    AlreadyDecided {
+        /// The fix's step.
+        step: usize,
+    },
 }
 
 /// The latest report of one AUV, or the initial error.
@@ -75,6 +77,8 @@ pub struct BeaconPlanner {
     offline: Option<PlannedMission>,
     beliefs: Vec<Belief>,
     speed_mps: f64,
+    /// The last step decided.
+    last_step: Option<usize>,
 }
 
 impl BeaconPlanner {
@@ -101,6 +105,7 @@ impl BeaconPlanner {
                 .collect(),
             speed_mps: mission.beacon.speed_mps,
             mission: mission.clone(),
+            last_step: None,
         }
     }
 
@@ -159,6 +164,10 @@ impl BeaconPlanner {
             return Err(PlannerError::NotAStep { t_s, tau_s });
         }
         let k = k as usize;
+        if self.last_step.is_some_and(|last| k <= last) {
+            return Err(PlannerError::AlreadyDecided { step: k });
+        }
+        self.last_step = Some(k);
         let position = Vec2::new(nav.position_m[0], nav.position_m[1]);
         let ping = Transmit {
             header: Header {
@@ -240,7 +249,7 @@ impl BeaconPlanner {
 
     /// A digest of the planner's beliefs.
     pub fn digest(&self) -> u64 {
-        let mut digest = bus::clock::Digest::new();
+        let mut digest = Digest::new();
         for b in &self.beliefs {
             digest
                 .f64(b.t_s)
@@ -251,107 +260,133 @@ impl BeaconPlanner {
     }
 }
 
-/// beacon-planner's configuration.
-#[derive(Clone, Debug)]
-pub struct Config {
-    /// The mission.
-    pub mission: Mission,
-    /// How long a step may take before the run is declared stalled.
-    pub step_timeout: Duration,
+/// One input of the planner.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Input {
+    /// An AUV's error report, from the beacon's modem.
+    Report(ErrorReport),
+    /// The beacon's navigation fix.
+    Nav(NavFix),
 }
 
-/// Runs the planner on the bus until the run stops or shutdown.
-pub async fn run(
-    config: Config,
-    session: Session,
-    mut shutdown: Shutdown,
-) -> Result<(), ProcessError> {
-    let name = config.mission.name.clone();
-    let mut member =
-        Member::new(session, &name, members::BEACON_PLANNER, config.step_timeout).await?;
-    let (rx_key, nav_key) = (keys::acoustic_rx(&name, "beacon"), keys::beacon_nav(&name));
-    let (tx_key, command_key, state_key) = (
-        keys::acoustic_tx(&name, "beacon"),
-        keys::beacon_command(&name),
-        keys::planner_state(&name),
-    );
-    let plan_key = keys::planned_path(&name);
-    member.subscribe(&rx_key).await?;
-    member.subscribe(&nav_key).await?;
-    for key in [&tx_key, &command_key, &state_key] {
-        member.declare_output(key).await?;
+/// The planner as a node of the driver: member `beacon-planner`, reading the beacon's receptions and
+/// navigation fixes, publishing pings, commands, its state and (offline) the planned path. Purely
+/// reactive: the fixes pace it.
+pub struct PlannerNode {
+    planner: BeaconPlanner,
+    rx_key: String,
+    nav_key: String,
+    tx_key: String,
+    command_key: String,
+    state_key: String,
+    plan_key: String,
+    plan_published: bool,
+}
+
+impl PlannerNode {
+    /// The node of `mission` (offline: planning the whole mission here).
+    pub fn new(mission: &Mission) -> Self {
+        let name = &mission.name;
+        Self {
+            planner: BeaconPlanner::new(mission),
+            rx_key: keys::acoustic_rx(name, BEACON),
+            nav_key: keys::beacon_nav(name),
+            tx_key: keys::acoustic_tx(name, BEACON),
+            command_key: keys::beacon_command(name),
+            state_key: keys::planner_state(name),
+            plan_key: keys::planned_path(name),
+            plan_published: false,
+        }
     }
-    let mut planner = BeaconPlanner::new(&config.mission);
-    if planner.offline.is_some() {
-        member.declare_output(&plan_key).await?;
+}
+
+impl Node for PlannerNode {
+    type Input = Input;
+
+    fn name(&self) -> &str {
+        members::BEACON_PLANNER
     }
-    let mut plan_published = false;
-    member.join(config.step_timeout).await?;
-    loop {
-        let step = tokio::select! {
-            step = member.next_step() => step?,
-            _ = shutdown.requested() => return Ok(()),
-        };
-        let (grant, inbox) = match step {
-            Step::Stop(_) => return Ok(()),
-            Step::Run { grant, inbox } => (grant, inbox),
-        };
-        if !plan_published {
+
+    fn subscriptions(&self) -> Vec<String> {
+        vec![self.rx_key.clone(), self.nav_key.clone()]
+    }
+
+    fn outputs(&self) -> Vec<String> {
+        let mut keys = vec![
+            self.tx_key.clone(),
+            self.command_key.clone(),
+            self.state_key.clone(),
+        ];
+        if self.planner.offline.is_some() {
+            keys.push(self.plan_key.clone());
+        }
+        keys
+    }
+
+    fn decode(&self, key: &str, payload: &[u8]) -> Result<Input, Refusal> {
+        if key == self.rx_key {
+            let reception: Reception = decode_checked(payload)?;
+            match decode::<AcousticFrame>(&reception.frame)? {
+                AcousticFrame::Report(report) => Ok(Input::Report(report)),
+                AcousticFrame::Ping(ping) => Err(Refusal::Unexpected(format!(
+                    "a ping (from modem address {}) on the beacon's receptions",
+                    ping.beacon
+                ))),
+            }
+        } else if key == self.nav_key {
+            decode_checked(payload).map(Input::Nav)
+        } else {
+            Err(Refusal::Unexpected(format!(
+                "`{key}` is not read by the planner"
+            )))
+        }
+    }
+
+    /// Reports first (on the lockstep clock a step's inbox has `acoustic/rx` before
+    /// `vehicle/beacon/nav` anyway), so that they count for the decision of the same step.
+    fn step(&mut self, now_ns: u64, inputs: Vec<Input>, out: &mut Outbox) -> Result<(), NodeError> {
+        if !self.plan_published {
             // Offline: the whole path goes out with the first step, before the beacon follows it.
-            if let Some(path) = planner.planned_path(Header {
-                t_ns: grant.t_ns,
+            if let Some(path) = self.planner.planned_path(Header {
+                t_ns: now_ns,
                 seq: 0,
             }) {
-                member.publish(&plan_key, encode(&path)).await?;
+                out.publish(self.plan_key.clone(), &path);
             }
-            plan_published = true;
+            self.plan_published = true;
         }
-        // Key order puts acoustic/rx (reports) before vehicle/beacon/nav: reports count for this decision.
-        for delivery in inbox {
-            let bad = |source| ProcessError::Decode {
-                key: delivery.key.clone(),
-                source,
-            };
-            if delivery.key == rx_key {
-                let reception: Reception = decode(&delivery.payload).map_err(bad)?;
-                match decode::<AcousticFrame>(&reception.frame).map_err(bad)? {
-                    AcousticFrame::Report(report) => planner
-                        .on_report(&report)
-                        .map_err(|e| ProcessError::Failed(e.to_string()))?,
-                    AcousticFrame::Ping(_) => {}
+        let (reports, fixes): (Vec<Input>, Vec<Input>) = inputs
+            .into_iter()
+            .partition(|i| matches!(i, Input::Report(_)));
+        for input in reports.into_iter().chain(fixes) {
+            match input {
+                Input::Report(report) => {
+                    if let Err(e) = self.planner.on_report(&report) {
+                        out.reject(self.rx_key.clone(), e);
+                    }
                 }
-            } else {
-                let nav: NavFix = decode(&delivery.payload).map_err(bad)?;
-                let outcome = planner
-                    .on_nav(&nav)
-                    .map_err(|e| ProcessError::Failed(e.to_string()))?;
-                member.publish(&tx_key, encode(&outcome.ping)).await?;
-                if let Some(command) = &outcome.command {
-                    member.publish(&command_key, encode(command)).await?;
-                }
-                member.publish(&state_key, encode(&outcome.state)).await?;
+                Input::Nav(nav) => match self.planner.on_nav(&nav) {
+                    Ok(outcome) => {
+                        out.publish(self.tx_key.clone(), &outcome.ping);
+                        if let Some(command) = &outcome.command {
+                            out.publish(self.command_key.clone(), command);
+                        }
+                        out.publish(self.state_key.clone(), &outcome.state);
+                    }
+                    Err(e) => out.reject(self.nav_key.clone(), e),
+                },
             }
         }
-        member.done(None, planner.digest()).await?;
+        Ok(())
     }
-}
 
-/// beacon-planner's command line (also `navstack beacon-planner`).
-#[derive(Clone, Debug, clap::Args)]
-pub struct Args {
-    #[command(flatten)]
-    pub process: bus::process::ProcessArgs,
-}
+    fn next_event_ns(&self) -> Option<u64> {
+        None
+    }
 
-/// The process: run until the clock stops, report.
-pub fn main(args: Args) -> std::process::ExitCode {
-    bus::process::main("beacon-planner", args.process, |ctx| async move {
-        let config = Config {
-            mission: ctx.mission,
-            step_timeout: ctx.step_timeout,
-        };
-        run(config, ctx.session, ctx.shutdown).await
-    })
+    fn digest(&self) -> u64 {
+        self.planner.digest()
+    }
 }
 
 #[cfg(test)]

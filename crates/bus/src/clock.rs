@@ -4,21 +4,30 @@
 //! 1. the master publishes a [`Grant`] for step k at time t_k, listing how many messages each key
 //!    expression has carried so far (`expect`);
 //! 2. each member waits for the grant and for every message the grant expects on the keys it subscribes
-//!    to, takes exactly those (in key order, then arrival order: the same order on every run), acts at
-//!    t_k, publishes its outputs through its `Member` (which counts them), and reports [`Ready`] with its
-//!    next own event;
+//!    to, takes exactly those (in key order, then in their publisher's sequence order: the same order on
+//!    every run), acts at t_k, publishes its outputs through its `Member` (which numbers them in their
+//!    [`Origin`]s), and reports [`Ready`] with its next own event;
 //! 3. when every member is ready, the master grants step k + 1: at the same time t_k if anything was
 //!    published in step k (a microstep, so that messages are handled at the time they were sent), else at
 //!    the earliest event any member asked for. With no event left, the run is complete.
 //!
-//! Nothing here reads the wall clock except to detect failures: a member whose liveliness token
-//! disappears, or a step that does not complete within the step timeout, stops the run with an error
-//! naming the member, the step, and what was awaited.
+//! Only members' messages count: a payload whose origin is not its key's publisher, or whose sequence
+//! number was already taken, is refused and counted ([`crate::gate`]), so traffic from other sessions
+//! never changes a step. Joining repeats the member's first Ready until the first grant comes, so it does
+//! not depend on who else subscribes. Lost messages are recovered: a step that makes no progress for
+//! [`RETRY_INTERVAL`] is granted again, and a member that sees a grant again republishes what that step
+//! expects of it (with the same origins, so receivers drop what they already have) and its Ready.
+//!
+//! Nothing here reads the wall clock except to detect failures: a member whose liveliness token has been
+//! gone for longer than the grace period, or a step that does not complete within the step timeout,
+//! stops the run with an error naming the member, the step, and what was awaited. A member that returns
+//! within the grace period (a partition healed) is waited for, and the run resumes where it stopped.
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
 use std::time::Duration;
 
 use tokio::sync::mpsc;
+use tokio::time::Instant;
 use zenoh::handlers::FifoChannelHandler;
 use zenoh::key_expr::KeyExpr;
 use zenoh::liveliness::LivelinessToken;
@@ -27,9 +36,12 @@ use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::{Sample, SampleKind};
 use zenoh::Session;
 
+use wire::node::Refusal;
+use wire::origin::Origin;
 use wire::sim::{Grant, Ready, Stop};
 use wire::{decode, encode, keys, s_from_ns};
 
+use crate::gate::{check_origin, Rejections};
 use crate::BusError;
 
 /// A message handed to a member for a step.
@@ -56,68 +68,166 @@ pub enum Step {
     Stop(Stop),
 }
 
+/// How long the clock waits, in wall-clock time, before it calls something a failure.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Timing {
+    /// How long a step may take with every member present.
+    pub step_timeout: Duration,
+    /// How long a member may be absent from the bus (its liveliness token gone: a partition, a router
+    /// restarting) before the run gives up on it.
+    pub grace: Duration,
+}
+
+impl Default for Timing {
+    fn default() -> Self {
+        Self {
+            step_timeout: Duration::from_secs(30),
+            grace: Duration::from_secs(60),
+        }
+    }
+}
+
+/// A step without progress for this long is granted again (and its grant's receivers republish).
+pub const RETRY_INTERVAL: Duration = Duration::from_millis(500);
+
+/// How often a member repeats its first Ready until the first grant arrives.
+const JOIN_REPEAT: Duration = Duration::from_millis(200);
+
+/// Sequence numbers further ahead than this of what a member has taken are refused (they cannot be a
+/// member's: no member publishes that much in one step), so a flood cannot grow the pending buffers.
+const MAX_AHEAD: u64 = 1 << 16;
+
 /// Every bus message of the simulation is sent with the same priority, so that one link never reorders
 /// them, and blocks rather than drops under congestion: in simulation the channel emulator, not the
 /// bus, decides what is lost.
 const SIM_PRIORITY: Priority = Priority::Data;
 
-fn samples(sample: &Sample) -> (String, Vec<u8>) {
-    (
-        sample.key_expr().as_str().to_owned(),
-        sample.payload().to_bytes().into_owned(),
-    )
+/// A payload as it arrived: key, bytes, attachment.
+#[derive(Clone, Debug)]
+pub(crate) struct Raw {
+    pub key: String,
+    pub payload: Vec<u8>,
+    pub attachment: Option<Vec<u8>>,
 }
 
-fn decode_sample<T: wire::Message>(sample: &Sample) -> Result<T, BusError> {
-    let (key, payload) = samples(sample);
-    decode(&payload).map_err(|source| BusError::Decode { key, source })
-}
-
-async fn declare_publisher(session: &Session, key: String) -> Result<Publisher<'static>, BusError> {
-    session
-        .declare_publisher(key.clone())
-        .congestion_control(CongestionControl::Block)
-        .priority(SIM_PRIORITY)
-        .await
-        .map_err(BusError::zenoh(format!("declaring a publisher on `{key}`")))
-}
-
-/// Waits until `publisher` has a matching subscriber, so that a first message is not published into the
-/// void.
-async fn wait_matching(
-    publisher: &Publisher<'_>,
-    timeout: Duration,
-    what: &str,
-) -> Result<(), BusError> {
-    let key = publisher.key_expr().to_string();
-    let listener = publisher
-        .matching_listener()
-        .await
-        .map_err(BusError::zenoh(format!(
-            "listening for subscribers of `{key}`"
-        )))?;
-    let matching = publisher
-        .matching_status()
-        .await
-        .map_err(BusError::zenoh(format!("matching status of `{key}`")))?
-        .matching();
-    if matching {
-        return Ok(());
-    }
-    let wait = async {
-        while let Ok(status) = listener.recv_async().await {
-            if status.matching() {
-                return true;
-            }
+impl Raw {
+    pub(crate) fn of(sample: &Sample) -> Self {
+        Self {
+            key: sample.key_expr().as_str().to_owned(),
+            payload: sample.payload().to_bytes().into_owned(),
+            attachment: sample.attachment().map(|a| a.to_bytes().into_owned()),
         }
-        false
-    };
-    match tokio::time::timeout(timeout, wait).await {
-        Ok(true) => Ok(()),
-        _ => Err(BusError::Config(format!(
-            "nobody subscribed to `{key}` within {} s: is {what} running and connected to the same router?",
-            timeout.as_secs_f64()
-        ))),
+    }
+}
+
+/// A number for this session, different for every process start: the incarnation in its origins.
+pub fn incarnation(session: &Session) -> u64 {
+    wire::node::Digest::new()
+        .bytes(session.zid().to_string().as_bytes())
+        .u64(u64::from(std::process::id()))
+        .value()
+}
+
+/// A payload as published, kept so that it can be published again unchanged.
+#[derive(Clone, Debug)]
+pub(crate) struct Sent {
+    key: String,
+    payload: Vec<u8>,
+    attachment: Vec<u8>,
+}
+
+/// The publishers of one sender, numbering every payload in its origin.
+pub(crate) struct Outlet {
+    session: Session,
+    sender: String,
+    incarnation: u64,
+    congestion: CongestionControl,
+    publishers: BTreeMap<String, Publisher<'static>>,
+    seqs: BTreeMap<String, u64>,
+}
+
+impl Outlet {
+    pub(crate) fn new(session: &Session, sender: &str, congestion: CongestionControl) -> Self {
+        Self {
+            incarnation: incarnation(session),
+            session: session.clone(),
+            sender: sender.to_owned(),
+            congestion,
+            publishers: BTreeMap::new(),
+            seqs: BTreeMap::new(),
+        }
+    }
+
+    pub(crate) fn incarnation(&self) -> u64 {
+        self.incarnation
+    }
+
+    pub(crate) async fn declare(&mut self, key: &str) -> Result<(), BusError> {
+        if !self.publishers.contains_key(key) {
+            let publisher = self
+                .session
+                .declare_publisher(key.to_owned())
+                .congestion_control(self.congestion)
+                .priority(SIM_PRIORITY)
+                .await
+                .map_err(BusError::zenoh(format!("declaring a publisher on `{key}`")))?;
+            self.publishers.insert(key.to_owned(), publisher);
+        }
+        Ok(())
+    }
+
+    /// Publishes `payload` on `key` with the next origin of that key.
+    pub(crate) async fn put(&mut self, key: &str, payload: Vec<u8>) -> Result<Sent, BusError> {
+        self.declare(key).await?;
+        let seq = self.seqs.entry(key.to_owned()).or_insert(0);
+        let attachment = encode(&Origin {
+            sender: self.sender.clone(),
+            incarnation: self.incarnation,
+            seq: *seq,
+        });
+        *seq += 1;
+        let sent = Sent {
+            key: key.to_owned(),
+            payload,
+            attachment,
+        };
+        self.reput(&sent).await?;
+        Ok(sent)
+    }
+
+    /// Publishes an earlier payload again, origin unchanged.
+    pub(crate) async fn reput(&self, sent: &Sent) -> Result<(), BusError> {
+        let publisher = self
+            .publishers
+            .get(&sent.key)
+            .ok_or_else(|| BusError::Protocol(format!("no publisher for `{}`", sent.key)))?;
+        publisher
+            .put(sent.payload.clone())
+            .attachment(sent.attachment.clone())
+            .await
+            .map_err(BusError::zenoh(format!("publishing on `{}`", sent.key)))
+    }
+}
+
+/// One stream a member receives in lockstep: a key and its publisher's incarnation.
+#[derive(Debug)]
+struct Stream {
+    sender: String,
+    incarnation: u64,
+    /// Sequence numbers below this were handed out.
+    consumed: u64,
+    /// Received, not yet handed out, by sequence number.
+    pending: BTreeMap<u64, Vec<u8>>,
+}
+
+impl Stream {
+    /// Messages available in order: those handed out plus the unbroken run after them.
+    fn available(&self) -> u64 {
+        let mut n = self.consumed;
+        while self.pending.contains_key(&n) {
+            n += 1;
+        }
+        n
     }
 }
 
@@ -126,31 +236,38 @@ pub struct Member {
     session: Session,
     mission: String,
     name: String,
-    step_timeout: Duration,
+    timing: Timing,
+    end_ns: u64,
+    rejections: Rejections,
     grants: Subscriber<FifoChannelHandler<Sample>>,
     stops: Subscriber<FifoChannelHandler<Sample>>,
-    ready: Publisher<'static>,
-    data_tx: mpsc::UnboundedSender<(String, Vec<u8>)>,
-    data_rx: mpsc::UnboundedReceiver<(String, Vec<u8>)>,
+    ready_key: String,
+    data_tx: mpsc::UnboundedSender<Raw>,
+    data_rx: mpsc::UnboundedReceiver<Raw>,
     subscriptions: Vec<(KeyExpr<'static>, Subscriber<()>)>,
-    /// Received and not yet handed out, per key, in arrival order.
-    pending: BTreeMap<String, VecDeque<Vec<u8>>>,
-    /// Handed out so far, per key.
-    consumed: BTreeMap<String, u64>,
-    publishers: BTreeMap<String, Publisher<'static>>,
-    /// Published so far, per key; reported in every Ready.
+    streams: BTreeMap<String, Stream>,
+    outlet: Outlet,
+    /// Data published so far, per key; reported in every Ready.
     published: BTreeMap<String, u64>,
+    /// What this member published while handling each of its last two steps, for republishing.
+    history: VecDeque<(u64, Vec<Sent>)>,
+    /// The last Ready sent (its step and payload), to send again when its step is granted again.
+    last_ready: Option<(u64, Sent)>,
     token: Option<LivelinessToken>,
     last_step: Option<u64>,
+    last_t_ns: u64,
 }
 
 impl Member {
-    /// A member called `name` of `mission`'s clock. Subscribe and declare outputs, then [`Member::join`].
+    /// A member called `name` of `mission`'s clock, counting refusals in `rejections`; messages after
+    /// `end_ns` are refused. Subscribe and declare outputs, then [`Member::join`].
     pub async fn new(
         session: Session,
         mission: &str,
         name: &str,
-        step_timeout: Duration,
+        timing: Timing,
+        rejections: Rejections,
+        end_ns: u64,
     ) -> Result<Self, BusError> {
         let sub = |key: String| {
             let session = session.clone();
@@ -163,25 +280,31 @@ impl Member {
         };
         let grants = sub(keys::sim_grant(mission)).await?;
         let stops = sub(keys::sim_stop(mission)).await?;
-        let ready = declare_publisher(&session, keys::sim_ready(mission, name)).await?;
+        let ready_key = keys::sim_ready(mission, name);
+        let mut outlet = Outlet::new(&session, name, CongestionControl::Block);
+        outlet.declare(&ready_key).await?;
         let (data_tx, data_rx) = mpsc::unbounded_channel();
         Ok(Self {
             session,
             mission: mission.to_owned(),
             name: name.to_owned(),
-            step_timeout,
+            timing,
+            end_ns,
+            rejections,
             grants,
             stops,
-            ready,
+            ready_key,
             data_tx,
             data_rx,
             subscriptions: Vec::new(),
-            pending: BTreeMap::new(),
-            consumed: BTreeMap::new(),
-            publishers: BTreeMap::new(),
+            streams: BTreeMap::new(),
+            outlet,
             published: BTreeMap::new(),
+            history: VecDeque::new(),
+            last_ready: None,
             token: None,
             last_step: None,
+            last_t_ns: 0,
         })
     }
 
@@ -200,7 +323,17 @@ impl Member {
         &self.session
     }
 
-    /// Subscribes to `key` (wildcards allowed); messages on it arrive in [`Step::Run`]'s inbox.
+    /// The counts of payloads refused and accepted.
+    pub fn rejections(&self) -> &Rejections {
+        &self.rejections
+    }
+
+    /// This member's incarnation (in the origins of what it publishes).
+    pub fn incarnation(&self) -> u64 {
+        self.outlet.incarnation()
+    }
+
+    /// Subscribes to `key` (wildcards allowed); members' messages on it arrive in [`Step::Run`]'s inbox.
     pub async fn subscribe(&mut self, key: &str) -> Result<(), BusError> {
         let key_expr =
             KeyExpr::new(key.to_owned()).map_err(BusError::zenoh(format!("key `{key}`")))?;
@@ -210,7 +343,7 @@ impl Member {
             .declare_subscriber(key_expr.clone())
             .callback(move |sample| {
                 // The receiver lives as long as the member; a send fails only while it is dropped.
-                let _ = tx.send(samples(&sample));
+                let _ = tx.send(Raw::of(&sample));
             })
             .await
             .map_err(BusError::zenoh(format!("subscribing to `{key}`")))?;
@@ -220,15 +353,12 @@ impl Member {
 
     /// Declares the publisher for `key` ahead of the run, so that subscribers know of it early.
     pub async fn declare_output(&mut self, key: &str) -> Result<(), BusError> {
-        if !self.publishers.contains_key(key) {
-            let publisher = declare_publisher(&self.session, key.to_owned()).await?;
-            self.publishers.insert(key.to_owned(), publisher);
-        }
-        Ok(())
+        self.outlet.declare(key).await
     }
 
-    /// Announces this member (liveliness token, then a first Ready) once its subscriptions are in place.
-    pub async fn join(&mut self, timeout: Duration) -> Result<(), BusError> {
+    /// Announces this member (liveliness token, then a first Ready, repeated by [`Member::next_step`]
+    /// until the first grant) once its subscriptions are in place.
+    pub async fn join(&mut self) -> Result<(), BusError> {
         let token_key = keys::node(&self.mission, &self.name);
         self.token = Some(
             self.session
@@ -239,38 +369,69 @@ impl Member {
                     "declaring liveliness `{token_key}`"
                 )))?,
         );
-        wait_matching(&self.ready, timeout, "the clock master (world-sim)").await?;
         self.send_ready(Ready::JOINED, None, 0).await
+    }
+
+    /// The step a grant must have to be the next one.
+    fn expected_step(&self) -> u64 {
+        self.last_step.map_or(0, |s| s + 1)
+    }
+
+    /// A grant or stop sample, checked: its origin must be world-sim's.
+    fn checked<T: wire::Message>(&self, sample: &Sample) -> Option<T> {
+        let raw = Raw::of(sample);
+        let result = check_origin(
+            &self.mission,
+            &raw.key,
+            raw.attachment.as_deref(),
+            &raw.payload,
+            u64::MAX,
+        )
+        .and_then(|_| decode::<T>(&raw.payload).map_err(Refusal::from));
+        match result {
+            Ok(value) => Some(value),
+            Err(why) => {
+                self.rejections.reject(&raw.key, &why);
+                None
+            }
+        }
     }
 
     /// Waits for the next grant and the messages it expects, or for the end of the run.
     pub async fn next_step(&mut self) -> Result<Step, BusError> {
-        let timeout = self.step_timeout;
-        let grant = tokio::select! {
-            sample = self.grants.recv_async() => {
-                let sample = sample.map_err(|e| BusError::Protocol(format!("grant subscription closed: {e}")))?;
-                decode_sample::<Grant>(&sample)?
-            }
-            sample = self.stops.recv_async() => {
-                let sample = sample.map_err(|e| BusError::Protocol(format!("stop subscription closed: {e}")))?;
-                return Ok(Step::Stop(decode_sample::<Stop>(&sample)?));
-            }
-            _ = tokio::time::sleep(timeout) => {
-                return Err(BusError::Stalled {
-                    step: self.last_step.map_or(0, |s| s + 1),
-                    t_s: f64::NAN,
-                    timeout_s: timeout.as_secs_f64(),
-                    waiting_for: vec![format!("a grant on `{}`", keys::sim_grant(&self.mission))],
-                });
+        let patience = self.timing.step_timeout + self.timing.grace;
+        let waiting_since = Instant::now();
+        let deadline = waiting_since + patience;
+        // Not `interval`: its first tick would wait for the timer driver's next millisecond.
+        let mut join_repeat = tokio::time::interval_at(waiting_since + JOIN_REPEAT, JOIN_REPEAT);
+        let grant = loop {
+            tokio::select! {
+                sample = self.grants.recv_async() => {
+                    let sample = sample.map_err(|e| BusError::Protocol(format!("grant subscription closed: {e}")))?;
+                    let Some(grant) = self.checked::<Grant>(&sample) else { continue };
+                    if let Some(grant) = self.take_grant(grant).await? {
+                        break grant;
+                    }
+                }
+                sample = self.stops.recv_async() => {
+                    let sample = sample.map_err(|e| BusError::Protocol(format!("stop subscription closed: {e}")))?;
+                    if let Some(stop) = self.checked::<Stop>(&sample) {
+                        return Ok(Step::Stop(stop));
+                    }
+                }
+                _ = join_repeat.tick(), if self.last_step.is_none() => {
+                    self.send_ready(Ready::JOINED, None, 0).await?;
+                }
+                _ = tokio::time::sleep_until(deadline) => {
+                    return Err(BusError::Stalled {
+                        step: self.expected_step(),
+                        t_s: s_from_ns(self.last_t_ns),
+                        timeout_s: waiting_since.elapsed().as_secs_f64(),
+                        waiting_for: vec![format!("a grant on `{}`", keys::sim_grant(&self.mission))],
+                    });
+                }
             }
         };
-        let expected_step = self.last_step.map_or(0, |s| s + 1);
-        if grant.step != expected_step {
-            return Err(BusError::Protocol(format!(
-                "member `{}` expected step {expected_step} but was granted step {}",
-                self.name, grant.step
-            )));
-        }
         // The messages this step must hand out: on our keys, up to the counts the grant lists.
         let wanted: Vec<(String, u64)> = grant
             .expect
@@ -278,10 +439,11 @@ impl Member {
             .filter(|(key, _)| self.subscribed_to(key))
             .cloned()
             .collect();
-        let deadline = tokio::time::Instant::now() + timeout;
+        let data_since = Instant::now();
+        let deadline = data_since + patience;
         loop {
-            while let Ok((key, payload)) = self.data_rx.try_recv() {
-                self.pending.entry(key).or_default().push_back(payload);
+            while let Ok(raw) = self.data_rx.try_recv() {
+                self.receive(raw);
             }
             let missing: Vec<String> = wanted
                 .iter()
@@ -291,46 +453,154 @@ impl Member {
             if missing.is_empty() {
                 break;
             }
-            match tokio::time::timeout_at(deadline, self.data_rx.recv()).await {
-                Ok(Some((key, payload))) => self.pending.entry(key).or_default().push_back(payload),
-                Ok(None) => return Err(BusError::Protocol("data channel closed".into())),
-                Err(_) => {
+            tokio::select! {
+                raw = self.data_rx.recv() => match raw {
+                    Some(raw) => self.receive(raw),
+                    None => return Err(BusError::Protocol("data channel closed".into())),
+                },
+                sample = self.grants.recv_async() => {
+                    let sample = sample.map_err(|e| BusError::Protocol(format!("grant subscription closed: {e}")))?;
+                    if let Some(again) = self.checked::<Grant>(&sample) {
+                        if again.step <= grant.step {
+                            self.republish_for(again.step).await?;
+                        }
+                    }
+                }
+                sample = self.stops.recv_async() => {
+                    let sample = sample.map_err(|e| BusError::Protocol(format!("stop subscription closed: {e}")))?;
+                    if let Some(stop) = self.checked::<Stop>(&sample) {
+                        return Ok(Step::Stop(stop));
+                    }
+                }
+                _ = tokio::time::sleep_until(deadline) => {
                     return Err(BusError::Stalled {
                         step: grant.step,
                         t_s: s_from_ns(grant.t_ns),
-                        timeout_s: timeout.as_secs_f64(),
+                        timeout_s: data_since.elapsed().as_secs_f64(),
                         waiting_for: missing,
-                    })
+                    });
                 }
             }
         }
         let mut inbox = Vec::new();
         for (key, n) in &wanted {
-            let consumed = self.consumed.entry(key.clone()).or_insert(0);
-            let queue = self.pending.entry(key.clone()).or_default();
-            while *consumed < *n {
-                let payload = queue.pop_front().expect("counted as available");
+            let Some(stream) = self.streams.get_mut(key) else {
+                continue;
+            };
+            while stream.consumed < *n {
+                let payload = stream
+                    .pending
+                    .remove(&stream.consumed)
+                    .ok_or_else(|| BusError::Protocol(format!("`{key}`: counted as available")))?;
                 inbox.push(Delivery {
                     key: key.clone(),
                     payload,
                 });
-                *consumed += 1;
+                stream.consumed += 1;
             }
         }
         self.last_step = Some(grant.step);
+        self.last_t_ns = grant.t_ns;
+        self.history.push_back((grant.step, Vec::new()));
+        while self.history.len() > 2 {
+            self.history.pop_front();
+        }
         tracing::debug!(member = %self.name, step = grant.step, t_s = s_from_ns(grant.t_ns), "step granted");
         Ok(Step::Run { grant, inbox })
     }
 
+    /// A checked grant: the next step's (returned), or a repeat of one already taken (answered by
+    /// republishing), or one out of sequence (refused).
+    async fn take_grant(&mut self, grant: Grant) -> Result<Option<Grant>, BusError> {
+        let expected = self.expected_step();
+        if grant.step == expected {
+            return Ok(Some(grant));
+        }
+        if grant.step < expected {
+            self.republish_for(grant.step).await?;
+        } else {
+            self.rejections.reject(
+                &keys::sim_grant(&self.mission),
+                &Refusal::Unexpected(format!(
+                    "grant for step {} while step {expected} is next",
+                    grant.step
+                )),
+            );
+        }
+        Ok(None)
+    }
+
+    /// Step `step` was granted again: somebody lacks what it expects. Publish again what this member
+    /// published while handling the step before (what the grant counts), and the Ready of `step` if it
+    /// was sent.
+    async fn republish_for(&mut self, step: u64) -> Result<(), BusError> {
+        if let Some(before) = step.checked_sub(1) {
+            if let Some((_, sent)) = self.history.iter().find(|(s, _)| *s == before) {
+                for s in sent {
+                    self.outlet.reput(s).await?;
+                }
+            }
+        }
+        match &self.last_ready {
+            Some((s, ready)) if *s == step => self.outlet.reput(ready).await,
+            _ if self.last_step.is_none() => self.send_ready(Ready::JOINED, None, 0).await,
+            _ => Ok(()),
+        }
+    }
+
+    /// Files an arrived payload under its stream, or refuses it.
+    fn receive(&mut self, raw: Raw) {
+        let origin = match check_origin(
+            &self.mission,
+            &raw.key,
+            raw.attachment.as_deref(),
+            &raw.payload,
+            self.end_ns,
+        ) {
+            Ok(origin) => origin,
+            Err(why) => return self.rejections.reject(&raw.key, &why),
+        };
+        let stream = self
+            .streams
+            .entry(raw.key.clone())
+            .or_insert_with(|| Stream {
+                sender: origin.sender.clone(),
+                incarnation: origin.incarnation,
+                consumed: 0,
+                pending: BTreeMap::new(),
+            });
+        let refusal = if stream.sender != origin.sender || stream.incarnation != origin.incarnation
+        {
+            Some(Refusal::Unexpected(format!(
+                "a second publisher (`{}`, incarnation {:x}) on a stream of `{}` (incarnation {:x})",
+                origin.sender, origin.incarnation, stream.sender, stream.incarnation
+            )))
+        } else if origin.seq < stream.consumed
+            || stream.pending.contains_key(&origin.seq)
+            || origin.seq >= stream.consumed + MAX_AHEAD
+        {
+            Some(Refusal::Stale {
+                sender: origin.sender.clone(),
+                seq: origin.seq,
+            })
+        } else {
+            None
+        };
+        match refusal {
+            Some(why) => self.rejections.reject(&raw.key, &why),
+            None => {
+                stream.pending.insert(origin.seq, raw.payload);
+            }
+        }
+    }
+
     /// Publishes `payload` on `key` (declaring its publisher on first use) and counts it.
     pub async fn publish(&mut self, key: &str, payload: Vec<u8>) -> Result<(), BusError> {
-        self.declare_output(key).await?;
-        let publisher = &self.publishers[key];
-        publisher
-            .put(payload)
-            .await
-            .map_err(BusError::zenoh(format!("publishing on `{key}`")))?;
+        let sent = self.outlet.put(key, payload).await?;
         *self.published.entry(key.to_owned()).or_insert(0) += 1;
+        if let Some((_, log)) = self.history.back_mut() {
+            log.push(sent);
+        }
         Ok(())
     }
 
@@ -343,7 +613,7 @@ impl Member {
     }
 
     async fn send_ready(
-        &self,
+        &mut self,
         step: u64,
         next_event_ns: Option<u64>,
         digest: u64,
@@ -359,10 +629,10 @@ impl Member {
                 .collect(),
             digest,
         };
-        self.ready
-            .put(encode(&ready))
-            .await
-            .map_err(BusError::zenoh("sending Ready"))
+        let key = self.ready_key.clone();
+        let sent = self.outlet.put(&key, encode(&ready)).await?;
+        self.last_ready = Some((step, sent));
+        Ok(())
     }
 
     fn subscribed_to(&self, key: &str) -> bool {
@@ -373,8 +643,7 @@ impl Member {
     }
 
     fn available(&self, key: &str) -> u64 {
-        self.consumed.get(key).copied().unwrap_or(0)
-            + self.pending.get(key).map_or(0, |q| q.len() as u64)
+        self.streams.get(key).map_or(0, Stream::available)
     }
 }
 
@@ -396,15 +665,15 @@ const MAX_MICROSTEPS: u32 = 1000;
 pub struct Master {
     mission: String,
     members: BTreeSet<String>,
-    step_timeout: Duration,
+    timing: Timing,
+    rejections: Rejections,
     readies: Subscriber<FifoChannelHandler<Sample>>,
     liveliness: Subscriber<FifoChannelHandler<Sample>>,
-    grant: Publisher<'static>,
-    stop: Publisher<'static>,
+    outlet: Outlet,
     /// Messages published so far per key, from the members' latest Ready.
     counts: BTreeMap<String, u64>,
-    /// Members whose liveliness token is present.
-    alive: BTreeSet<String>,
+    /// Members whose liveliness token is gone, and since when.
+    absent: BTreeMap<String, Instant>,
 }
 
 impl Master {
@@ -413,7 +682,8 @@ impl Master {
         session: &Session,
         mission: &str,
         members: impl IntoIterator<Item = String>,
-        step_timeout: Duration,
+        timing: Timing,
+        rejections: Rejections,
     ) -> Result<Self, BusError> {
         let readies = session
             .declare_subscriber(keys::sim_ready_any(mission))
@@ -425,30 +695,71 @@ impl Master {
             .history(true)
             .await
             .map_err(BusError::zenoh("subscribing to liveliness"))?;
+        let mut outlet = Outlet::new(
+            session,
+            wire::table::members::WORLD_SIM,
+            CongestionControl::Block,
+        );
+        outlet.declare(&keys::sim_grant(mission)).await?;
+        outlet.declare(&keys::sim_stop(mission)).await?;
         Ok(Self {
             mission: mission.to_owned(),
             members: members.into_iter().collect(),
-            step_timeout,
+            timing,
+            rejections,
             readies,
             liveliness,
-            grant: declare_publisher(session, keys::sim_grant(mission)).await?,
-            stop: declare_publisher(session, keys::sim_stop(mission)).await?,
+            outlet,
             counts: BTreeMap::new(),
-            alive: BTreeSet::new(),
+            absent: BTreeMap::new(),
         })
+    }
+
+    /// A Ready sample, checked: its origin must be the member its key names, and that a member.
+    fn checked_ready(&self, sample: &Sample) -> Option<Ready> {
+        let raw = Raw::of(sample);
+        let result = check_origin(
+            &self.mission,
+            &raw.key,
+            raw.attachment.as_deref(),
+            &raw.payload,
+            u64::MAX,
+        )
+        .and_then(|origin| {
+            let ready = decode::<Ready>(&raw.payload)?;
+            if ready.member != origin.sender || !self.members.contains(&ready.member) {
+                return Err(Refusal::WrongSender {
+                    sender: ready.member,
+                });
+            }
+            Ok(ready)
+        });
+        match result {
+            Ok(ready) => Some(ready),
+            Err(why) => {
+                self.rejections.reject(&raw.key, &why);
+                None
+            }
+        }
     }
 
     /// Waits until every member has joined.
     pub async fn wait_joined(&mut self, timeout: Duration) -> Result<(), BusError> {
         let mut joined = BTreeSet::new();
-        let deadline = tokio::time::Instant::now() + timeout;
+        let deadline = Instant::now() + timeout;
         while joined.len() < self.members.len() {
-            let ready = tokio::select! {
-                r = self.readies.recv_async() => r.map_err(|e| BusError::Protocol(format!("ready subscription closed: {e}")))?,
+            tokio::select! {
+                r = self.readies.recv_async() => {
+                    let r = r.map_err(|e| BusError::Protocol(format!("ready subscription closed: {e}")))?;
+                    if let Some(ready) = self.checked_ready(&r) {
+                        if ready.step == Ready::JOINED {
+                            joined.insert(ready.member);
+                        }
+                    }
+                }
                 l = self.liveliness.recv_async() => {
                     let l = l.map_err(|e| BusError::Protocol(format!("liveliness subscription closed: {e}")))?;
-                    self.track(&l, u64::MAX)?;
-                    continue;
+                    self.track(&l);
                 }
                 _ = tokio::time::sleep_until(deadline) => {
                     return Err(BusError::JoinTimeout {
@@ -456,18 +767,9 @@ impl Master {
                         missing: self.members.difference(&joined).cloned().collect(),
                     });
                 }
-            };
-            let ready: Ready = decode_sample(&ready)?;
-            if ready.step != Ready::JOINED || !self.members.contains(&ready.member) {
-                return Err(BusError::Protocol(format!(
-                    "unexpected Ready from `{}` for step {} while members join",
-                    ready.member, ready.step
-                )));
             }
-            joined.insert(ready.member);
         }
-        // Wait for the grant's subscribers too: every member declared them before joining.
-        wait_matching(&self.grant, timeout, "every member").await
+        Ok(())
     }
 
     /// Runs the clock from `start_ns` until no member has an event left or the next one is after
@@ -481,7 +783,7 @@ impl Master {
         let mut step = 0u64;
         let mut t_ns = start_ns;
         let mut microsteps = 0u32;
-        let mut digest = Digest::new();
+        let mut digest = wire::node::Digest::new();
         loop {
             on_step(step, t_ns);
             let before = self.counts.clone();
@@ -490,11 +792,11 @@ impl Master {
                 t_ns,
                 expect: self.counts.iter().map(|(k, n)| (k.clone(), *n)).collect(),
             };
-            self.grant
-                .put(encode(&grant))
-                .await
-                .map_err(BusError::zenoh("sending a grant"))?;
-            let readies = self.collect_readies(step, t_ns).await?;
+            let sent = self
+                .outlet
+                .put(&keys::sim_grant(&self.mission), encode(&grant))
+                .await?;
+            let readies = self.collect_readies(step, t_ns, &sent).await?;
             let mut next: Option<u64> = None;
             for (member, ready) in &readies {
                 digest.u64(member.len() as u64).u64(ready.digest);
@@ -533,7 +835,7 @@ impl Master {
 
     /// Tells every member the run is over, after `steps` steps with the clock's `digest`.
     pub async fn stop(
-        &self,
+        &mut self,
         completed: bool,
         reason: &str,
         steps: u64,
@@ -545,43 +847,63 @@ impl Master {
             steps,
             digest,
         };
-        self.stop
-            .put(encode(&stop))
+        self.outlet
+            .put(&keys::sim_stop(&self.mission), encode(&stop))
             .await
-            .map_err(BusError::zenoh("sending stop"))
+            .map(|_| ())
     }
 
     async fn collect_readies(
         &mut self,
         step: u64,
         t_ns: u64,
+        grant: &Sent,
     ) -> Result<BTreeMap<String, Ready>, BusError> {
         let mut readies = BTreeMap::new();
-        let deadline = tokio::time::Instant::now() + self.step_timeout;
+        let started = Instant::now();
+        let mut progress = started;
+        let mut retry = tokio::time::interval_at(started + RETRY_INTERVAL, RETRY_INTERVAL);
         while readies.len() < self.members.len() {
+            // With a member away, wait for it up to the grace period; else up to the step timeout.
+            let deadline = match self.absent.values().min() {
+                Some(&since) => since + self.timing.grace,
+                None => progress + self.timing.step_timeout,
+            };
             tokio::select! {
                 r = self.readies.recv_async() => {
                     let r = r.map_err(|e| BusError::Protocol(format!("ready subscription closed: {e}")))?;
-                    let ready: Ready = decode_sample(&r)?;
-                    if !self.members.contains(&ready.member) {
-                        return Err(BusError::Protocol(format!("Ready from `{}`, which is not a member", ready.member)));
+                    let Some(ready) = self.checked_ready(&r) else { continue };
+                    if ready.step == step {
+                        readies.insert(ready.member.clone(), ready);
+                        progress = Instant::now();
+                    } else if ready.step != Ready::JOINED && ready.step > step {
+                        self.rejections.reject(&keys::sim_ready(&self.mission, &ready.member), &Refusal::Unexpected(
+                            format!("Ready for step {} during step {step}", ready.step)));
                     }
-                    if ready.step != step {
-                        return Err(BusError::Protocol(format!(
-                            "`{}` reported step {} during step {step}", ready.member, ready.step
-                        )));
-                    }
-                    readies.insert(ready.member.clone(), ready);
+                    // Earlier steps' and joining Readies are repeats: nothing to do.
                 }
                 l = self.liveliness.recv_async() => {
                     let l = l.map_err(|e| BusError::Protocol(format!("liveliness subscription closed: {e}")))?;
-                    self.track(&l, step)?;
+                    if self.track(&l) {
+                        progress = Instant::now();
+                    }
+                }
+                _ = retry.tick() => {
+                    tracing::debug!(step, waiting_for = ?self.members.iter().filter(|m| !readies.contains_key(*m)).collect::<Vec<_>>(), "granting the step again");
+                    self.outlet.reput(grant).await?;
                 }
                 _ = tokio::time::sleep_until(deadline) => {
+                    if let Some((member, _)) = self.absent.iter().min_by_key(|(_, since)| **since) {
+                        return Err(BusError::MemberLost {
+                            member: member.clone(),
+                            step,
+                            grace_s: self.timing.grace.as_secs_f64(),
+                        });
+                    }
                     return Err(BusError::Stalled {
                         step,
                         t_s: s_from_ns(t_ns),
-                        timeout_s: self.step_timeout.as_secs_f64(),
+                        timeout_s: started.elapsed().as_secs_f64(),
                         waiting_for: self.members.iter().filter(|m| !readies.contains_key(*m)).map(|m| format!("Ready from `{m}`")).collect(),
                     });
                 }
@@ -590,20 +912,33 @@ impl Master {
         Ok(readies)
     }
 
-    /// Follows members' liveliness; a member that goes is an error.
-    fn track(&mut self, sample: &Sample, step: u64) -> Result<(), BusError> {
-        let name = keys::last_chunk(sample.key_expr().as_str()).to_owned();
-        if !self.members.contains(&name) {
-            return Ok(());
+    /// Follows members' liveliness; true when a member came back.
+    fn track(&mut self, sample: &Sample) -> bool {
+        let Some(keys::Key::Node(name)) = keys::parse(&self.mission, sample.key_expr().as_str())
+        else {
+            return false;
+        };
+        if !self.members.contains(name) {
+            return false;
         }
         match sample.kind() {
             SampleKind::Put => {
-                self.alive.insert(name);
-                Ok(())
+                let back = self.absent.remove(name).is_some();
+                if back {
+                    tracing::warn!(member = name, "member is back on the bus");
+                }
+                back
             }
             SampleKind::Delete => {
-                self.alive.remove(&name);
-                Err(BusError::MemberLost { member: name, step })
+                tracing::warn!(
+                    member = name,
+                    grace_s = self.timing.grace.as_secs_f64(),
+                    "member left the bus: waiting for it"
+                );
+                self.absent
+                    .entry(name.to_owned())
+                    .or_insert_with(Instant::now);
+                false
             }
         }
     }
@@ -614,43 +949,4 @@ impl Master {
     }
 }
 
-/// A stable hash (FNV-1a, 64 bits) of a member's state, for the digest it reports in every
-/// [`Ready`]: equal states give equal digests on every run and machine.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Digest(u64);
-
-impl Default for Digest {
-    fn default() -> Self {
-        Self(0xcbf2_9ce4_8422_2325)
-    }
-}
-
-impl Digest {
-    /// An empty digest.
-    pub fn new() -> Self {
-        Self::default()
-    }
-
-    /// Folds in `bytes`.
-    pub fn bytes(&mut self, bytes: &[u8]) -> &mut Self {
-        for b in bytes {
-            self.0 = (self.0 ^ u64::from(*b)).wrapping_mul(0x0000_0100_0000_01b3);
-        }
-        self
-    }
-
-    /// Folds in `value`.
-    pub fn u64(&mut self, value: u64) -> &mut Self {
-        self.bytes(&value.to_le_bytes())
-    }
-
-    /// Folds in the bits of `value`.
-    pub fn f64(&mut self, value: f64) -> &mut Self {
-        self.u64(value.to_bits())
-    }
-
-    /// The digest so far.
-    pub fn value(&self) -> u64 {
-        self.0
-    }
-}
+pub use wire::node::Digest;

@@ -10,10 +10,15 @@
 //!   result), in a deterministic order. The master jumps the clock to the next event any member asked
 //!   for, or runs a zero-length microstep when messages are still in flight. A member that vanishes
 //!   (liveliness) or a step that stalls stops the run with an error naming the member and the step.
-//! - [`process`]: what every process's `main` does around its `run`: [`process::ProcessArgs`], the
-//!   mission file, logging, Ctrl-C, exit statuses.
+//! - [`gate`]: the check every payload passes (origin, sequence, time) and the per-key counts of what
+//!   was refused.
+//! - [`driver`]: runs any [`wire::node::Node`] on the lockstep clock or on the wall clock.
+//! - [`process`]: what every process's `main` does around its node: [`process::ProcessArgs`] (including
+//!   `--clock`, `--time-scale`, `--epoch`), the mission file, logging, Ctrl-C and SIGTERM, exit statuses.
 
 pub mod clock;
+pub mod driver;
+pub mod gate;
 pub mod process;
 pub mod session;
 
@@ -30,14 +35,6 @@ pub enum BusError {
         /// Zenoh's error.
         source: zenoh::Error,
     },
-    /// A message that does not decode.
-    #[error("on `{key}`: {source}")]
-    Decode {
-        /// Where it came from.
-        key: String,
-        /// Why it does not decode.
-        source: wire::DecodeError,
-    },
     /// Members did not join in time.
     #[error("members did not join within {timeout_s} s: missing {missing:?}")]
     JoinTimeout {
@@ -46,16 +43,21 @@ pub enum BusError {
         /// Who never sent its first Ready.
         missing: Vec<String>,
     },
-    /// A member's liveliness token disappeared: its process died or lost the bus.
-    #[error("member `{member}` left the bus during step {step}")]
+    /// A member's liveliness token disappeared and did not come back within the grace period: its
+    /// process died or lost the bus.
+    #[error(
+        "member `{member}` left the bus during step {step} and was not back within {grace_s} s"
+    )]
     MemberLost {
         /// The member.
         member: String,
         /// The step in progress.
         step: u64,
+        /// The grace period (s).
+        grace_s: f64,
     },
     /// A step did not complete in time.
-    #[error("step {step} (t = {t_s} s) stalled for {timeout_s} s waiting for {waiting_for:?}")]
+    #[error("step {step} (t = {t_s} s) stalled for {timeout_s:.1} s waiting for {waiting_for:?}")]
     Stalled {
         /// The step.
         step: u64,

@@ -1,19 +1,32 @@
-//! What every navstack process does around its own work: its command line, loading the mission,
-//! logging, opening the session, shutting down on Ctrl-C, and turning the outcome into an exit status
-//! (0 success, 1 failure, 2 bad input) with the error chain printed once.
+//! What every navstack process does around its node: its command line, loading the mission, logging,
+//! opening the session (waiting for its router), stopping cleanly on Ctrl-C or SIGTERM, and turning the
+//! outcome into an exit status (0 success or a clean stop, 1 failure, 2 bad input) with the error chain
+//! printed once.
 
 use std::future::Future;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::time::Duration;
+use std::time::{Duration, SystemTime};
 
-use clap::Args;
+use clap::{Args, ValueEnum};
 use navcore::mission::Mission;
 use tokio::sync::watch;
 use zenoh::Session;
 
+use crate::clock::Timing;
+use crate::driver::{ClockMode, DriverConfig, WallClock};
+use crate::gate::Rejections;
 use crate::session::{self, BusArgs};
 use crate::BusError;
+
+/// Which clock a process runs on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, ValueEnum)]
+pub enum Clock {
+    /// world-sim's lockstep grants: simulation, reproducible, faster than real time.
+    Lockstep,
+    /// UTC from the mission epoch, times `--time-scale`: field and rehearsal.
+    Wall,
+}
 
 /// The command line every navstack process shares.
 #[derive(Clone, Debug, Args)]
@@ -24,11 +37,86 @@ pub struct ProcessArgs {
     /// Overrides the mission's seed.
     #[arg(long)]
     pub seed: Option<u64>,
-    /// How long a simulation step may take (wall-clock seconds) before the run is declared stalled.
+    /// The clock: world-sim's lockstep grants, or the wall clock.
+    #[arg(long, value_enum, default_value_t = Clock::Lockstep)]
+    pub clock: Clock,
+    /// Wall clock: mission seconds per UTC second.
+    #[arg(long, value_name = "K", default_value_t = 1.0)]
+    pub time_scale: f64,
+    /// Wall clock: the UTC instant of mission time 0, RFC 3339 (e.g. 2026-12-15T06:00:00Z); the same
+    /// for every process of the mission. Default: the next whole second.
+    #[arg(long, value_name = "RFC3339")]
+    pub epoch: Option<String>,
+    /// Lockstep: how long a step may take (wall-clock seconds) before the run is declared stalled.
     #[arg(long, value_name = "SECONDS", default_value_t = 30.0)]
     pub step_timeout_s: f64,
+    /// Lockstep: how long a member may be away from the bus (a partition, a router restarting) before
+    /// the run gives up on it (s).
+    #[arg(long, value_name = "SECONDS", default_value_t = 60.0)]
+    pub partition_grace_s: f64,
+    /// Write this process's status (payloads accepted and refused, per key) to FILE as JSON, every
+    /// second and when it stops.
+    #[arg(long, value_name = "FILE")]
+    pub status_file: Option<PathBuf>,
     #[command(flatten)]
     pub bus: BusArgs,
+}
+
+impl ProcessArgs {
+    /// The clock these flags describe; errors name the flag.
+    pub fn clock_mode(&self) -> Result<ClockMode, ProcessError> {
+        let seconds = |flag: &str, v: f64| {
+            if v.is_finite() && v > 0.0 {
+                Ok(Duration::from_secs_f64(v))
+            } else {
+                Err(ProcessError::BadInput(format!(
+                    "--{flag}: expected a positive number of seconds, got {v}"
+                )))
+            }
+        };
+        let step_timeout = seconds("step-timeout-s", self.step_timeout_s)?;
+        let grace = seconds("partition-grace-s", self.partition_grace_s)?;
+        if !(self.time_scale.is_finite() && self.time_scale > 0.0) {
+            return Err(ProcessError::BadInput(format!(
+                "--time-scale: expected a positive factor, got {}",
+                self.time_scale
+            )));
+        }
+        match self.clock {
+            Clock::Lockstep => {
+                if self.epoch.is_some() || self.time_scale != 1.0 {
+                    return Err(ProcessError::BadInput(
+                        "--epoch and --time-scale are for the wall clock: add --clock wall".into(),
+                    ));
+                }
+                Ok(ClockMode::Lockstep(Timing {
+                    step_timeout,
+                    grace,
+                }))
+            }
+            Clock::Wall => Ok(ClockMode::Wall(WallClock {
+                epoch: match &self.epoch {
+                    Some(text) => parse_epoch(text)?,
+                    None => WallClock::next_whole_second(),
+                },
+                time_scale: self.time_scale,
+            })),
+        }
+    }
+}
+
+/// Parses an RFC 3339 UTC instant.
+pub fn parse_epoch(text: &str) -> Result<SystemTime, ProcessError> {
+    humantime::parse_rfc3339_weak(text).map_err(|e| {
+        ProcessError::BadInput(format!(
+            "--epoch: expected an RFC 3339 instant such as 2026-12-15T06:00:00Z, got {text:?}: {e}"
+        ))
+    })
+}
+
+/// Formats an instant as RFC 3339 (what `--epoch` takes).
+pub fn format_epoch(epoch: SystemTime) -> String {
+    humantime::format_rfc3339_nanos(epoch).to_string()
 }
 
 /// Why a process stopped with an error.
@@ -37,15 +125,10 @@ pub enum ProcessError {
     /// The bus failed (a member lost, a step stalled, Zenoh refused something).
     #[error(transparent)]
     Bus(#[from] BusError),
-    /// A message that does not decode.
-    #[error("on `{key}`: {source}")]
-    Decode {
-        /// Where it came from.
-        key: String,
-        /// Why it does not decode.
-        source: wire::DecodeError,
-    },
-    /// Input the user must fix (exit status 2).
+    /// The node broke one of its own invariants.
+    #[error(transparent)]
+    Node(wire::node::NodeError),
+    /// Input the user must fix (exit status 2): a flag, the mission file.
     #[error("{0}")]
     BadInput(String),
     /// Anything else that stops the process, with what happened.
@@ -68,10 +151,47 @@ impl Shutdown {
         }
     }
 
+    /// Whether shutdown has been requested.
+    pub fn is_requested(&self) -> bool {
+        *self.0.borrow()
+    }
+
     /// A shutdown that is never requested, for tests.
     pub fn never() -> Self {
         let (tx, rx) = watch::channel(false);
         std::mem::forget(tx);
+        Self(rx)
+    }
+
+    /// A shutdown requested by sending `true` on the returned sender, for tests and embedders.
+    pub fn manual() -> (watch::Sender<bool>, Self) {
+        let (tx, rx) = watch::channel(false);
+        (tx, Self(rx))
+    }
+
+    /// A shutdown requested by Ctrl-C (SIGINT) or SIGTERM. Call inside a tokio runtime.
+    pub fn on_signals() -> Self {
+        let (tx, rx) = watch::channel(false);
+        tokio::spawn(async move {
+            let terminate = async {
+                #[cfg(unix)]
+                match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
+                    Ok(mut s) => {
+                        s.recv().await;
+                    }
+                    Err(_) => std::future::pending::<()>().await,
+                }
+                #[cfg(not(unix))]
+                std::future::pending::<()>().await;
+            };
+            tokio::select! {
+                _ = tokio::signal::ctrl_c() => {}
+                () = terminate => {}
+            }
+            let _ = tx.send(true);
+            // Keep the sender alive: receivers wait on it.
+            std::future::pending::<()>().await;
+        });
         Self(rx)
     }
 }
@@ -82,10 +202,12 @@ pub struct Context {
     pub mission: Mission,
     /// The open session.
     pub session: Session,
-    /// Resolves on Ctrl-C.
+    /// Resolves on Ctrl-C or SIGTERM.
     pub shutdown: Shutdown,
-    /// How long a simulation step may take.
-    pub step_timeout: Duration,
+    /// The driver's configuration: clock, the mission's end, the status file.
+    pub driver: DriverConfig,
+    /// The process's counts of accepted and refused payloads.
+    pub rejections: Rejections,
 }
 
 /// Loads and validates the mission file at `path`; errors name the file.
@@ -104,6 +226,12 @@ pub fn load_mission(path: &Path) -> Result<Mission, ProcessError> {
         .map_err(|e| ProcessError::BadInput(format!("mission file `{}`: {e}", path.display())))
 }
 
+/// The end of a mission (ns): one period after its last step, when every process of a wall-clock run
+/// stops and after which no payload is accepted.
+pub fn mission_end_ns(mission: &Mission) -> u64 {
+    wire::ns_from_s((mission.model.steps as f64 + 1.0) * mission.model.tau_s)
+}
+
 /// Logs to stderr; `NAVSTACK_LOG` (e.g. `info`, `bus=debug`) sets the filter, warnings by default.
 pub fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_env("NAVSTACK_LOG")
@@ -114,9 +242,11 @@ pub fn init_logging() {
         .try_init();
 }
 
-/// Runs a process: load the mission, open the session, call `body`, report. `name` prefixes errors.
-pub fn main<F, Fut>(name: &str, args: ProcessArgs, body: F) -> ExitCode
+/// Runs a process: load the mission, check `check` (arguments that need the mission, before any
+/// network), open the session, call `body`, report. `name` prefixes errors.
+pub fn main<C, F, Fut>(name: &str, args: ProcessArgs, check: C, body: F) -> ExitCode
 where
+    C: FnOnce(&Mission) -> Result<(), ProcessError>,
     F: FnOnce(Context) -> Fut,
     Fut: Future<Output = Result<(), ProcessError>>,
 {
@@ -126,30 +256,31 @@ where
         if let Some(seed) = args.seed {
             mission.seed = seed;
         }
-        if !(args.step_timeout_s.is_finite() && args.step_timeout_s > 0.0) {
-            return Err(ProcessError::BadInput(format!(
-                "--step-timeout-s: expected a positive number of seconds, got {}",
-                args.step_timeout_s
-            )));
-        }
+        let clock = args.clock_mode()?;
+        check(&mission)?;
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(2)
             .enable_all()
             .build()
             .map_err(|e| ProcessError::Failed(format!("starting the async runtime: {e}")))?;
         runtime.block_on(async {
-            let session = session::open(&args.bus).await?;
-            let (tx, rx) = watch::channel(false);
-            tokio::spawn(async move {
-                if tokio::signal::ctrl_c().await.is_ok() {
-                    let _ = tx.send(true);
-                }
-            });
+            let shutdown = Shutdown::on_signals();
+            let mut interrupt = shutdown.clone();
+            let session = tokio::select! {
+                session = session::open_waiting(&args.bus) => session?,
+                () = interrupt.requested() => return Ok(()),
+            };
             let context = Context {
+                driver: DriverConfig {
+                    mission: mission.name.clone(),
+                    end_ns: mission_end_ns(&mission),
+                    clock,
+                    status_file: args.status_file.clone(),
+                },
                 mission,
                 session: session.clone(),
-                shutdown: Shutdown(rx),
-                step_timeout: Duration::from_secs_f64(args.step_timeout_s),
+                shutdown,
+                rejections: Rejections::new(),
             };
             let outcome = body(context).await;
             let _ = session.close().await;
@@ -168,19 +299,5 @@ where
     }
 }
 
-/// Member names of the processes of a mission, as used in liveliness tokens and clock reports.
-pub mod members {
-    /// The truth and clock process.
-    pub const WORLD_SIM: &str = "world-sim";
-    /// The beacon's planner.
-    pub const BEACON_PLANNER: &str = "beacon-planner";
-    /// The acoustic channel emulator.
-    pub const CHANNEL: &str = "acoustic-channel-emulator";
-    /// The launcher's evaluator (scores the run, writes the report).
-    pub const EVALUATOR: &str = "evaluator";
-
-    /// The localizer of the AUV `auv`.
-    pub fn localizer(auv: &str) -> String {
-        format!("localizer-{auv}")
-    }
-}
+/// Member names of the processes of a mission (the node table's, re-exported).
+pub use wire::table::members;

@@ -107,9 +107,45 @@ pub async fn open(args: &BusArgs) -> Result<Session, BusError> {
     )))
 }
 
+/// Opens a session as `args` describe, and for a client, waits for its router however long it takes to
+/// come up (retrying with Zenoh's back-off), saying so on the log every 5 s: a vehicle's processes may
+/// start before its router.
+pub async fn open_waiting(args: &BusArgs) -> Result<Session, BusError> {
+    let mut config = args.config()?;
+    if args.mode == Mode::Client {
+        for (key, value) in [
+            ("connect/timeout_ms", "-1"),
+            ("connect/exit_on_failure", "false"),
+        ] {
+            config
+                .insert_json5(key, value)
+                .map_err(|e| BusError::Config(format!("setting `{key}`: {e}")))?;
+        }
+    }
+    let open = std::future::IntoFuture::into_future(zenoh::open(config));
+    tokio::pin!(open);
+    let mut waited = tokio::time::interval_at(
+        tokio::time::Instant::now() + std::time::Duration::from_secs(5),
+        std::time::Duration::from_secs(5),
+    );
+    loop {
+        tokio::select! {
+            session = &mut open => {
+                return session.map_err(BusError::zenoh(format!(
+                    "opening a {:?} session (connect {:?}, listen {:?})",
+                    args.mode, args.connect, args.listen
+                )));
+            }
+            _ = waited.tick() => tracing::warn!(connect = ?args.connect, "still waiting for the router"),
+        }
+    }
+}
+
 /// Opens a router on a free loopback port, for the processes of one machine to connect to. Returns the
 /// session and the endpoint to give them (`tcp/127.0.0.1:PORT`).
-pub async fn open_loopback_router() -> Result<(Session, String), BusError> {
+///
+/// `also_listen` adds endpoints (e.g. `tcp/0.0.0.0:7447`) for outside tools to reach the router.
+pub async fn open_loopback_router(also_listen: &[String]) -> Result<(Session, String), BusError> {
     // Zenoh reads a listener's port back only through an unstable API, so pick a free port first. Another
     // process may take it in between: then listening fails, and we try another port.
     let mut last_error = None;
@@ -120,7 +156,9 @@ pub async fn open_loopback_router() -> Result<(Session, String), BusError> {
             .port();
         let endpoint = format!("tcp/127.0.0.1:{port}");
         let mut args = BusArgs {
-            listen: vec![endpoint.clone()],
+            listen: std::iter::once(endpoint.clone())
+                .chain(also_listen.iter().cloned())
+                .collect(),
             mode: Mode::Router,
             ..BusArgs::client("")
         };

@@ -129,6 +129,20 @@ impl RangeEkf {
         }
     }
 
+    /// Starts from a known estimate: `position_m` with `covariance_m2` at `t_s` (a process resuming from
+    /// its last published estimate).
+    pub fn with_covariance(
+        position_m: Vec2,
+        covariance_m2: Matrix2<f64>,
+        t_s: f64,
+        gate_nis: f64,
+    ) -> Self {
+        Self {
+            covariance_m2,
+            ..Self::new(position_m, 0.0, t_s, gate_nis)
+        }
+    }
+
     /// Dead reckoning up to `t_s` (≥ the filter's time; earlier times are an error, equal is a no-op): moves
     /// by `velocity_mps` × Δt and adds α Δt to each axis's variance (process noise Q = α Δt I).
     ///

@@ -37,3 +37,5 @@ pub mod scenario;
 pub mod survey;
 
 pub use geometry::Vec2;
+/// 2×2 matrices (covariances), as the EKF takes them.
+pub use nalgebra::Matrix2;

@@ -17,16 +17,14 @@
 //! is then exactly what dead reckoning with the measured velocities gives, and every range is used at
 //! its own time (linearised about the estimate as it stood then).
 
-use std::time::Duration;
-
-use bus::clock::{Delivery, Member, Step};
-use bus::process::{members, ProcessError, Shutdown};
 use navcore::ekf::{EkfError, RangeEkf, RangeOutcome};
 use navcore::mission::Mission;
 use navcore::Vec2;
 use wire::acoustic::{self, AcousticFrame, BeaconPing, ErrorReport};
 use wire::channel::{Reception, Transmit};
 use wire::nav::Estimate;
+use wire::node::{decode_checked, Digest, Node, NodeError, Outbox, Refusal};
+use wire::table::members;
 use wire::vehicle::DeadReckoning;
 use wire::{keys, s_from_ns, Header, NS_PER_S};
 
@@ -38,20 +36,8 @@ pub const GATE_NIS: f64 = 9.0;
 /// times are whole nanoseconds and intervals are f64 seconds, so they never agree to the last bit.
 const INTERVAL_TOLERANCE_S: f64 = 1e-6;
 
-/// What the process needs besides the bus: which mission, which AUV, and how long a step may take.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Config {
-    /// The validated mission, the same for every process of the run.
-    pub mission: Mission,
-    /// The AUV's id, as in the mission file (one localizer process per AUV).
-    pub auv: String,
-    /// How long a simulation step may take (wall clock) before the run is declared stalled.
-    pub step_timeout: Duration,
-}
-
-/// Why the localizer cannot go on. Any of these stops the process: each one is a broken contract
-/// upstream (a bad mission argument, a corrupt frame, messages out of order), which must not pass
-/// silently.
+/// Why the localizer refuses an input (or, for [`LocalizerError::UnknownAuv`] and
+/// [`LocalizerError::NoModemAddress`], cannot start). As a node, it counts a refused input and goes on.
 #[derive(Debug, PartialEq, thiserror::Error)]
 pub enum LocalizerError {
     /// The AUV id is not one of the mission's AUVs.
@@ -83,11 +69,11 @@ pub enum LocalizerError {
         /// Why it does not decode.
         source: wire::DecodeError,
     },
-    /// A dead-reckoning interval that does not start where the previous one ended (or is empty): the
-    /// velocity of the time in between, or of the overlap, would be unknown or counted twice.
+    /// A dead-reckoning interval that is empty, or starts before the previous one ended (a late or
+    /// duplicated message): the velocity of the overlap would be counted twice.
     #[error(
         "dead reckoning ending at t = {t_end_s} s over {interval_s} s: expected a positive interval \
-         starting where the previous one ended, at t = {previous_end_s} s"
+         starting no earlier than where the previous one ended, at t = {previous_end_s} s"
     )]
     DeadReckoningInterval {
         /// The interval's end (s).
@@ -245,6 +231,32 @@ impl Localizer {
         })
     }
 
+    /// The localizer of `auv` resuming from its last published `estimate` (a restarted process): the
+    /// filter starts there with the estimate's covariance, which grows by α for every second until the
+    /// next input; until the next dead reckoning it assumes the AUV holds its planned velocity.
+    pub fn resume(
+        mission: &Mission,
+        auv: &str,
+        estimate: &Estimate,
+    ) -> Result<Self, LocalizerError> {
+        let mut localizer = Self::new(mission, auv)?;
+        let index = usize::from(localizer.address) - 1;
+        let t_s = s_from_ns(estimate.header.t_ns);
+        let c = estimate.covariance_m2;
+        let position_m = Vec2::new(estimate.position_m[0], estimate.position_m[1]);
+        localizer.ekf = RangeEkf::with_covariance(
+            position_m,
+            navcore::Matrix2::new(c[0], c[1], c[1], c[2]),
+            t_s,
+            GATE_NIS,
+        );
+        let path = &mission.auvs[index].path;
+        localizer.velocity_mps = (path.position_at(t_s + 1.0) - path.position_at(t_s)) / 1.0;
+        localizer.t_ns = estimate.header.t_ns;
+        localizer.dr_end_ns = estimate.header.t_ns;
+        Ok(localizer)
+    }
+
     /// Handles one step's inbox: sorts it ([`sort_inbox`]), feeds each input to
     /// [`Self::on_dead_reckoning`] or [`Self::on_reception`], and returns what to publish, in order.
     pub fn step(&mut self, mut inbox: Vec<Input>) -> Result<Vec<Publication>, LocalizerError> {
@@ -268,28 +280,39 @@ impl Localizer {
 
     /// Dead reckoning for the interval ending at `dr.header.t_ns`; returns the Estimate to publish.
     ///
-    /// The interval must start where the previous one ended (at 0 for the first). The time the filter
+    /// The interval must not start before the previous one ended (at 0 for the first): that would be
+    /// a late or duplicated message. It may start later (the messages in between were lost, on the wall
+    /// clock): the gap was dead-reckoned with the velocity then known, and stays so. The time the filter
     /// has already predicted into this interval (to fuse ranges) used the previous velocity: the mean is
     /// corrected by the difference, then predicted to the interval's end with the measured velocity.
     pub fn on_dead_reckoning(&mut self, dr: &DeadReckoning) -> Result<Estimate, LocalizerError> {
         let t_end_ns = dr.header.t_ns;
         let t_end_s = s_from_ns(t_end_ns);
         let previous_end_s = s_from_ns(self.dr_end_ns);
-        let contiguous = dr.interval_s.is_finite()
+        let start_s = t_end_s - dr.interval_s;
+        let acceptable = dr.interval_s.is_finite()
             && dr.interval_s > 0.0
             && t_end_ns > self.dr_end_ns
-            && (t_end_s - dr.interval_s - previous_end_s).abs() <= INTERVAL_TOLERANCE_S;
-        if !contiguous {
+            && start_s >= previous_end_s - INTERVAL_TOLERANCE_S;
+        if !acceptable {
             return Err(LocalizerError::DeadReckoningInterval {
                 t_end_s,
                 interval_s: dr.interval_s,
                 previous_end_s,
             });
         }
+        if start_s > previous_end_s + INTERVAL_TOLERANCE_S {
+            tracing::debug!(
+                auv = self.address,
+                gap_s = start_s - previous_end_s,
+                "dead reckoning resumes after a gap"
+            );
+        }
         let velocity_mps = Vec2::new(dr.velocity_mps[0], dr.velocity_mps[1]);
-        // Time already predicted past the previous DR's end with the velocity then known (≥ 0: the
-        // filter never goes back before a DR's end).
-        let predicted_s = self.t_ns.saturating_sub(self.dr_end_ns) as f64 / NS_PER_S;
+        // Time already predicted into this interval with the velocity then known (≥ 0: the filter never
+        // goes back before a DR's end).
+        let start_ns = self.dr_end_ns.max(wire::ns_from_s(start_s));
+        let predicted_s = self.t_ns.saturating_sub(start_ns) as f64 / NS_PER_S;
         // Predict first: it validates the velocity and the time (leaving the state untouched when it
         // refuses them), and on the mean it commutes with the translation.
         self.ekf
@@ -470,7 +493,7 @@ impl Localizer {
             self.reports,
         ]
         .iter()
-        .fold(bus::clock::Digest::new(), |mut d, &word| {
+        .fold(Digest::new(), |mut d, &word| {
             d.u64(word);
             d
         })
@@ -478,116 +501,106 @@ impl Localizer {
     }
 }
 
-/// Decodes one delivery of the localizer's inbox; a payload that does not decode is
-/// [`ProcessError::Decode`] naming the key.
-fn decode_delivery(delivery: &Delivery, dr_key: &str, rx_key: &str) -> Result<Input, ProcessError> {
-    let decode_error = |source| ProcessError::Decode {
-        key: delivery.key.clone(),
-        source,
-    };
-    if delivery.key == dr_key {
-        wire::decode::<DeadReckoning>(&delivery.payload)
-            .map(Input::DeadReckoning)
-            .map_err(decode_error)
-    } else if delivery.key == rx_key {
-        wire::decode::<Reception>(&delivery.payload)
-            .map(Input::Reception)
-            .map_err(decode_error)
-    } else {
-        Err(ProcessError::Failed(format!(
-            "a message on `{}`, which the localizer did not subscribe to",
-            delivery.key
-        )))
+/// One AUV's localizer as a node of the driver: member `localizer-<auv>`, reading the AUV's dead
+/// reckoning and its modem's receptions, publishing its estimates and its error reports (as
+/// [`Transmit`]s from its modem address). Purely reactive: it never asks for an event of its own.
+#[derive(Clone, Debug)]
+pub struct LocalizerNode {
+    localizer: Localizer,
+    name: String,
+    dr_key: String,
+    rx_key: String,
+    estimate_key: String,
+    tx_key: String,
+}
+
+impl LocalizerNode {
+    /// The node of AUV `auv` in `mission`; an unknown AUV is an error naming the ones there are.
+    pub fn new(mission: &Mission, auv: &str) -> Result<Self, LocalizerError> {
+        Ok(Self::from_localizer(
+            Localizer::new(mission, auv)?,
+            &mission.name,
+            auv,
+        ))
+    }
+
+    /// The node around an existing `localizer` (a restarted process resuming its estimate).
+    pub fn from_localizer(localizer: Localizer, mission: &str, auv: &str) -> Self {
+        Self {
+            localizer,
+            name: members::localizer(auv),
+            dr_key: keys::dead_reckoning(mission, auv),
+            rx_key: keys::acoustic_rx(mission, auv),
+            estimate_key: keys::estimate(mission, auv),
+            tx_key: keys::acoustic_tx(mission, auv),
+        }
+    }
+
+    /// The estimator.
+    pub fn localizer(&self) -> &Localizer {
+        &self.localizer
     }
 }
 
-/// Runs one AUV's localizer on the lockstep clock until the run stops or shutdown is requested.
-///
-/// Member `localizer-<auv>`; subscribes to the AUV's dead reckoning and acoustic receptions, publishes its
-/// estimates and its error reports (as [`Transmit`]s from its modem address). Purely reactive: it never
-/// asks the clock for an event of its own.
-pub async fn run(
-    config: Config,
-    session: bus::Session,
-    mut shutdown: Shutdown,
-) -> Result<(), ProcessError> {
-    let Config {
-        mission,
-        auv,
-        step_timeout,
-    } = config;
-    let mut localizer =
-        Localizer::new(&mission, &auv).map_err(|e| ProcessError::BadInput(e.to_string()))?;
-    let dr_key = keys::dead_reckoning(&mission.name, &auv);
-    let rx_key = keys::acoustic_rx(&mission.name, &auv);
-    let estimate_key = keys::estimate(&mission.name, &auv);
-    let tx_key = keys::acoustic_tx(&mission.name, &auv);
+impl Node for LocalizerNode {
+    type Input = Input;
 
-    let name = members::localizer(&auv);
-    let mut member = Member::new(session, &mission.name, &name, step_timeout).await?;
-    member.subscribe(&dr_key).await?;
-    member.subscribe(&rx_key).await?;
-    member.declare_output(&estimate_key).await?;
-    member.declare_output(&tx_key).await?;
-    member.join(step_timeout).await?;
-    tracing::info!(member = %name, address = localizer.address(), "joined the clock");
+    fn name(&self) -> &str {
+        &self.name
+    }
 
-    loop {
-        let step = tokio::select! {
-            step = member.next_step() => step?,
-            () = shutdown.requested() => {
-                tracing::info!(member = %name, "shutdown requested");
-                return Ok(());
-            }
-        };
-        let inbox = match step {
-            Step::Run { inbox, .. } => inbox,
-            Step::Stop(stop) => {
-                tracing::info!(member = %name, completed = stop.completed, reason = %stop.reason, "run stopped");
-                return Ok(());
-            }
-        };
-        let inputs = inbox
-            .iter()
-            .map(|delivery| decode_delivery(delivery, &dr_key, &rx_key))
-            .collect::<Result<Vec<_>, _>>()?;
-        let publications = localizer
-            .step(inputs)
-            .map_err(|e| ProcessError::Failed(e.to_string()))?;
-        for publication in publications {
-            match publication {
-                Publication::Estimate(estimate) => {
-                    member
-                        .publish(&estimate_key, wire::encode(&estimate))
-                        .await?;
-                }
-                Publication::Transmit(transmit) => {
-                    member.publish(&tx_key, wire::encode(&transmit)).await?;
-                }
+    fn subscriptions(&self) -> Vec<String> {
+        vec![self.dr_key.clone(), self.rx_key.clone()]
+    }
+
+    fn outputs(&self) -> Vec<String> {
+        vec![self.estimate_key.clone(), self.tx_key.clone()]
+    }
+
+    fn decode(&self, key: &str, payload: &[u8]) -> Result<Input, Refusal> {
+        if key == self.dr_key {
+            decode_checked(payload).map(Input::DeadReckoning)
+        } else if key == self.rx_key {
+            decode_checked(payload).map(Input::Reception)
+        } else {
+            Err(Refusal::Unexpected(format!(
+                "`{key}` is not read by {}",
+                self.name
+            )))
+        }
+    }
+
+    fn step(
+        &mut self,
+        _now_ns: u64,
+        mut inputs: Vec<Input>,
+        out: &mut Outbox,
+    ) -> Result<(), NodeError> {
+        sort_inbox(&mut inputs);
+        for input in &inputs {
+            match input {
+                Input::DeadReckoning(dr) => match self.localizer.on_dead_reckoning(dr) {
+                    Ok(estimate) => out.publish(self.estimate_key.clone(), &estimate),
+                    Err(e) => out.reject(self.dr_key.clone(), e),
+                },
+                Input::Reception(rx) => match self.localizer.on_reception(rx) {
+                    Ok(Some(outcome)) => {
+                        out.publish(self.estimate_key.clone(), &outcome.estimate);
+                        out.publish(self.tx_key.clone(), &outcome.transmit);
+                    }
+                    Ok(None) => {}
+                    Err(e) => out.reject(self.rx_key.clone(), e),
+                },
             }
         }
-        member.done(None, localizer.digest()).await?;
+        Ok(())
     }
-}
 
-/// survey-auv-localizer's command line (also `navstack survey-auv-localizer`).
-#[derive(Clone, Debug, clap::Args)]
-pub struct Args {
-    #[command(flatten)]
-    pub process: bus::process::ProcessArgs,
-    /// The AUV's id, as in the mission file.
-    #[arg(long, value_name = "ID")]
-    pub auv: String,
-}
+    fn next_event_ns(&self) -> Option<u64> {
+        None
+    }
 
-/// The process: run until the clock stops, report.
-pub fn main(args: Args) -> std::process::ExitCode {
-    bus::process::main("survey-auv-localizer", args.process, |ctx| async move {
-        let config = Config {
-            mission: ctx.mission,
-            auv: args.auv,
-            step_timeout: ctx.step_timeout,
-        };
-        run(config, ctx.session, ctx.shutdown).await
-    })
+    fn digest(&self) -> u64 {
+        self.localizer.digest()
+    }
 }

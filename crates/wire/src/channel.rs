@@ -18,6 +18,17 @@ pub struct Transmit {
 
 impl Message for Transmit {
     const NAME: &'static str = "Transmit";
+
+    fn check(&self) -> Result<(), String> {
+        if self.frame.len() > crate::acoustic::MAX_REPORT_BYTES {
+            return Err(format!(
+                "a {}-byte frame, more than any modem frame ({} bytes)",
+                self.frame.len(),
+                crate::acoustic::MAX_REPORT_BYTES
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// A modem delivers a received frame. `header.t_ns` is when the frame is handed to the node (arrival
@@ -37,4 +48,17 @@ pub struct Reception {
 
 impl Message for Reception {
     const NAME: &'static str = "Reception";
+
+    fn check(&self) -> Result<(), String> {
+        if self.arrival_ns > self.header.t_ns {
+            return Err(format!(
+                "arrival at {} ns after its delivery at {} ns",
+                self.arrival_ns, self.header.t_ns
+            ));
+        }
+        if self.frame.len() > crate::acoustic::MAX_REPORT_BYTES {
+            return Err(format!("a {}-byte frame", self.frame.len()));
+        }
+        Ok(())
+    }
 }

@@ -8,16 +8,30 @@ use serde::de::DeserializeOwned;
 use serde::Serialize;
 
 /// The version of every message layout in this crate.
-pub const WIRE_VERSION: u8 = 1;
+pub const WIRE_VERSION: u8 = 2;
 
 /// A type that crosses the wire. `NAME` appears in decode errors.
 pub trait Message: Serialize + DeserializeOwned {
     /// The message's name, for errors and logs.
     const NAME: &'static str;
+
+    /// Whether the values are possible (finite numbers, consistent times): what
+    /// [`crate::node::decode_checked`] refuses beyond the encoding. Every value is possible by default.
+    fn check(&self) -> Result<(), String> {
+        Ok(())
+    }
+}
+
+/// Checks that every value is finite, naming the field.
+pub fn finite(field: &str, values: &[f64]) -> Result<(), String> {
+    match values.iter().find(|v| !v.is_finite()) {
+        Some(v) => Err(format!("`{field}` is {v}, expected a finite number")),
+        None => Ok(()),
+    }
 }
 
 /// Why bytes are not a valid message.
-#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[derive(Clone, Debug, thiserror::Error, PartialEq, Eq)]
 pub enum DecodeError {
     /// No bytes at all.
     #[error("{message}: empty payload (expected a version byte, then the message)")]

@@ -106,6 +106,83 @@ pub fn node_any(mission: &str) -> String {
     format!("navstack/{mission}/node/*")
 }
 
+/// `navstack/<mission>/status/<member>`: [`crate::node::NodeStatus`]. Published by each process's driver
+/// (every second of wall time and when it stops, outside the lockstep clock's counts); subscribed by the
+/// launcher, `navstack evaluate` and anyone watching a run.
+pub fn status(mission: &str, member: &str) -> String {
+    format!("navstack/{mission}/status/{member}")
+}
+
+/// `navstack/<mission>/status/*`.
+pub fn status_any(mission: &str) -> String {
+    format!("navstack/{mission}/status/*")
+}
+
+/// A key of a mission, parsed: which stream it is and whose.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Key<'a> {
+    /// [`acoustic_tx`] of a node.
+    AcousticTx(&'a str),
+    /// [`acoustic_rx`] of a node.
+    AcousticRx(&'a str),
+    /// [`dead_reckoning`] of an AUV.
+    DeadReckoning(&'a str),
+    /// [`beacon_nav`].
+    BeaconNav,
+    /// [`beacon_command`].
+    BeaconCommand,
+    /// [`truth`] of a node.
+    Truth(&'a str),
+    /// [`estimate`] of an AUV.
+    Estimate(&'a str),
+    /// [`planner_state`].
+    PlannerState,
+    /// [`planned_path`].
+    PlannedPath,
+    /// [`sim_grant`].
+    SimGrant,
+    /// [`sim_ready`] of a member.
+    SimReady(&'a str),
+    /// [`sim_stop`].
+    SimStop,
+    /// [`node`]: a member's liveliness token.
+    Node(&'a str),
+    /// [`status`] of a member.
+    Status(&'a str),
+}
+
+/// Parses `key` as one of `mission`'s keys (None for anything else, wildcards included).
+pub fn parse<'a>(mission: &str, key: &'a str) -> Option<Key<'a>> {
+    let rest = key
+        .strip_prefix("navstack/")?
+        .strip_prefix(mission)?
+        .strip_prefix('/')?;
+    let chunks: Vec<&'a str> = rest.split('/').collect();
+    if chunks
+        .iter()
+        .any(|c| c.is_empty() || c.contains('*') || c.contains('$'))
+    {
+        return None;
+    }
+    Some(match chunks.as_slice() {
+        ["acoustic", "tx", node] => Key::AcousticTx(node),
+        ["acoustic", "rx", node] => Key::AcousticRx(node),
+        ["vehicle", "beacon", "nav"] => Key::BeaconNav,
+        ["vehicle", "beacon", "command"] => Key::BeaconCommand,
+        ["vehicle", auv, "dr"] => Key::DeadReckoning(auv),
+        ["truth", node] => Key::Truth(node),
+        ["auv", auv, "estimate"] => Key::Estimate(auv),
+        ["beacon", "state"] => Key::PlannerState,
+        ["beacon", "plan"] => Key::PlannedPath,
+        ["sim", "grant"] => Key::SimGrant,
+        ["sim", "ready", member] => Key::SimReady(member),
+        ["sim", "stop"] => Key::SimStop,
+        ["node", name] => Key::Node(name),
+        ["status", member] => Key::Status(member),
+        _ => return None,
+    })
+}
+
 /// The last chunk of a key expression (the node or member name of the keys above).
 pub fn last_chunk(key: &str) -> &str {
     key.rsplit('/').next().unwrap_or(key)

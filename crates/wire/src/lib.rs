@@ -9,7 +9,10 @@
 //! - One module per direction on the bus: [`channel`] (nodes ↔ the acoustic channel), [`vehicle`]
 //!   (world-sim ↔ the vehicles' sensors and actuators), [`nav`] (localizers and the planner → everyone),
 //!   [`sim`] (the lockstep clock).
-//! - [`keys`]: the key expressions, each documented with who publishes and who subscribes.
+//! - [`keys`]: the key expressions, each documented with who publishes and who subscribes, and their
+//!   parser; [`table`]: the node table (nodes, modem addresses, member names, who publishes on which key).
+//! - [`origin`]: the attachment naming the publisher and numbering its payloads; [`node`]: the contract
+//!   between a process's sans-IO core and the driver in `bus`.
 //!
 //! Every bus message starts with a [`Header`] carrying the (simulated or real) time at which it was
 //! produced, in nanoseconds, and a per-stream sequence number. Zenoh's own timestamps are not used: a
@@ -20,7 +23,10 @@ pub mod channel;
 pub mod codec;
 pub mod keys;
 pub mod nav;
+pub mod node;
+pub mod origin;
 pub mod sim;
+pub mod table;
 pub mod vehicle;
 
 pub use codec::{decode, encode, DecodeError, Message, WIRE_VERSION};
@@ -35,6 +41,18 @@ pub struct Header {
     pub t_ns: u64,
     /// Per-stream sequence number, from 0, so that a receiver can count gaps.
     pub seq: u64,
+}
+
+/// The header at the front of an encoded bus message, if the bytes start with one (every message of
+/// [`channel`], [`vehicle`] and [`nav`] does), without decoding the rest.
+pub fn peek_header(bytes: &[u8]) -> Option<Header> {
+    let (&version, body) = bytes.split_first()?;
+    if version != WIRE_VERSION {
+        return None;
+    }
+    postcard::take_from_bytes::<Header>(body)
+        .ok()
+        .map(|(h, _)| h)
 }
 
 /// Nanoseconds in a second.

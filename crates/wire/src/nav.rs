@@ -23,6 +23,11 @@ pub struct Estimate {
 
 impl Message for Estimate {
     const NAME: &'static str = "Estimate";
+
+    fn check(&self) -> Result<(), String> {
+        crate::codec::finite("position_m", &self.position_m)?;
+        crate::codec::finite("covariance_m2", &self.covariance_m2)
+    }
 }
 
 /// The planner's model of one AUV's error (the paper's ellipse).
@@ -55,6 +60,14 @@ pub struct PlannerState {
 
 impl Message for PlannerState {
     const NAME: &'static str = "PlannerState";
+
+    fn check(&self) -> Result<(), String> {
+        crate::codec::finite("turn_rad", &[self.turn_rad])?;
+        for m in &self.model {
+            crate::codec::finite("model", &[m.eps_m, m.epsbar_m, m.theta_rad])?;
+        }
+        Ok(())
+    }
 }
 
 /// An offline plan: the beacon's whole path, published once before the beacon starts to follow it, so

@@ -20,6 +20,18 @@ pub struct DeadReckoning {
 
 impl Message for DeadReckoning {
     const NAME: &'static str = "DeadReckoning";
+
+    fn check(&self) -> Result<(), String> {
+        crate::codec::finite("interval_s", &[self.interval_s])?;
+        crate::codec::finite("velocity_mps", &self.velocity_mps)?;
+        if self.interval_s <= 0.0 {
+            return Err(format!(
+                "`interval_s` is {}, expected a positive length",
+                self.interval_s
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// The beacon's own navigation (GPS on a surface craft): where it is now.
@@ -35,6 +47,11 @@ pub struct NavFix {
 
 impl Message for NavFix {
     const NAME: &'static str = "NavFix";
+
+    fn check(&self) -> Result<(), String> {
+        crate::codec::finite("position_m", &self.position_m)?;
+        crate::codec::finite("heading_rad", &[self.heading_rad])
+    }
 }
 
 /// The planner's command to the beacon vehicle: turn by `turn_rad` now and hold speed for one period.
@@ -52,6 +69,11 @@ pub struct BeaconCommand {
 
 impl Message for BeaconCommand {
     const NAME: &'static str = "BeaconCommand";
+
+    fn check(&self) -> Result<(), String> {
+        crate::codec::finite("turn_rad", &[self.turn_rad])?;
+        crate::codec::finite("speed_mps", &[self.speed_mps])
+    }
 }
 
 /// Ground truth of one vehicle (simulation only: read by the channel emulator and the evaluator).
@@ -67,4 +89,9 @@ pub struct Truth {
 
 impl Message for Truth {
     const NAME: &'static str = "Truth";
+
+    fn check(&self) -> Result<(), String> {
+        crate::codec::finite("position_m", &self.position_m)?;
+        crate::codec::finite("velocity_mps", &self.velocity_mps)
+    }
 }

@@ -4,6 +4,8 @@
 use wire::acoustic::{AcousticFrame, BeaconPing, ErrorReport};
 use wire::channel::{Reception, Transmit};
 use wire::nav::{Estimate, ModelEllipse, PlannedPath, PlannerState};
+use wire::node::NodeStatus;
+use wire::origin::Origin;
 use wire::sim::{Grant, Ready, Stop};
 use wire::vehicle::{BeaconCommand, DeadReckoning, NavFix, Truth};
 use wire::{decode, encode, Header, Message};
@@ -149,6 +151,29 @@ fn nav_messages() {
 }
 
 #[test]
+fn origin_and_status() {
+    check(
+        Origin {
+            sender: "localizer-auv1".into(),
+            incarnation: 0x0123_4567_89ab_cdef,
+            seq: 300,
+        },
+        GOLDEN_ORIGIN,
+    );
+    check(
+        NodeStatus {
+            header: HEADER,
+            member: "a".into(),
+            incarnation: 7,
+            accepted: 1000,
+            rejected: vec![("k".into(), 3)],
+            stopped: true,
+        },
+        GOLDEN_STATUS,
+    );
+}
+
+#[test]
 fn sim_messages() {
     check(
         Grant {
@@ -189,23 +214,26 @@ fn sim_messages() {
     );
 }
 
-// Read against postcard's wire format: the version byte 01, then e.g. for the ping: 00 (variant Ping),
+// Read against postcard's wire format: the version byte 02 (01 before origins were attached), then e.g. for the ping: 00 (variant Ping),
 // 00 (beacon 0), cf05 (seq 719, varint), 80e3bae41a (7 190 000 000 µs, varint), f2c001 (12 345 cm,
 // zigzag varint), 896a (−6 789 cm): 15 bytes of the 32 a Micro-Modem frame holds.
-const GOLDEN_PING: &str = "010000cf0580e3bae41af2c001896a";
-const GOLDEN_REPORT: &str = "010102ac0280bcc1960b9f8d0680dc0b649c03808001";
-const GOLDEN_TRANSMIT: &str = "018080c58bc6d101cf050103010002";
-const GOLDEN_RECEPTION: &str = "018080c58bc6d101cf050080beeddbc5d10103010002";
-const GOLDEN_DR: &str = "018080c58bc6d101cf050000000000002440000000000000f83f000000000000d0bf";
-const GOLDEN_NAVFIX: &str = "018080c58bc6d101cf05000000000000594000000000000004c0000000000000e03f";
-const GOLDEN_COMMAND: &str = "018080c58bc6d101cf05cf05666666666666e6bf000000000000f83f";
+const GOLDEN_PING: &str = "020000cf0580e3bae41af2c001896a";
+const GOLDEN_REPORT: &str = "020102ac0280bcc1960b9f8d0680dc0b649c03808001";
+const GOLDEN_TRANSMIT: &str = "028080c58bc6d101cf050103010002";
+const GOLDEN_RECEPTION: &str = "028080c58bc6d101cf050080beeddbc5d10103010002";
+const GOLDEN_DR: &str = "028080c58bc6d101cf050000000000002440000000000000f83f000000000000d0bf";
+const GOLDEN_NAVFIX: &str = "028080c58bc6d101cf05000000000000594000000000000004c0000000000000e03f";
+const GOLDEN_COMMAND: &str = "028080c58bc6d101cf05cf05666666666666e6bf000000000000f83f";
 const GOLDEN_TRUTH: &str =
-    "018080c58bc6d101cf05000000000000f03f00000000000000400000000000000000000000000000f8bf";
-const GOLDEN_ESTIMATE: &str = "018080c58bc6d101cf0500000000000024400000000000003440000000000000f03f000000000000e03f0000000000001040bc0503";
-const GOLDEN_PLANNER_STATE: &str = "018080c58bc6d101cf05cf05000000000000000001010461757631000000000000f03f0000000000000c40000000000000f0bf";
+    "028080c58bc6d101cf05000000000000f03f00000000000000400000000000000000000000000000f8bf";
+const GOLDEN_ESTIMATE: &str = "028080c58bc6d101cf0500000000000024400000000000003440000000000000f03f000000000000e03f0000000000001040bc0503";
+const GOLDEN_PLANNER_STATE: &str = "028080c58bc6d101cf05cf05000000000000000001010461757631000000000000f03f0000000000000c40000000000000f0bf";
 const GOLDEN_PLANNED_PATH: &str =
-    "018080c58bc6d101cf05000000000000244002000000000000594000000000000059400000000000c05c40000000000000594001666666666666e6bf";
-const GOLDEN_GRANT: &str = "010380d88ee16f011261636f75737469632f74782f626561636f6e03";
-const GOLDEN_READY: &str = "0109776f726c642d73696d030180a0be81950100edfd03";
-const GOLDEN_READY_JOINED: &str = "010161ffffffffffffffffff01000000";
-const GOLDEN_STOP: &str = "010104646f6e65802dedfd03";
+    "028080c58bc6d101cf05000000000000244002000000000000594000000000000059400000000000c05c40000000000000594001666666666666e6bf";
+const GOLDEN_GRANT: &str = "020380d88ee16f011261636f75737469632f74782f626561636f6e03";
+const GOLDEN_READY: &str = "0209776f726c642d73696d030180a0be81950100edfd03";
+const GOLDEN_READY_JOINED: &str = "020161ffffffffffffffffff01000000";
+const GOLDEN_STOP: &str = "020104646f6e65802dedfd03";
+// Origin: 0e and the 14 bytes of "localizer-auv1", the incarnation as a 9-byte varint, 300 as ac02.
+const GOLDEN_ORIGIN: &str = "020e6c6f63616c697a65722d61757631ef9bafcdf8acd19101ac02";
+const GOLDEN_STATUS: &str = "028080c58bc6d101cf05016107e80701016b0301";

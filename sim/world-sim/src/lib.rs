@@ -4,11 +4,9 @@
 //! the commands it receives (within its turn-rate limit) and runs at its speed, and every AUV's
 //! dead-reckoning sensors measure its mean velocity over each period with white noise of variance α/τ
 //! per axis, so that a dead-reckoned position's error variance grows by α per second, as the planner's
-//! model assumes. [`run`] adapts it to the bus: it is the clock's [`bus::clock::Master`] and also one of
-//! its members, publishing truth, the beacon's navigation fix and the AUVs' dead reckoning at every
-//! t_k = kτ, k = 0..=T.
-
-use std::time::Duration;
+//! model assumes. [`WorldNode`] is the node the driver in `bus` runs: it publishes truth, the beacon's
+//! navigation fix and the AUVs' dead reckoning at every t_k = kτ, k = 0..=T, on either clock. In a
+//! lockstep run the world-sim process is also the clock's master.
 
 use navcore::beacon::{BeaconState, Turn};
 use navcore::mission::Mission;
@@ -16,11 +14,10 @@ use navcore::rng::RandomStream;
 use navcore::survey::SurveyPath;
 use navcore::Vec2;
 
-use bus::clock::{Master, Member, RunSummary, Step};
-use bus::process::{members, ProcessError, Shutdown};
-use bus::Session;
+use wire::node::{decode_checked, Digest, Node, NodeError, Outbox, Refusal};
+use wire::table::{members, BEACON};
 use wire::vehicle::{BeaconCommand, DeadReckoning, NavFix, Truth};
-use wire::{decode, encode, keys, ns_from_s, Header};
+use wire::{keys, ns_from_s, Header};
 
 /// What world-sim publishes at one of its own events.
 #[derive(Clone, Debug, PartialEq)]
@@ -212,7 +209,7 @@ impl World {
 
     /// A digest of the world's state.
     pub fn digest(&self) -> u64 {
-        bus::clock::Digest::new()
+        Digest::new()
             .f64(self.beacon.position_m.x)
             .f64(self.beacon.position_m.y)
             .f64(self.beacon.heading_rad)
@@ -225,163 +222,102 @@ fn heading_after(beacon: &BeaconState, turn_rad: f64) -> Vec2 {
     navcore::geometry::unit(beacon.heading_rad + turn_rad)
 }
 
-/// world-sim's configuration.
-#[derive(Clone, Debug)]
-pub struct Config {
-    /// The mission.
-    pub mission: Mission,
-    /// How long a step may take before the run is declared stalled.
-    pub step_timeout: Duration,
-    /// How long to wait for every member to join.
-    pub join_timeout: Duration,
-    /// Members beyond the mission's own processes (e.g. the launcher's evaluator).
-    pub extra_members: Vec<String>,
+/// The world as a node of the driver: member `world-sim`, reading the planner's commands, publishing
+/// every vehicle's truth, the beacon's fix and the AUVs' dead reckoning at each step's time, and asking
+/// to be woken at the next step.
+pub struct WorldNode {
+    world: World,
+    mission: String,
+    command_key: String,
+    /// The next step to advance to.
+    next_step: u64,
 }
 
-/// The members of a mission's clock: world-sim, the planner, the channel, one localizer per AUV, and
-/// `extra`.
-pub fn clock_members(mission: &Mission, extra: &[String]) -> Vec<String> {
-    let mut all = vec![
-        members::WORLD_SIM.to_owned(),
-        members::BEACON_PLANNER.to_owned(),
-        members::CHANNEL.to_owned(),
-    ];
-    all.extend(mission.auvs.iter().map(|a| members::localizer(&a.id)));
-    all.extend(extra.iter().cloned());
-    all
-}
-
-/// Runs the world and the clock until the mission ends, a member fails, or shutdown.
-pub async fn run(
-    config: Config,
-    session: Session,
-    mut shutdown: Shutdown,
-) -> Result<RunSummary, ProcessError> {
-    let mission = &config.mission;
-    let name = &mission.name;
-    let mut master = Master::new(
-        &session,
-        name,
-        clock_members(mission, &config.extra_members),
-        config.step_timeout,
-    )
-    .await?;
-    let mut member = Member::new(
-        session.clone(),
-        name,
-        members::WORLD_SIM,
-        config.step_timeout,
-    )
-    .await?;
-    member.subscribe(&keys::beacon_command(name)).await?;
-    member.declare_output(&keys::truth(name, "beacon")).await?;
-    member.declare_output(&keys::beacon_nav(name)).await?;
-    for auv in &mission.auvs {
-        member.declare_output(&keys::truth(name, &auv.id)).await?;
-        member
-            .declare_output(&keys::dead_reckoning(name, &auv.id))
-            .await?;
+impl WorldNode {
+    /// The world of `mission` at t = 0.
+    pub fn new(mission: &Mission) -> Self {
+        Self {
+            world: World::new(mission),
+            mission: mission.name.clone(),
+            command_key: keys::beacon_command(&mission.name),
+            next_step: 0,
+        }
     }
-    let world = World::new(mission);
-    let end_ns = world.time_ns(world.steps() + 1);
-    let join_timeout = config.join_timeout;
-    let clock = async move {
-        master.wait_joined(join_timeout).await?;
-        match master.run(0, end_ns, |_, _| {}).await {
-            Ok(summary) => {
-                master
-                    .stop(true, "mission complete", summary.steps, summary.digest)
-                    .await?;
-                Ok(summary)
-            }
-            Err(err) => {
-                // Tell the others why; the error itself is what this process reports.
-                let _ = master.stop(false, &err.to_string(), 0, 0).await;
-                Err(ProcessError::Bus(err))
-            }
-        }
-    };
-    let world_member = async move {
-        member.join(join_timeout).await?;
-        simulate(member, world).await
-    };
-    tokio::select! {
-        (clock, world) = async { tokio::join!(clock, world_member) } => {
-            world?;
-            clock
-        }
-        _ = shutdown.requested() => Err(ProcessError::Failed("interrupted".into())),
+
+    /// The world.
+    pub fn world(&self) -> &World {
+        &self.world
     }
 }
 
-async fn simulate(mut member: Member, mut world: World) -> Result<(), ProcessError> {
-    let mission = member.mission().to_owned();
-    let mut next_step = 0u64;
-    loop {
-        let (grant, inbox) = match member.next_step().await? {
-            Step::Stop(_) => return Ok(()),
-            Step::Run { grant, inbox } => (grant, inbox),
-        };
-        for delivery in &inbox {
-            let command: BeaconCommand =
-                decode(&delivery.payload).map_err(|source| ProcessError::Decode {
-                    key: delivery.key.clone(),
-                    source,
-                })?;
-            world
-                .on_command(&command)
-                .map_err(|e| ProcessError::Failed(e.to_string()))?;
-            // The beacon's velocity for the period ahead changed: say so, for the channel's extrapolation.
-            let truth = world.beacon_truth(2 * world.step + 1);
-            member
-                .publish(&keys::truth(&mission, "beacon"), encode(&truth))
-                .await?;
+impl Node for WorldNode {
+    type Input = BeaconCommand;
+
+    fn name(&self) -> &str {
+        members::WORLD_SIM
+    }
+
+    fn subscriptions(&self) -> Vec<String> {
+        vec![self.command_key.clone()]
+    }
+
+    fn outputs(&self) -> Vec<String> {
+        let m = &self.mission;
+        let mut keys = vec![keys::truth(m, BEACON), keys::beacon_nav(m)];
+        for (auv, _) in &self.world.auvs {
+            keys.push(keys::truth(m, auv));
+            keys.push(keys::dead_reckoning(m, auv));
         }
-        if next_step <= world.steps() && grant.t_ns >= world.time_ns(next_step) {
-            let outputs = world.advance_to(next_step);
+        keys
+    }
+
+    fn decode(&self, key: &str, payload: &[u8]) -> Result<BeaconCommand, Refusal> {
+        if key == self.command_key {
+            decode_checked(payload)
+        } else {
+            Err(Refusal::Unexpected(format!(
+                "`{key}` is not read by world-sim"
+            )))
+        }
+    }
+
+    /// Commands first (each also republishes the beacon's truth: its velocity for the period ahead
+    /// changed, which the channel extrapolates with), then the next step if its time has come.
+    fn step(
+        &mut self,
+        now_ns: u64,
+        commands: Vec<BeaconCommand>,
+        out: &mut Outbox,
+    ) -> Result<(), NodeError> {
+        let m = self.mission.clone();
+        for command in &commands {
+            match self.world.on_command(command) {
+                Ok(()) => {
+                    let truth = self.world.beacon_truth(2 * self.world.step + 1);
+                    out.publish(keys::truth(&m, BEACON), &truth);
+                }
+                Err(e) => out.reject(self.command_key.clone(), e),
+            }
+        }
+        if self.next_step <= self.world.steps() && now_ns >= self.world.time_ns(self.next_step) {
+            let outputs = self.world.advance_to(self.next_step);
             for (node, truth) in &outputs.truths {
-                member
-                    .publish(&keys::truth(&mission, node), encode(truth))
-                    .await?;
+                out.publish(keys::truth(&m, node), truth);
             }
-            member
-                .publish(&keys::beacon_nav(&mission), encode(&outputs.nav))
-                .await?;
+            out.publish(keys::beacon_nav(&m), &outputs.nav);
             for (auv, dr) in &outputs.dead_reckoning {
-                member
-                    .publish(&keys::dead_reckoning(&mission, auv), encode(dr))
-                    .await?;
+                out.publish(keys::dead_reckoning(&m, auv), dr);
             }
-            next_step += 1;
+            self.next_step += 1;
         }
-        let next_event = (next_step <= world.steps()).then(|| world.time_ns(next_step));
-        member.done(next_event, world.digest()).await?;
+        Ok(())
     }
-}
 
-/// world-sim's command line (also `navstack world-sim`).
-#[derive(Clone, Debug, clap::Args)]
-pub struct Args {
-    #[command(flatten)]
-    pub process: bus::process::ProcessArgs,
-    /// A clock member beyond the mission's processes, e.g. the launcher's `evaluator` (repeatable).
-    #[arg(long = "member", value_name = "NAME")]
-    pub members: Vec<String>,
-    /// How long to wait for every member to join (s).
-    #[arg(long, value_name = "SECONDS", default_value_t = 30.0)]
-    pub join_timeout_s: f64,
-}
+    fn next_event_ns(&self) -> Option<u64> {
+        (self.next_step <= self.world.steps()).then(|| self.world.time_ns(self.next_step))
+    }
 
-/// The process: parse nothing more, run until the mission ends, report.
-pub fn main(args: Args) -> std::process::ExitCode {
-    let join_timeout = Duration::from_secs_f64(args.join_timeout_s.max(0.1));
-    bus::process::main("world-sim", args.process, |ctx| async move {
-        let config = Config {
-            mission: ctx.mission,
-            step_timeout: ctx.step_timeout,
-            join_timeout,
-            extra_members: args.members,
-        };
-        run(config, ctx.session, ctx.shutdown).await.map(|_| ())
-    })
+    fn digest(&self) -> u64 {
+        self.world.digest()
+    }
 }

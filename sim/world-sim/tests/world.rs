@@ -1,10 +1,11 @@
 //! The simulated world without a bus: beacon kinematics under commands, the turn-rate limit, dead
-//! reckoning whose noise matches the planner's α, and the clock's member set.
+//! reckoning whose noise matches the planner's α, and the node as the driver runs it.
 
 use navcore::mission::Mission;
-use wire::vehicle::BeaconCommand;
-use wire::Header;
-use world_sim::{clock_members, World, WorldError};
+use wire::node::{Node, Outbox};
+use wire::vehicle::{BeaconCommand, NavFix};
+use wire::{keys, Header};
+use world_sim::{World, WorldError, WorldNode};
 
 fn mission() -> Mission {
     Mission::parse(include_str!("../../../config/paper-1auv.toml"), "t").expect("valid mission")
@@ -105,16 +106,52 @@ fn dead_reckoning_noise_grows_the_position_error_by_alpha_per_second() {
 }
 
 #[test]
-fn the_clock_has_one_member_per_process() {
+fn the_node_publishes_each_step_at_its_time_and_refuses_bad_commands_without_stopping() {
     let m = mission();
+    let mut node = WorldNode::new(&m);
+    assert_eq!(node.next_event_ns(), Some(0));
+    let mut out = Outbox::default();
+    node.step(0, vec![], &mut out).unwrap();
+    let keys_out: Vec<&str> = out.publications.iter().map(|p| p.key.as_str()).collect();
     assert_eq!(
-        clock_members(&m, &["evaluator".to_owned()]),
+        keys_out,
         [
-            "world-sim",
-            "beacon-planner",
-            "acoustic-channel-emulator",
-            "localizer-auv1",
-            "evaluator"
+            keys::truth("paper-1auv", "beacon"),
+            keys::truth("paper-1auv", "auv1"),
+            keys::beacon_nav("paper-1auv"),
         ]
     );
+    assert_eq!(node.next_event_ns(), Some(10_000_000_000));
+    // Woken early (the wall clock's rounding): nothing happens before the step's time.
+    let mut early = Outbox::default();
+    node.step(9_999_999_999, vec![], &mut early).unwrap();
+    assert!(early.publications.is_empty());
+    // A command for another step is refused and counted; a good one republishes the beacon's truth.
+    let mut out = Outbox::default();
+    node.step(
+        1_000,
+        vec![command(5, 0.1), command(0, f64::NAN), command(0, 0.3)],
+        &mut out,
+    )
+    .unwrap();
+    assert_eq!(out.rejections.len(), 2, "{:?}", out.rejections);
+    assert!(out.rejections[0].reason.contains("step 5"), "{:?}", out.rejections);
+    assert_eq!(out.publications.len(), 1);
+    // The step after: the beacon turned by the (clamped) command.
+    let mut out = Outbox::default();
+    node.step(10_000_000_000, vec![], &mut out).unwrap();
+    let nav = out
+        .publications
+        .iter()
+        .find(|p| p.key == keys::beacon_nav("paper-1auv"))
+        .unwrap();
+    let nav: NavFix = wire::decode(&nav.payload).unwrap();
+    assert!((nav.heading_rad - 0.3).abs() < 1e-12, "{}", nav.heading_rad);
+    assert_eq!(
+        out.publications.len(),
+        4,
+        "truths of both, the fix and the AUV's dead reckoning"
+    );
+    // A payload the node does not read is refused at decoding.
+    assert!(node.decode(&keys::beacon_nav("paper-1auv"), &[]).is_err());
 }

@@ -1,0 +1,115 @@
+//! The gate every payload passes before a node sees it: its [`Origin`] must name the key's publisher,
+//! its sequence number must be new, its time must lie within the mission. What is refused is counted per
+//! key and logged now and then, never once per payload, and the process goes on.
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use wire::keys;
+use wire::node::Refusal;
+use wire::origin::Origin;
+use wire::table::publisher_allowed;
+
+/// How often (at most) refusals are logged, per process.
+const LOG_EVERY: Duration = Duration::from_secs(5);
+
+#[derive(Debug, Default)]
+struct Counts {
+    accepted: u64,
+    rejected: BTreeMap<String, u64>,
+    last_log: Option<Instant>,
+    unlogged: u64,
+}
+
+/// The counts of a process's gate, shared by everything in the process that receives (a node's driver
+/// and, in world-sim, the clock master).
+#[derive(Clone, Debug, Default)]
+pub struct Rejections(Arc<Mutex<Counts>>);
+
+impl Rejections {
+    /// A new, empty count.
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    /// Counts a refused payload on `key`, logging it unless a refusal was logged less than 5 s ago
+    /// (then the next log line says how many went unlogged).
+    pub fn reject(&self, key: &str, why: &Refusal) {
+        let mut c = self.lock();
+        *c.rejected.entry(key.to_owned()).or_insert(0) += 1;
+        let now = Instant::now();
+        if c.last_log
+            .is_none_or(|t| now.duration_since(t) >= LOG_EVERY)
+        {
+            let unlogged = std::mem::take(&mut c.unlogged);
+            c.last_log = Some(now);
+            drop(c);
+            tracing::warn!(%key, unlogged_since_last = unlogged, "refused a payload: {why}");
+        } else {
+            c.unlogged += 1;
+        }
+    }
+
+    /// Counts a payload delivered to the node.
+    pub fn accept(&self) {
+        self.lock().accepted += 1;
+    }
+
+    /// Payloads delivered so far.
+    pub fn accepted(&self) -> u64 {
+        self.lock().accepted
+    }
+
+    /// Refusals so far, per key in key order.
+    pub fn rejected(&self) -> Vec<(String, u64)> {
+        self.lock()
+            .rejected
+            .iter()
+            .map(|(k, n)| (k.clone(), *n))
+            .collect()
+    }
+
+    /// Refusals so far, on every key.
+    pub fn rejected_total(&self) -> u64 {
+        self.lock().rejected.values().sum()
+    }
+
+    fn lock(&self) -> std::sync::MutexGuard<'_, Counts> {
+        // A panic while holding the lock cannot leave the counts inconsistent: take them as they are.
+        self.0.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+/// Checks a payload's attachment: an [`Origin`] naming a sender that publishes on `key` (by the node
+/// table), and, if the payload starts with a header, a time no later than `end_ns`.
+pub fn check_origin(
+    mission: &str,
+    key: &str,
+    attachment: Option<&[u8]>,
+    payload: &[u8],
+    end_ns: u64,
+) -> Result<Origin, Refusal> {
+    let bytes = attachment.ok_or_else(|| Refusal::NoOrigin("no attachment".into()))?;
+    let origin: Origin = wire::decode(bytes).map_err(|e| Refusal::NoOrigin(e.to_string()))?;
+    let parsed = keys::parse(mission, key)
+        .ok_or_else(|| Refusal::Unexpected(format!("`{key}` is no key of mission `{mission}`")))?;
+    if !publisher_allowed(&parsed, &origin.sender) {
+        return Err(Refusal::WrongSender {
+            sender: origin.sender,
+        });
+    }
+    if let Some(header) = wire::peek_header(payload) {
+        if header.t_ns > end_ns {
+            return Err(Refusal::Invalid {
+                message: "header",
+                reason: format!(
+                    "time {} s is after the mission's end ({} s)",
+                    wire::s_from_ns(header.t_ns),
+                    wire::s_from_ns(end_ns)
+                ),
+            });
+        }
+    }
+    Ok(origin)
+}

@@ -1,0 +1,5 @@
+//! navstack's processes as libraries: each process is its node (from its crate) run by `bus`'s driver.
+//! The thin mains in `src/bin/` and the process subcommands of `navstack` (what `navstack run` starts)
+//! are the same functions, [`processes`].
+
+pub mod processes;

@@ -1,0 +1,215 @@
+//! The four processes: command line, the checks that need the mission (before any network), the node,
+//! the driver. world-sim is also the lockstep clock's master.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::time::Duration;
+
+use acoustic_channel_emulator::ChannelNode;
+use beacon_planner::PlannerNode;
+use bus::clock::Master;
+use bus::driver::{drive, ClockMode};
+use bus::process::{self, Context, ProcessArgs, ProcessError};
+use survey_auv_localizer::{Localizer, LocalizerNode};
+use wire::nav::Estimate;
+use wire::table::NodeTable;
+use world_sim::WorldNode;
+
+fn table(mission: &navcore::mission::Mission) -> Result<NodeTable, ProcessError> {
+    NodeTable::new(mission.auvs.iter().map(|a| a.id.as_str()))
+        .map_err(|e| ProcessError::BadInput(e.to_string()))
+}
+
+/// world-sim's command line (also `navstack world-sim`).
+#[derive(Clone, Debug, clap::Args)]
+pub struct WorldSimArgs {
+    #[command(flatten)]
+    pub process: ProcessArgs,
+    /// A clock member beyond the mission's processes, e.g. the launcher's `evaluator` (repeatable).
+    #[arg(long = "member", value_name = "NAME")]
+    pub members: Vec<String>,
+    /// How long to wait for every member to join (s).
+    #[arg(long, value_name = "SECONDS", default_value_t = 30.0)]
+    pub join_timeout_s: f64,
+}
+
+/// world-sim: the truth and the sensors on either clock; in lockstep also the clock's master, which
+/// waits for every member to join, runs the mission and tells everyone it is over.
+pub fn world_sim(args: WorldSimArgs) -> ExitCode {
+    let join_timeout = Duration::from_secs_f64(args.join_timeout_s.max(0.1));
+    let extra = args.members;
+    process::main(
+        "world-sim",
+        args.process,
+        |mission| table(mission).map(|_| ()),
+        |ctx| async move {
+            let mut node = WorldNode::new(&ctx.mission);
+            let ClockMode::Lockstep(timing) = ctx.driver.clock else {
+                return drive(
+                    &mut node,
+                    &ctx.session,
+                    &ctx.driver,
+                    ctx.rejections,
+                    ctx.shutdown,
+                )
+                .await
+                .map(|_| ());
+            };
+            let mut members = table(&ctx.mission)?.members();
+            members.extend(extra);
+            let mut master = Master::new(
+                &ctx.session,
+                &ctx.mission.name,
+                members,
+                timing,
+                ctx.rejections.clone(),
+            )
+            .await?;
+            let end_ns = ctx.driver.end_ns;
+            let mut interrupt = ctx.shutdown.clone();
+            let clock = async move {
+                let outcome = tokio::select! {
+                    outcome = async {
+                        master.wait_joined(join_timeout).await?;
+                        master.run(0, end_ns, |_, _| {}).await
+                    } => outcome.map_err(ProcessError::Bus),
+                    () = interrupt.requested() => Err(ProcessError::Failed("interrupted".into())),
+                };
+                match outcome {
+                    Ok(summary) => {
+                        master
+                            .stop(true, "mission complete", summary.steps, summary.digest)
+                            .await?;
+                        Ok(())
+                    }
+                    Err(ProcessError::Failed(reason)) => {
+                        // A signal: a clean stop for everyone.
+                        master.stop(false, &reason, 0, 0).await?;
+                        Ok(())
+                    }
+                    Err(err) => {
+                        // Tell the others why; the error itself is what this process reports.
+                        let _ = master.stop(false, &err.to_string(), 0, 0).await;
+                        Err(err)
+                    }
+                }
+            };
+            let world = drive(
+                &mut node,
+                &ctx.session,
+                &ctx.driver,
+                ctx.rejections.clone(),
+                ctx.shutdown.clone(),
+            );
+            let (clock, world) = tokio::join!(clock, world);
+            clock?;
+            world.map(|_| ())
+        },
+    )
+}
+
+/// beacon-planner's command line (also `navstack beacon-planner`).
+#[derive(Clone, Debug, clap::Args)]
+pub struct BeaconPlannerArgs {
+    #[command(flatten)]
+    pub process: ProcessArgs,
+}
+
+/// beacon-planner: pings and decides on every navigation fix.
+pub fn beacon_planner(args: BeaconPlannerArgs) -> ExitCode {
+    process::main(
+        "beacon-planner",
+        args.process,
+        |mission| table(mission).map(|_| ()),
+        |ctx| async move { drive_node(PlannerNode::new(&ctx.mission), ctx).await },
+    )
+}
+
+/// acoustic-channel-emulator's command line (also `navstack acoustic-channel-emulator`).
+#[derive(Clone, Debug, clap::Args)]
+pub struct ChannelArgs {
+    #[command(flatten)]
+    pub process: ProcessArgs,
+}
+
+/// acoustic-channel-emulator: the water between the vehicles.
+pub fn acoustic_channel_emulator(args: ChannelArgs) -> ExitCode {
+    process::main(
+        "acoustic-channel-emulator",
+        args.process,
+        |mission| table(mission).map(|_| ()),
+        |ctx| async move {
+            let node = ChannelNode::new(&ctx.mission)
+                .map_err(|e| ProcessError::BadInput(e.to_string()))?;
+            drive_node(node, ctx).await
+        },
+    )
+}
+
+/// survey-auv-localizer's command line (also `navstack survey-auv-localizer`).
+#[derive(Clone, Debug, clap::Args)]
+pub struct LocalizerArgs {
+    #[command(flatten)]
+    pub process: ProcessArgs,
+    /// The AUV's id, as in the mission file.
+    #[arg(long, value_name = "ID")]
+    pub auv: String,
+    /// Start from this estimate instead of the mission's start (a restarted process): a file holding
+    /// one encoded `Estimate`, the last this AUV's localizer published (`navstack run` writes it when it
+    /// restarts the process).
+    #[arg(long, value_name = "FILE")]
+    pub resume_from: Option<PathBuf>,
+}
+
+/// survey-auv-localizer: one AUV's estimate.
+pub fn survey_auv_localizer(args: LocalizerArgs) -> ExitCode {
+    let auv = args.auv;
+    let resume_from = args.resume_from;
+    let check_auv = auv.clone();
+    process::main(
+        "survey-auv-localizer",
+        args.process,
+        move |mission| {
+            Localizer::new(mission, &check_auv)
+                .map(|_| ())
+                .map_err(|e| ProcessError::BadInput(format!("--auv: {e}")))
+        },
+        |ctx| async move {
+            let localizer = match &resume_from {
+                None => Localizer::new(&ctx.mission, &auv),
+                Some(path) => {
+                    let bytes = std::fs::read(path).map_err(|e| {
+                        ProcessError::BadInput(format!(
+                            "--resume-from `{}`: cannot read it: {e}",
+                            path.display()
+                        ))
+                    })?;
+                    let estimate: Estimate = wire::node::decode_checked(&bytes).map_err(|e| {
+                        ProcessError::BadInput(format!("--resume-from `{}`: {e}", path.display()))
+                    })?;
+                    tracing::warn!(
+                        t_s = wire::s_from_ns(estimate.header.t_ns),
+                        "resuming from the last published estimate"
+                    );
+                    Localizer::resume(&ctx.mission, &auv, &estimate)
+                }
+            }
+            .map_err(|e| ProcessError::BadInput(e.to_string()))?;
+            let node = LocalizerNode::from_localizer(localizer, &ctx.mission.name, &auv);
+            drive_node(node, ctx).await
+        },
+    )
+}
+
+/// Drives `node` until the run ends.
+async fn drive_node<N: wire::node::Node>(mut node: N, ctx: Context) -> Result<(), ProcessError> {
+    drive(
+        &mut node,
+        &ctx.session,
+        &ctx.driver,
+        ctx.rejections,
+        ctx.shutdown,
+    )
+    .await
+    .map(|_| ())
+}
