@@ -28,6 +28,9 @@ pub struct AuvSample {
     pub ekf_sigma_m: f64,
     /// The planner's model error sqrt(ε² + ε̄²) at step k (m).
     pub model_error_m: f64,
+    /// Whether the localizer published an estimate for t_k; if not (it was down, or the run was cut
+    /// short), the sample holds the last estimate before, which is what any user of the estimates had.
+    pub fresh: bool,
 }
 
 impl AuvSample {
@@ -128,6 +131,20 @@ impl Evaluator {
     /// Everything seen, with the links counted and the run's stop.
     pub fn observations(&self, stop: Option<Stop>) -> Observations {
         let mut obs = self.obs.clone();
+        for (j, samples) in obs.auvs.iter_mut().enumerate() {
+            let start = self.mission.auvs[j].path.position_at(0.0);
+            let mut held = (
+                [start.x, start.y],
+                self.mission.model.initial_error_m * 2f64.sqrt(),
+            );
+            for s in samples.iter_mut() {
+                if s.fresh {
+                    held = (s.estimate_m, s.ekf_sigma_m);
+                } else {
+                    (s.estimate_m, s.ekf_sigma_m) = held;
+                }
+            }
+        }
         obs.links = self
             .links
             .iter()
@@ -182,6 +199,7 @@ impl Evaluator {
                 let s = &mut self.obs.auvs[j][k - 1];
                 s.estimate_m = estimate.position_m;
                 s.ekf_sigma_m = (estimate.covariance_m2[0] + estimate.covariance_m2[2]).sqrt();
+                s.fresh = true;
             }
             Input::State(state) => {
                 let k = state.step as usize;

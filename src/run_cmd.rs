@@ -75,6 +75,9 @@ struct AuvReport {
     true_error_m: Stats,
     ekf_sigma_m: Stats,
     model_error_m: Stats,
+    /// Steps for which the localizer published no estimate (down, restarting): scored with the last
+    /// estimate before.
+    steps_without_estimate: usize,
 }
 
 #[derive(Serialize)]
@@ -373,7 +376,11 @@ async fn launch(
         }
     };
     progress.finish_and_clear();
-    let mut reports = finish(&mut processes, outcome.is_ok()).await;
+    let mut reports = finish(
+        &mut processes,
+        outcome.as_ref().is_ok_and(|f| !f.interrupted),
+    )
+    .await;
     if args.reverse_start {
         // The report lists the processes in the same order whatever order they started in.
         reports.reverse();
@@ -568,6 +575,7 @@ fn write_outputs(
             true_error_m: stats(samples.iter().map(AuvSample::true_error_m).collect()),
             ekf_sigma_m: stats(samples.iter().map(|s| s.ekf_sigma_m).collect()),
             model_error_m: stats(samples.iter().map(|s| s.model_error_m).collect()),
+            steps_without_estimate: samples.iter().filter(|s| !s.fresh).count(),
         });
         let path = out.join(format!("track-{}.csv", auv.id));
         let mut csv = BufWriter::new(

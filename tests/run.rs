@@ -387,3 +387,165 @@ fn offline_mode_follows_the_plan_the_model_predicts() {
     );
     std::fs::remove_dir_all(&out).unwrap();
 }
+
+#[test]
+fn the_default_mission_runs_on_the_wall_clock_with_the_error_of_lockstep() {
+    let out = out_dir("wall");
+    let wall = run_mission(None, &out, &["--clock", "wall", "--time-scale", "300"]);
+    assert_eq!(wall["clock"], "wall");
+    assert_eq!(f(&wall["time_scale"]), 300.0);
+    assert_eq!(wall["completed"], true);
+    // 7200 s of mission time at 300 × is 24 s of wall time, plus the start.
+    let wall_s = f(&wall["wall_time_s"]);
+    assert!((24.0..40.0).contains(&wall_s), "{wall_s} s");
+    let lockstep = run_mission(None, &out_dir("wall-ref"), &[]);
+    let (w, l) = (
+        f(&wall["auvs"][0]["true_error_m"]["rms"]),
+        f(&lockstep["auvs"][0]["true_error_m"]["rms"]),
+    );
+    assert!(w < 6.0 && (w - l).abs() < 2.0, "wall {w} m, lockstep {l} m");
+    let ping = wall["links"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|l| l["from"] == "beacon")
+        .unwrap()
+        .clone();
+    assert_eq!(ping["sent"], 721, "a ping every step: {ping}");
+    for p in wall["processes"].as_array().unwrap() {
+        assert_eq!(p["exit_code"], 0, "{p}");
+        assert_eq!(p["restarts"], 0, "{p}");
+        assert_eq!(p["rejected_inputs"], 0, "{p}");
+    }
+    let _ = std::fs::remove_dir_all(&out);
+    let _ = std::fs::remove_dir_all(out_dir("wall-ref"));
+}
+
+/// Waits until `path` holds `needle`, or panics after `timeout` showing the run's logs.
+fn wait_for_line(path: &Path, needle: &str, out: &Path, child: &mut std::process::Child) {
+    let deadline = Instant::now() + Duration::from_secs(60);
+    while !std::fs::read_to_string(path).is_ok_and(|t| t.contains(needle)) {
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            let _ = child.wait();
+            panic!("no `{needle}` in {}:\n{}", path.display(), logs(out));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+#[test]
+fn on_the_wall_clock_a_killed_localizer_is_restarted_and_the_mission_completes() {
+    let out = out_dir("wall-kill");
+    let mut child = navstack(&[
+        "run",
+        "--out",
+        out.to_str().unwrap(),
+        "--json",
+        "--clock",
+        "wall",
+        "--time-scale",
+        "300",
+    ])
+    .env("NAVSTACK_LOG", "warn,navstack=info")
+    .stdout(Stdio::piped())
+    .stderr(Stdio::piped())
+    .spawn()
+    .expect("navstack starts");
+    // Under way: the localizer's status file says it has taken in a few hundred payloads.
+    let status = out.join("status").join("localizer-auv1.json");
+    let deadline = Instant::now() + Duration::from_secs(60);
+    loop {
+        let accepted = std::fs::read_to_string(&status)
+            .ok()
+            .and_then(|t| serde_json::from_str::<Value>(&t).ok())
+            .and_then(|v| v["accepted"].as_u64())
+            .unwrap_or(0);
+        if accepted > 300 {
+            break;
+        }
+        if Instant::now() > deadline {
+            let _ = child.kill();
+            panic!("the localizer never got going:\n{}", logs(&out));
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let pid =
+        find_process(&["survey-auv-localizer", out.to_str().unwrap()]).expect("the localizer runs");
+    assert!(Command::new("kill")
+        .args(["-9", &pid.to_string()])
+        .status()
+        .unwrap()
+        .success());
+    let log = out.join("logs").join("localizer-auv1.log");
+    wait_for_line(
+        &log,
+        "resuming from the last published estimate",
+        &out,
+        &mut child,
+    );
+    let output = child.wait_with_output().unwrap();
+    assert!(
+        output.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&output.stderr),
+        logs(&out)
+    );
+    let r: Value = serde_json::from_slice(&output.stdout).unwrap();
+    let localizer = r["processes"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|p| p["name"] == "localizer-auv1")
+        .unwrap()
+        .clone();
+    assert_eq!(localizer["restarts"], 1, "{localizer}");
+    assert_eq!(localizer["exit_code"], 0, "{localizer}");
+    let auv = &r["auvs"][0];
+    assert!(f(&auv["true_error_m"]["rms"]) < 8.0, "{auv}");
+    assert!(f(&auv["true_error_m"]["max"]) < 25.0, "{auv}");
+    let _ = std::fs::remove_dir_all(&out);
+}
+
+#[test]
+fn sigterm_stops_the_run_and_every_process_and_writes_what_it_has() {
+    let out = out_dir("sigterm");
+    let child = start_and_wait_for_steps(&out, 300);
+    assert!(Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap()
+        .success());
+    let output = child.wait_with_output().unwrap();
+    assert_eq!(
+        output.status.code(),
+        Some(1),
+        "an interrupted run is not a success"
+    );
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(stderr.contains("interrupted"), "{stderr}");
+    let r: Value = serde_json::from_slice(&output.stdout).expect("the partial report");
+    assert_eq!(r["completed"], false);
+    assert!(
+        f(&r["sim_time_s"]) > 0.0 && f(&r["sim_time_s"]) < 7200.0,
+        "{}",
+        r["sim_time_s"]
+    );
+    // Every process stopped cleanly on the signal, well before its 30 s step timeout.
+    for p in r["processes"].as_array().unwrap() {
+        assert_eq!(p["exit_code"], 0, "{p}");
+    }
+    for process in [
+        "world-sim",
+        "beacon-planner",
+        "acoustic-channel-emulator",
+        "survey-auv-localizer",
+    ] {
+        assert_eq!(
+            find_process(&[process, out.to_str().unwrap()]),
+            None,
+            "{process} still runs"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}

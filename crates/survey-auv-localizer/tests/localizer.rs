@@ -361,9 +361,9 @@ fn a_garbage_frame_is_an_error_naming_the_sender_and_reports_are_ignored() {
 #[test]
 fn out_of_contract_dead_reckoning_is_an_error() {
     let mut loc = auv2();
-    // An interval that does not start at 0.
+    // An interval that starts before 0 (it overlaps what the filter already dead-reckoned).
     let mut first = dr(1, Vec2::new(1.0, 0.0));
-    first.interval_s = 5.0;
+    first.interval_s = 15.0;
     assert!(matches!(
         loc.on_dead_reckoning(&first),
         Err(LocalizerError::DeadReckoningInterval { .. })
@@ -382,6 +382,27 @@ fn out_of_contract_dead_reckoning_is_an_error() {
     loc.on_dead_reckoning(&dr(1, Vec2::new(1.0, 0.0))).unwrap();
     // The same interval again overlaps.
     assert!(loc.on_dead_reckoning(&dr(1, Vec2::new(1.0, 0.0))).is_err());
+}
+
+#[test]
+fn a_gap_in_dead_reckoning_is_bridged_with_the_velocity_then_known() {
+    // On the wall clock a DR message can be lost: the next one starts later than the last one ended.
+    let v = Vec2::new(1.0, 0.5);
+    let mut gapped = auv2();
+    gapped.on_dead_reckoning(&dr(1, v)).unwrap();
+    let after_gap = gapped.on_dead_reckoning(&dr(3, v)).unwrap();
+    let mut full = auv2();
+    full.on_dead_reckoning(&dr(1, v)).unwrap();
+    full.on_dead_reckoning(&dr(2, v)).unwrap();
+    let reference = full.on_dead_reckoning(&dr(3, v)).unwrap();
+    // At constant velocity the bridged gap is exactly what the lost message would have said.
+    assert!((position(&after_gap) - position(&reference)).norm() < 1e-9);
+    assert!((after_gap.covariance_m2[0] - reference.covariance_m2[0]).abs() < 1e-9);
+    // The late message, arriving after all, is refused: it would count its interval twice.
+    assert!(matches!(
+        gapped.on_dead_reckoning(&dr(2, v)),
+        Err(LocalizerError::DeadReckoningInterval { .. })
+    ));
 }
 
 #[test]

@@ -135,7 +135,11 @@ fn the_node_publishes_each_step_at_its_time_and_refuses_bad_commands_without_sto
     )
     .unwrap();
     assert_eq!(out.rejections.len(), 2, "{:?}", out.rejections);
-    assert!(out.rejections[0].reason.contains("step 5"), "{:?}", out.rejections);
+    assert!(
+        out.rejections[0].reason.contains("step 5"),
+        "{:?}",
+        out.rejections
+    );
     assert_eq!(out.publications.len(), 1);
     // The step after: the beacon turned by the (clamped) command.
     let mut out = Outbox::default();
