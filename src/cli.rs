@@ -19,6 +19,8 @@ pub enum Command {
     Run(RunArgs),
     /// Run a Zenoh router for processes started by hand, on this or other hosts, until Ctrl-C.
     Router(RouterArgs),
+    /// Score a run whose processes were started by hand (on any hosts): report, tracks and plots.
+    Evaluate(EvaluateArgs),
     /// The world-sim process (the same as the `world-sim` binary).
     #[command(name = "world-sim")]
     WorldSim(navstack::processes::WorldSimArgs),
@@ -123,6 +125,38 @@ pub struct RunArgs {
     /// Lockstep: how long a process may be away from the bus before the run gives up on it (s).
     #[arg(long, value_name = "SECONDS", default_value_t = 60.0)]
     pub partition_grace_s: f64,
+}
+
+#[derive(Debug, Args)]
+pub struct EvaluateArgs {
+    /// The mission file the run's processes were given.
+    #[arg(long, value_name = "FILE")]
+    pub mission: PathBuf,
+    /// The run's router (repeatable).
+    #[arg(long = "connect", short = 'e', value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Directory for report.json, the tracks and the plots.
+    #[arg(long, value_name = "DIR")]
+    pub out: PathBuf,
+    /// The run's clock: lockstep (join as clock member `evaluator`: give world-sim
+    /// `--member evaluator`) or wall (observe from `--epoch` to the mission's end).
+    #[arg(long, value_enum, default_value_t = bus::process::Clock::Lockstep)]
+    pub clock: bus::process::Clock,
+    /// Wall clock: the run's epoch, RFC 3339.
+    #[arg(long, value_name = "RFC3339")]
+    pub epoch: Option<String>,
+    /// Wall clock: the run's time scale.
+    #[arg(long, value_name = "K", default_value_t = 1.0)]
+    pub time_scale: f64,
+    /// The run's seed, if it overrode the mission's (for the report).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Lockstep: how long a member may be away from the bus before the evaluator gives up (s).
+    #[arg(long, value_name = "SECONDS", default_value_t = 60.0)]
+    pub partition_grace_s: f64,
+    /// Print report.json to stdout instead of the summary table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

@@ -7,6 +7,7 @@ use clap::Parser;
 use navstack::processes;
 
 mod cli;
+mod evaluate_cmd;
 mod evaluator;
 mod experiment;
 mod missions;
@@ -27,6 +28,7 @@ fn main() -> ExitCode {
         cli::Command::SurveyAuvLocalizer(args) => return processes::survey_auv_localizer(args),
         cli::Command::Run(args) => run_cmd::run(&args),
         cli::Command::Router(args) => run_cmd::router(&args),
+        cli::Command::Evaluate(args) => evaluate_cmd::run(&args),
         cli::Command::Plan(args) => plan_cmd::run(&args),
         cli::Command::Experiment(cli::ExperimentCommand::Paper(args)) => {
             experiment::run_paper(&args)

@@ -81,28 +81,29 @@ struct AuvReport {
 }
 
 #[derive(Serialize)]
-struct ProcessReport {
-    name: String,
-    pid: u32,
-    exit_code: Option<i32>,
+pub(crate) struct ProcessReport {
+    pub name: String,
+    /// None for a process on another host (`navstack evaluate`).
+    pub pid: Option<u32>,
+    pub exit_code: Option<i32>,
     /// Times the launcher restarted it (wall clock only).
-    restarts: u32,
+    pub restarts: u32,
     /// Payloads it received and refused (bad version, bad encoding, wrong sender, stale), all
     /// incarnations.
-    rejected_inputs: u64,
+    pub rejected_inputs: u64,
     /// The same, per key.
-    rejected_by_key: BTreeMap<String, u64>,
+    pub rejected_by_key: BTreeMap<String, u64>,
 }
 
 #[derive(Serialize)]
-struct Report {
+pub(crate) struct Report {
     mission: String,
     seed: u64,
     mode: Mode,
     clock: &'static str,
     time_scale: f64,
     /// Whether the mission ran to its end (false: interrupted; the report holds what was seen).
-    completed: bool,
+    pub completed: bool,
     sim_time_s: f64,
     wall_time_s: f64,
     real_time_factor: f64,
@@ -117,12 +118,12 @@ struct Report {
     digest: String,
 }
 
-/// What the launch produced.
-struct Launched {
-    obs: Observations,
-    processes: Vec<ProcessReport>,
-    evaluator_rejected: u64,
-    completed: bool,
+/// What a run produced, for its report.
+pub(crate) struct Launched {
+    pub obs: Observations,
+    pub processes: Vec<ProcessReport>,
+    pub evaluator_rejected: u64,
+    pub completed: bool,
 }
 
 pub fn run(args: &RunArgs) -> anyhow::Result<()> {
@@ -175,7 +176,14 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         .build()?;
     let launched = runtime.block_on(launch(&mission, &mission_file, &out, args))?;
     let wall_time_s = started.elapsed().as_secs_f64();
-    let report = write_outputs(&mission, launched, args, wall_time_s, &out)?;
+    let report = write_outputs(
+        &mission,
+        launched,
+        args.clock,
+        args.time_scale,
+        wall_time_s,
+        &out,
+    )?;
     if args.json {
         println!("{}", serde_json::to_string_pretty(&report)?);
     } else {
@@ -515,7 +523,7 @@ async fn finish(processes: &mut [Process], ended: bool) -> Vec<ProcessReport> {
     }
     let mut reports = Vec::new();
     for p in processes.iter_mut() {
-        let pid = p.child.id().unwrap_or(0);
+        let pid = p.child.id();
         let status = match tokio::time::timeout(Duration::from_secs(10), p.child.wait()).await {
             Ok(Ok(status)) => Some(status),
             _ => {
@@ -551,10 +559,12 @@ fn last_line(log: &Path) -> String {
         .unwrap_or_else(|| format!("no output (see `{}`)", log.display()))
 }
 
-fn write_outputs(
+/// Writes `report.json`, the tracks and the plot of a run on `clock` (at `time_scale`) into `out`.
+pub(crate) fn write_outputs(
     mission: &Mission,
     launched: Launched,
-    args: &RunArgs,
+    clock: Clock,
+    time_scale: f64,
     wall_time_s: f64,
     out: &Path,
 ) -> anyhow::Result<Report> {
@@ -622,11 +632,11 @@ fn write_outputs(
         mission: mission.name.clone(),
         seed: mission.seed,
         mode: mission.planner.mode,
-        clock: match args.clock {
+        clock: match clock {
             Clock::Lockstep => "lockstep",
             Clock::Wall => "wall",
         },
-        time_scale: args.time_scale,
+        time_scale,
         completed: launched.completed,
         sim_time_s,
         wall_time_s,
@@ -699,7 +709,7 @@ fn figure(mission: &Mission, obs: &Observations) -> Figure {
     }
 }
 
-fn print_summary(report: &Report, out: &Path) {
+pub(crate) fn print_summary(report: &Report, out: &Path) {
     println!(
         "mission {} ({:?}, seed {}): {:.0} s simulated in {:.2} s of wall time (real-time factor {:.0}), {} clock steps",
         report.mission, report.mode, report.seed, report.sim_time_s, report.wall_time_s, report.real_time_factor, report.steps

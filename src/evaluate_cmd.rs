@@ -1,0 +1,163 @@
+//! `navstack evaluate`: scores a run whose processes were started by hand, on any hosts (DESIGN 5.5).
+//! In lockstep it joins the clock as member `evaluator` (world-sim must be given `--member evaluator`);
+//! on the wall clock it observes from the epoch to the mission's end. It writes the same report, tracks
+//! and plots as `navstack run`; each process's refusals come from the statuses it publishes.
+
+use std::collections::BTreeMap;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use bus::clock::Timing;
+use bus::driver::{drive, ClockMode, DriverConfig, WallClock};
+use bus::gate::{check_origin, Rejections};
+use bus::process::{mission_end_ns, parse_epoch, Clock, Shutdown};
+use bus::session::BusArgs;
+use wire::node::NodeStatus;
+
+use crate::cli::EvaluateArgs;
+use crate::evaluator::Evaluator;
+use crate::missions;
+use crate::run_cmd::{self, Launched, ProcessReport};
+
+pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
+    let started = Instant::now();
+    let mut mission = missions::load(Some(&args.mission))?;
+    if let Some(seed) = args.seed {
+        mission.seed = seed;
+    }
+    if args.connect.is_empty() {
+        return Err(missions::BadInput("--connect: give the endpoint of the run's router".into()).into());
+    }
+    let clock = match args.clock {
+        Clock::Lockstep => {
+            if args.epoch.is_some() || args.time_scale != 1.0 {
+                return Err(missions::BadInput(
+                    "--epoch and --time-scale are for the wall clock: add --clock wall".into(),
+                )
+                .into());
+            }
+            ClockMode::Lockstep(Timing {
+                step_timeout: Duration::from_secs(30),
+                grace: Duration::from_secs_f64(args.partition_grace_s),
+            })
+        }
+        Clock::Wall => {
+            let Some(epoch) = &args.epoch else {
+                return Err(missions::BadInput(
+                    "--epoch: the wall clock needs the run's epoch (the one its processes got)".into(),
+                )
+                .into());
+            };
+            if !(args.time_scale.is_finite() && args.time_scale > 0.0) {
+                return Err(missions::BadInput(format!(
+                    "--time-scale: expected a positive factor, got {}",
+                    args.time_scale
+                ))
+                .into());
+            }
+            ClockMode::Wall(WallClock {
+                epoch: parse_epoch(epoch).map_err(|e| missions::BadInput(e.to_string()))?,
+                time_scale: args.time_scale,
+            })
+        }
+    };
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating `{}`", args.out.display()))?;
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    let launched = runtime.block_on(async {
+        let shutdown = Shutdown::on_signals();
+        let session = bus::session::open_waiting(&BusArgs {
+            connect: args.connect.clone(),
+            ..BusArgs::client("")
+        })
+        .await?;
+        // The processes' statuses, for their refusal counts.
+        let statuses: Arc<Mutex<BTreeMap<String, NodeStatus>>> = Arc::default();
+        let sink = statuses.clone();
+        let name = mission.name.clone();
+        let _status = session
+            .declare_subscriber(wire::keys::status_any(&mission.name))
+            .callback(move |sample| {
+                let key = sample.key_expr().as_str();
+                let payload = sample.payload().to_bytes();
+                let attachment = sample.attachment().map(|a| a.to_bytes().into_owned());
+                let checked = check_origin(&name, key, attachment.as_deref(), &payload, u64::MAX)
+                    .ok()
+                    .and_then(|_| wire::decode::<NodeStatus>(&payload).ok());
+                if let (Some(status), Ok(mut all)) = (checked, sink.lock()) {
+                    all.insert(status.member.clone(), status);
+                }
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("subscribing to the statuses: {e}"))?;
+        let mut evaluator = Evaluator::new(&mission, |_| {})?;
+        let rejections = Rejections::new();
+        let driver = DriverConfig {
+            mission: mission.name.clone(),
+            end_ns: mission_end_ns(&mission),
+            clock,
+            status_file: None,
+        };
+        let finished = drive(&mut evaluator, &session, &driver, rejections.clone(), shutdown).await?;
+        // Every process publishes a last status when it stops: wait a little for them.
+        let members = wire::table::NodeTable::new(mission.auvs.iter().map(|a| a.id.as_str()))?.members();
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(3);
+        let all_stopped = || {
+            statuses.lock().is_ok_and(|all| {
+                members.iter().all(|m| all.get(m).is_some_and(|s| s.stopped))
+            })
+        };
+        while !all_stopped() && tokio::time::Instant::now() < deadline {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        let processes = statuses
+            .lock()
+            .map(|all| {
+                all.values()
+                    .filter(|s| s.member != wire::table::members::EVALUATOR)
+                    .map(|s| ProcessReport {
+                        name: s.member.clone(),
+                        pid: None,
+                        exit_code: None,
+                        restarts: 0,
+                        rejected_inputs: s.rejected_total(),
+                        rejected_by_key: s.rejected.iter().cloned().collect(),
+                    })
+                    .collect()
+            })
+            .unwrap_or_default();
+        let completed = !finished.interrupted
+            && finished.stop.as_ref().is_none_or(|stop| stop.completed);
+        let _ = session.close().await;
+        anyhow::Ok(Launched {
+            obs: evaluator.observations(finished.stop),
+            processes,
+            evaluator_rejected: rejections.rejected_total(),
+            completed,
+        })
+    })?;
+    let report = run_cmd::write_outputs(
+        &mission,
+        launched,
+        args.clock,
+        args.time_scale,
+        started.elapsed().as_secs_f64(),
+        &args.out,
+    )?;
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&report)?);
+    } else {
+        run_cmd::print_summary(&report, &args.out);
+    }
+    if !report.completed {
+        anyhow::bail!(
+            "the run did not complete: the partial report is in `{}`",
+            args.out.join("report.json").display()
+        );
+    }
+    Ok(())
+}
