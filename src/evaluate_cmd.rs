@@ -16,9 +16,9 @@ use bus::session::BusArgs;
 use wire::node::NodeStatus;
 
 use crate::cli::EvaluateArgs;
-use crate::evaluator::Evaluator;
 use crate::missions;
 use crate::run_cmd::{self, Launched, ProcessReport};
+use navstack::evaluator::Evaluator;
 
 pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
     let started = Instant::now();
@@ -27,7 +27,9 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
         mission.seed = seed;
     }
     if args.connect.is_empty() {
-        return Err(missions::BadInput("--connect: give the endpoint of the run's router".into()).into());
+        return Err(
+            missions::BadInput("--connect: give the endpoint of the run's router".into()).into(),
+        );
     }
     let clock = match args.clock {
         Clock::Lockstep => {
@@ -45,7 +47,8 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
         Clock::Wall => {
             let Some(epoch) = &args.epoch else {
                 return Err(missions::BadInput(
-                    "--epoch: the wall clock needs the run's epoch (the one its processes got)".into(),
+                    "--epoch: the wall clock needs the run's epoch (the one its processes got)"
+                        .into(),
                 )
                 .into());
             };
@@ -102,13 +105,23 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
             clock,
             status_file: None,
         };
-        let finished = drive(&mut evaluator, &session, &driver, rejections.clone(), shutdown).await?;
+        let finished = drive(
+            &mut evaluator,
+            &session,
+            &driver,
+            rejections.clone(),
+            shutdown,
+        )
+        .await?;
         // Every process publishes a last status when it stops: wait a little for them.
-        let members = wire::table::NodeTable::new(mission.auvs.iter().map(|a| a.id.as_str()))?.members();
+        let members =
+            wire::table::NodeTable::new(mission.auvs.iter().map(|a| a.id.as_str()))?.members();
         let deadline = tokio::time::Instant::now() + Duration::from_secs(3);
         let all_stopped = || {
             statuses.lock().is_ok_and(|all| {
-                members.iter().all(|m| all.get(m).is_some_and(|s| s.stopped))
+                members
+                    .iter()
+                    .all(|m| all.get(m).is_some_and(|s| s.stopped))
             })
         };
         while !all_stopped() && tokio::time::Instant::now() < deadline {
@@ -130,8 +143,8 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
                     .collect()
             })
             .unwrap_or_default();
-        let completed = !finished.interrupted
-            && finished.stop.as_ref().is_none_or(|stop| stop.completed);
+        let completed =
+            !finished.interrupted && finished.stop.as_ref().is_none_or(|stop| stop.completed);
         let _ = session.close().await;
         anyhow::Ok(Launched {
             obs: evaluator.observations(finished.stop),

@@ -1,5 +1,7 @@
 //! navstack's processes as libraries: each process is its node (from its crate) run by `bus`'s driver.
 //! The thin mains in `src/bin/` and the process subcommands of `navstack` (what `navstack run` starts)
-//! are the same functions, [`processes`].
+//! are the same functions, [`processes`]. [`evaluator`] is the node that scores a run (`navstack run`'s
+//! and `navstack evaluate`'s).
 
+pub mod evaluator;
 pub mod processes;

@@ -8,7 +8,6 @@ use navstack::processes;
 
 mod cli;
 mod evaluate_cmd;
-mod evaluator;
 mod experiment;
 mod missions;
 mod plan_cmd;

@@ -19,10 +19,10 @@ use serde::Serialize;
 use tokio::process::{Child, Command};
 
 use crate::cli::RunArgs;
-use crate::evaluator::{AuvSample, Evaluator, LinkCount, Observations};
 use crate::missions;
 use crate::plot::{self, Figure, Series};
 use navcore::metrics::ErrorStats;
+use navstack::evaluator::{AuvSample, Evaluator, LinkCount, Observations};
 
 /// How long a step may take before the run is declared stalled (wall-clock).
 const STEP_TIMEOUT: Duration = Duration::from_secs(30);
@@ -435,7 +435,7 @@ async fn launch(
 async fn restart(
     p: &mut Process,
     exe: &Path,
-    last_estimates: &crate::evaluator::LastEstimates,
+    last_estimates: &navstack::evaluator::LastEstimates,
     mission: &Mission,
     out: &Path,
 ) -> anyhow::Result<()> {

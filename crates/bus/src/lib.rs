@@ -12,13 +12,15 @@
 //!   (liveliness) or a step that stalls stops the run with an error naming the member and the step.
 //! - [`gate`]: the check every payload passes (origin, sequence, time) and the per-key counts of what
 //!   was refused.
-//! - [`driver`]: runs any [`wire::node::Node`] on the lockstep clock or on the wall clock.
+//! - [`driver`]: runs any [`wire::node::Node`] on the lockstep clock or on the wall clock;
+//!   [`memory`]: the same lockstep steps in memory, every node in one process (the test driver).
 //! - [`process`]: what every process's `main` does around its node: [`process::ProcessArgs`] (including
 //!   `--clock`, `--time-scale`, `--epoch`), the mission file, logging, Ctrl-C and SIGTERM, exit statuses.
 
 pub mod clock;
 pub mod driver;
 pub mod gate;
+pub mod memory;
 pub mod process;
 pub mod session;
 
