@@ -139,6 +139,7 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
                         restarts: 0,
                         rejected_inputs: s.rejected_total(),
                         rejected_by_key: s.rejected.iter().cloned().collect(),
+                        input_lateness_ms: None,
                     })
                     .collect()
             })

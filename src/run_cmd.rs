@@ -93,6 +93,11 @@ pub(crate) struct ProcessReport {
     pub rejected_inputs: u64,
     /// The same, per key.
     pub rejected_by_key: BTreeMap<String, u64>,
+    /// Wall clock: how late its inputs arrived after the time in their header (ms; the last
+    /// incarnation's): for a localizer's dead reckoning and receptions, one bus hop plus the
+    /// publisher's waking.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub input_lateness_ms: Option<serde_json::Value>,
 }
 
 #[derive(Serialize)]
@@ -387,6 +392,7 @@ async fn launch(
     let mut reports = finish(
         &mut processes,
         outcome.as_ref().is_ok_and(|f| !f.interrupted),
+        wall,
     )
     .await;
     if args.reverse_start {
@@ -466,12 +472,16 @@ async fn restart(
     Ok(())
 }
 
-/// A status file's refusal counts: the total and per key (none if it is missing or unreadable).
-fn read_status(path: &Path) -> (u64, BTreeMap<String, u64>) {
-    let Some(json) = std::fs::read_to_string(path)
+/// A status file, if it is there and reads.
+fn status_json(path: &Path) -> Option<serde_json::Value> {
+    std::fs::read_to_string(path)
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-    else {
+}
+
+/// A status file's refusal counts: the total and per key (none if it is missing or unreadable).
+fn read_status(path: &Path) -> (u64, BTreeMap<String, u64>) {
+    let Some(json) = status_json(path) else {
         return (0, BTreeMap::new());
     };
     let by_key: BTreeMap<String, u64> = json["rejected_by_key"]
@@ -513,7 +523,7 @@ fn terminate(pid: u32) {
 
 /// Waits for every process to exit (after a normal end they do so by themselves; otherwise they are
 /// asked to stop with SIGTERM, and killed if they have not within 10 s).
-async fn finish(processes: &mut [Process], ended: bool) -> Vec<ProcessReport> {
+async fn finish(processes: &mut [Process], ended: bool, wall: bool) -> Vec<ProcessReport> {
     if !ended {
         for p in processes.iter() {
             if let Some(pid) = p.child.id() {
@@ -542,6 +552,9 @@ async fn finish(processes: &mut [Process], ended: bool) -> Vec<ProcessReport> {
             restarts: p.restarts,
             rejected_inputs: by_key.values().sum(),
             rejected_by_key: by_key,
+            input_lateness_ms: wall
+                .then(|| status_json(&p.status_file).map(|j| j["input_lateness_ms"].clone()))
+                .flatten(),
         });
     }
     reports

@@ -101,6 +101,9 @@ pub struct Finished {
     pub status: NodeStatus,
 }
 
+/// How much earlier than an event the wall-clock driver wakes, to make up for the timer's resolution.
+const TIMER_SLACK: Duration = Duration::from_micros(1200);
+
 /// How often the status is published and written.
 const STATUS_EVERY: Duration = Duration::from_secs(1);
 
@@ -164,7 +167,7 @@ impl StatusReporter {
         let key = self.key.clone();
         self.outlet.put(&key, wire::encode(&status)).await?;
         if let Some(path) = &self.file {
-            write_status(path, &status);
+            write_status(path, &status, rejections);
         }
         Ok(status)
     }
@@ -173,14 +176,21 @@ impl StatusReporter {
 /// Writes `status` as JSON to `path`, atomically (a temporary file renamed over it), so that a reader
 /// never sees half of it. A failure is logged: the status file is for the launcher's report, and losing
 /// it must not stop a vehicle's process.
-fn write_status(path: &std::path::Path, status: &NodeStatus) {
+fn write_status(path: &std::path::Path, status: &NodeStatus, rejections: &Rejections) {
     let rejected: BTreeMap<&str, u64> = status
         .rejected
         .iter()
         .map(|(k, n)| (k.as_str(), *n))
         .collect();
+    let lateness = rejections.lateness();
     let json = serde_json::json!({
         "member": status.member,
+        "input_lateness_ms": {
+            "n": lateness.n,
+            "median": lateness.median_ms,
+            "p99": lateness.p99_ms,
+            "max": lateness.max_ms,
+        },
         "incarnation": format!("{:016x}", status.incarnation),
         "t_s": wire::s_from_ns(status.header.t_ns),
         "accepted": status.accepted,
@@ -400,13 +410,29 @@ async fn drive_wall<N: Node>(
                     rejections.reject(&raw.key, &Refusal::Stale { sender: origin.sender, seq: origin.seq });
                     continue;
                 }
+                // How late it came: its header's time is when its publisher acted on the wall clock
+                // (world-sim's sensors, the planner's fixes), so this is the hop's latency plus the
+                // publisher's waking; for other messages it includes their own meaning of the time.
+                if let Some(header) = wire::peek_header(&raw.payload) {
+                    let late_ns = wall.now_ns().saturating_sub(header.t_ns) as f64;
+                    if header.t_ns > 0 {
+                        rejections.late(late_ns / 1e6 / wall.time_scale);
+                    }
+                }
                 match decode_for(node, &raw.key, &raw.payload, &rejections) {
                     Some(input) => (vec![input], 0),
                     None => continue,
                 }
             }
-            // Woken for an event: it is due, whatever rounding the conversion to an instant did.
-            () = tokio::time::sleep_until(wall.instant_of(wake_ns)) => (Vec::new(), wake_ns),
+            // Woken for an event. tokio's timer rounds a sleep up to its next millisecond: sleep until
+            // just before the event and yield the last stretch, so that events (world-sim's sensors,
+            // the emulator's deliveries) happen on time to a few tens of microseconds.
+            () = tokio::time::sleep_until(wall.instant_of(wake_ns).checked_sub(TIMER_SLACK).unwrap_or_else(tokio::time::Instant::now)) => {
+                while wall.now_ns() < wake_ns && wall.instant_of(wake_ns) > tokio::time::Instant::now() {
+                    tokio::task::yield_now().await;
+                }
+                (Vec::new(), wake_ns)
+            }
             _ = status_tick.tick() => {
                 status.report(now_ns, &rejections, false).await?;
                 continue;

@@ -20,6 +20,25 @@ struct Counts {
     rejected: BTreeMap<String, u64>,
     last_log: Option<Instant>,
     unlogged: u64,
+    /// How late inputs arrived after the time in their header (wall-clock ms), the latest
+    /// [`LATENESS_SAMPLES`] of them.
+    lateness_ms: std::collections::VecDeque<f64>,
+}
+
+/// How many lateness samples are kept for the statistics.
+const LATENESS_SAMPLES: usize = 10_000;
+
+/// Median, 99th percentile and maximum of how late inputs arrived (wall-clock ms).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct Lateness {
+    /// Samples.
+    pub n: usize,
+    /// Median (ms).
+    pub median_ms: f64,
+    /// 99th percentile (ms).
+    pub p99_ms: f64,
+    /// Maximum (ms).
+    pub max_ms: f64,
 }
 
 /// The counts of a process's gate, shared by everything in the process that receives (a node's driver
@@ -54,6 +73,31 @@ impl Rejections {
     /// Counts a payload delivered to the node.
     pub fn accept(&self) {
         self.lock().accepted += 1;
+    }
+
+    /// Records that an input stamped with a time its publisher acted at arrived `ms` later (wall clock).
+    pub fn late(&self, ms: f64) {
+        let mut c = self.lock();
+        if c.lateness_ms.len() == LATENESS_SAMPLES {
+            c.lateness_ms.pop_front();
+        }
+        c.lateness_ms.push_back(ms);
+    }
+
+    /// The lateness of the latest inputs.
+    pub fn lateness(&self) -> Lateness {
+        let mut v: Vec<f64> = self.lock().lateness_ms.iter().copied().collect();
+        if v.is_empty() {
+            return Lateness::default();
+        }
+        v.sort_by(f64::total_cmp);
+        let at = |q: f64| v[((v.len() - 1) as f64 * q).round() as usize];
+        Lateness {
+            n: v.len(),
+            median_ms: at(0.5),
+            p99_ms: at(0.99),
+            max_ms: v[v.len() - 1],
+        }
     }
 
     /// Payloads delivered so far.
