@@ -16,7 +16,10 @@
 //! never changes a step. Joining repeats the member's first Ready until the first grant comes, so it does
 //! not depend on who else subscribes. Lost messages are recovered: a step that makes no progress for
 //! [`RETRY_INTERVAL`] is granted again, and a member that sees a grant again republishes what that step
-//! expects of it (with the same origins, so receivers drop what they already have) and its Ready.
+//! expects of it (with the same origins, so receivers drop what they already have) and its Ready. The
+//! master's repeats and the members' repeated Readies are new publications, and grants and stops are
+//! taken only from the incarnation of the master that sent the first grant, so a replayed grant, Ready
+//! or Stop (an earlier run's included) is refused and counted.
 //!
 //! Nothing here reads the wall clock except to detect failures: a member whose liveliness token has been
 //! gone for longer than the grace period, or a step that does not complete within the step timeout,
@@ -37,7 +40,7 @@ use zenoh::sample::{Sample, SampleKind};
 use zenoh::Session;
 
 use wire::node::Refusal;
-use wire::origin::Origin;
+use wire::origin::{Origin, SeqWindow};
 use wire::sim::{Grant, Ready, Stop};
 use wire::{decode, encode, keys, s_from_ns};
 
@@ -251,8 +254,14 @@ pub struct Member {
     published: BTreeMap<String, u64>,
     /// What this member published while handling each of its last two steps, for republishing.
     history: VecDeque<(u64, Vec<Sent>)>,
-    /// The last Ready sent (its step and payload), to send again when its step is granted again.
-    last_ready: Option<(u64, Sent)>,
+    /// The last Ready sent (its step, next event and digest), to send again when its step is granted
+    /// again.
+    last_ready: Option<(u64, Option<u64>, u64)>,
+    /// The clock master's origin (sender, incarnation), fixed by the first grant: grants and stops from
+    /// any other incarnation (an earlier run's, replayed) are refused.
+    master: Option<(String, u64)>,
+    /// Duplicate detection on the grant and stop keys.
+    clock_windows: BTreeMap<String, SeqWindow>,
     token: Option<LivelinessToken>,
     last_step: Option<u64>,
     last_t_ns: u64,
@@ -302,6 +311,8 @@ impl Member {
             published: BTreeMap::new(),
             history: VecDeque::new(),
             last_ready: None,
+            master: None,
+            clock_windows: BTreeMap::new(),
             token: None,
             last_step: None,
             last_t_ns: 0,
@@ -377,8 +388,10 @@ impl Member {
         self.last_step.map_or(0, |s| s + 1)
     }
 
-    /// A grant or stop sample, checked: its origin must be world-sim's.
-    fn checked<T: wire::Message>(&self, sample: &Sample) -> Option<T> {
+    /// A grant or stop sample, checked: its origin must be world-sim's, of the incarnation that sent the
+    /// first grant, with a sequence number not seen before (the master's own repeats are new
+    /// publications, so a replay is told from them and refused).
+    fn checked<T: wire::Message>(&mut self, sample: &Sample) -> Option<T> {
         let raw = Raw::of(sample);
         let result = check_origin(
             &self.mission,
@@ -387,7 +400,36 @@ impl Member {
             &raw.payload,
             u64::MAX,
         )
-        .and_then(|_| decode::<T>(&raw.payload).map_err(Refusal::from));
+        .and_then(|origin| {
+            let value = decode::<T>(&raw.payload)?;
+            match &self.master {
+                Some((sender, incarnation))
+                    if *sender != origin.sender || *incarnation != origin.incarnation =>
+                {
+                    return Err(Refusal::Unexpected(format!(
+                        "from `{}` incarnation {:x}, but this run's clock is incarnation {incarnation:x}",
+                        origin.sender, origin.incarnation
+                    )));
+                }
+                Some(_) => {}
+                None if raw.key == keys::sim_grant(&self.mission) => {
+                    self.master = Some((origin.sender.clone(), origin.incarnation));
+                }
+                None => {}
+            }
+            if !self
+                .clock_windows
+                .entry(raw.key.clone())
+                .or_default()
+                .accept(origin.seq)
+            {
+                return Err(Refusal::Stale {
+                    sender: origin.sender,
+                    seq: origin.seq,
+                });
+            }
+            Ok(value)
+        });
         match result {
             Ok(value) => Some(value),
             Err(why) => {
@@ -541,8 +583,10 @@ impl Member {
                 }
             }
         }
-        match &self.last_ready {
-            Some((s, ready)) if *s == step => self.outlet.reput(ready).await,
+        match self.last_ready {
+            Some((s, next_event_ns, digest)) if s == step => {
+                self.send_ready(s, next_event_ns, digest).await
+            }
             _ if self.last_step.is_none() => self.send_ready(Ready::JOINED, None, 0).await,
             _ => Ok(()),
         }
@@ -630,8 +674,9 @@ impl Member {
             digest,
         };
         let key = self.ready_key.clone();
-        let sent = self.outlet.put(&key, encode(&ready)).await?;
-        self.last_ready = Some((step, sent));
+        // A new publication each time, repeats included: the master refuses duplicates as replays.
+        self.outlet.put(&key, encode(&ready)).await?;
+        self.last_ready = Some((step, next_event_ns, digest));
         Ok(())
     }
 
@@ -674,6 +719,8 @@ pub struct Master {
     counts: BTreeMap<String, u64>,
     /// Members whose liveliness token is gone, and since when.
     absent: BTreeMap<String, Instant>,
+    /// Each member's incarnation, fixed by its first Ready, and duplicate detection on its Readies.
+    member_origins: BTreeMap<String, (u64, SeqWindow)>,
 }
 
 impl Master {
@@ -712,11 +759,13 @@ impl Master {
             outlet,
             counts: BTreeMap::new(),
             absent: BTreeMap::new(),
+            member_origins: BTreeMap::new(),
         })
     }
 
-    /// A Ready sample, checked: its origin must be the member its key names, and that a member.
-    fn checked_ready(&self, sample: &Sample) -> Option<Ready> {
+    /// A Ready sample, checked: its origin must be the member its key names, and that a member, of the
+    /// incarnation that sent its first Ready, with a sequence number not seen before.
+    fn checked_ready(&mut self, sample: &Sample) -> Option<Ready> {
         let raw = Raw::of(sample);
         let result = check_origin(
             &self.mission,
@@ -730,6 +779,22 @@ impl Master {
             if ready.member != origin.sender || !self.members.contains(&ready.member) {
                 return Err(Refusal::WrongSender {
                     sender: ready.member,
+                });
+            }
+            let (incarnation, window) = self
+                .member_origins
+                .entry(origin.sender.clone())
+                .or_insert((origin.incarnation, SeqWindow::default()));
+            if *incarnation != origin.incarnation {
+                return Err(Refusal::Unexpected(format!(
+                    "a Ready from `{}` incarnation {:x}, but that member joined as incarnation {:x}",
+                    origin.sender, origin.incarnation, incarnation
+                )));
+            }
+            if !window.accept(origin.seq) {
+                return Err(Refusal::Stale {
+                    sender: origin.sender,
+                    seq: origin.seq,
                 });
             }
             Ok(ready)
@@ -792,11 +857,11 @@ impl Master {
                 t_ns,
                 expect: self.counts.iter().map(|(k, n)| (k.clone(), *n)).collect(),
             };
-            let sent = self
-                .outlet
-                .put(&keys::sim_grant(&self.mission), encode(&grant))
+            let payload = encode(&grant);
+            self.outlet
+                .put(&keys::sim_grant(&self.mission), payload.clone())
                 .await?;
-            let readies = self.collect_readies(step, t_ns, &sent).await?;
+            let readies = self.collect_readies(step, t_ns, &payload).await?;
             let mut next: Option<u64> = None;
             for (member, ready) in &readies {
                 digest.u64(member.len() as u64).u64(ready.digest);
@@ -857,7 +922,7 @@ impl Master {
         &mut self,
         step: u64,
         t_ns: u64,
-        grant: &Sent,
+        grant: &[u8],
     ) -> Result<BTreeMap<String, Ready>, BusError> {
         let mut readies = BTreeMap::new();
         let started = Instant::now();
@@ -874,8 +939,10 @@ impl Master {
                     let r = r.map_err(|e| BusError::Protocol(format!("ready subscription closed: {e}")))?;
                     let Some(ready) = self.checked_ready(&r) else { continue };
                     if ready.step == step {
-                        readies.insert(ready.member.clone(), ready);
-                        progress = Instant::now();
+                        // Only a member's first Ready of the step is progress: repeats answer re-grants.
+                        if readies.insert(ready.member.clone(), ready).is_none() {
+                            progress = Instant::now();
+                        }
                     } else if ready.step != Ready::JOINED && ready.step > step {
                         self.rejections.reject(&keys::sim_ready(&self.mission, &ready.member), &Refusal::Unexpected(
                             format!("Ready for step {} during step {step}", ready.step)));
@@ -890,7 +957,8 @@ impl Master {
                 }
                 _ = retry.tick() => {
                     tracing::debug!(step, waiting_for = ?self.members.iter().filter(|m| !readies.contains_key(*m)).collect::<Vec<_>>(), "granting the step again");
-                    self.outlet.reput(grant).await?;
+                    // A new publication, so that members can tell it from a replay.
+                    self.outlet.put(&keys::sim_grant(&self.mission), grant.to_vec()).await?;
                 }
                 _ = tokio::time::sleep_until(deadline) => {
                     if let Some((member, _)) = self.absent.iter().min_by_key(|(_, since)| **since) {

@@ -586,10 +586,8 @@ async fn a_member_that_leaves_is_waited_for_then_named() {
     run.a.abort();
 }
 
-// Fails with the current clock: every re-grant (500 ms) makes the other member repeat its Ready, and
-// `Master::collect_readies` counts a repeated Ready as progress, so the step timeout never runs out
-// while any member is alive. Run with `--ignored` once that is fixed.
-#[ignore = "bus::clock bug: repeated Readies reset the step timeout, so a silent member never stalls the run"]
+// Re-grants (every 500 ms) make the other member repeat its Ready: only a first Ready is progress, so
+// the step timeout still runs out.
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_silent_member_stalls_the_step_with_its_name() {
     let (_router, endpoint) = router().await;
@@ -832,15 +830,24 @@ async fn every_outsider_payload_is_refused_and_counted_once() {
     let expect =
         |pairs: &[(String, u64)]| -> BTreeMap<String, u64> { pairs.iter().cloned().collect() };
     let f = FORGERIES_PER_KEY;
-    // Replayed Readies and grants are repeats the clock answers (ignores, or republishes for), not
-    // refusals; replayed estimates are duplicates b refuses.
+    // Replays are duplicates: of Readies the master refuses, of the grant both members refuse (the
+    // master's own repeats are new publications), of estimates b refuses.
+    let replayed = |member: &str| {
+        ready_replays
+            .iter()
+            .filter(|c| c.key == keys::sim_ready(&m, member))
+            .count() as u64
+    };
     assert_eq!(
         delta(&parts.master_rejections, &before[0]),
-        expect(&[(keys::sim_ready(&m, A), f), (keys::sim_ready(&m, B), f)])
+        expect(&[
+            (keys::sim_ready(&m, A), f + replayed(A)),
+            (keys::sim_ready(&m, B), f + replayed(B))
+        ])
     );
     assert_eq!(
         delta(&parts.a_rejections, &before[1]),
-        expect(&[(keys::sim_grant(&m), f), (keys::sim_stop(&m), f)])
+        expect(&[(keys::sim_grant(&m), f + 1), (keys::sim_stop(&m), f)])
     );
     // a republishes estimates only when it sees step 5 or 8 again (it published in steps 4 and 7): only
     // if the master re-granted one of them (it took more than 500 ms) does b refuse more than we sent.
@@ -857,7 +864,7 @@ async fn every_outsider_payload_is_refused_and_counted_once() {
     } else {
         assert_eq!(b_delta[&plan.data_key()], sent_on_data, "{b_delta:?}");
     }
-    assert_eq!(b_delta[&keys::sim_grant(&m)], f, "{b_delta:?}");
+    assert_eq!(b_delta[&keys::sim_grant(&m)], f + 1, "{b_delta:?}");
     assert_eq!(b_delta[&keys::sim_stop(&m)], f, "{b_delta:?}");
     assert_eq!(b_delta.len(), 3, "{b_delta:?}");
 }

@@ -313,6 +313,25 @@ impl Localizer {
         // goes back before a DR's end).
         let start_ns = self.dr_end_ns.max(wire::ns_from_s(start_s));
         let predicted_s = self.t_ns.saturating_sub(start_ns) as f64 / NS_PER_S;
+        if self.t_ns > t_end_ns {
+            // The message came late (on the wall clock): ranges after the interval's end were fused
+            // already, with the filter predicted past it on the old velocity. The filter cannot go
+            // back: move the mean by what the measured velocity changes over all the time predicted
+            // since the interval's start, which is what dead reckoning with it would have given (the
+            // next interval's message corrects the part after this one's end again).
+            let (v0, v1) = (velocity_mps.x, velocity_mps.y);
+            if !(v0.is_finite() && v1.is_finite()) {
+                return Err(LocalizerError::Ekf {
+                    context: format!("dead reckoning ending at t = {t_end_s} s"),
+                    source: navcore::ekf::EkfError::NonFinite { what: "velocity" },
+                });
+            }
+            self.ekf
+                .translate((velocity_mps - self.velocity_mps) * predicted_s);
+            self.velocity_mps = velocity_mps;
+            self.dr_end_ns = t_end_ns;
+            return Ok(self.next_estimate());
+        }
         // Predict first: it validates the velocity and the time (leaving the state untouched when it
         // refuses them), and on the mean it commutes with the translation.
         self.ekf

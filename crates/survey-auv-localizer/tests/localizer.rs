@@ -406,6 +406,34 @@ fn a_gap_in_dead_reckoning_is_bridged_with_the_velocity_then_known() {
 }
 
 #[test]
+fn dead_reckoning_that_comes_after_a_later_range_is_folded_in_not_refused() {
+    // On the wall clock under load, the DR ending at 20 s can come after a ping that arrived at 20.09 s.
+    let (v0, v1) = (Vec2::new(1.0, 0.5), Vec2::new(1.01, 0.49));
+    let beacon = Vec2::new(300.0, 40.0);
+    let rx = ping(1, 19.9, beacon, 20.09);
+    let mut in_order = auv2();
+    in_order.on_dead_reckoning(&dr(1, v0)).unwrap();
+    in_order.on_dead_reckoning(&dr(2, v1)).unwrap();
+    in_order.on_reception(&rx).unwrap().unwrap();
+    let mut late = auv2();
+    late.on_dead_reckoning(&dr(1, v0)).unwrap();
+    late.on_reception(&rx).unwrap().unwrap();
+    let folded = late
+        .on_dead_reckoning(&dr(2, v1))
+        .expect("a late DR is used");
+    let reference = in_order.ekf().position_m();
+    assert!(
+        (position(&folded) - reference).norm() < 0.05,
+        "{:?} vs {reference:?}",
+        position(&folded)
+    );
+    // And the next interval continues from there as usual.
+    late.on_dead_reckoning(&dr(3, v1)).unwrap();
+    in_order.on_dead_reckoning(&dr(3, v1)).unwrap();
+    assert!((late.ekf().position_m() - in_order.ekf().position_m()).norm() < 0.05);
+}
+
+#[test]
 fn step_sorts_its_inbox_by_time_dead_reckoning_first() {
     let v0 = Vec2::new(1.0, 0.5);
     let early = ping(0, 4.0, Vec2::new(310.5, 20.0), 4.2);
