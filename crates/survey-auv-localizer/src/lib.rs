@@ -5,8 +5,9 @@
 //! so that an online planner can replace its model of this AUV's error.
 //!
 //! The estimator is sans-IO: [`Localizer`] turns one step's inbox into the messages to publish with one
-//! pure call ([`Localizer::step`]), so tests drive it without a bus. [`run`] only joins the lockstep clock,
-//! decodes, calls and publishes.
+//! pure call ([`Localizer::step`]), so tests drive it without a bus. [`LocalizerNode`] is the node the
+//! driver in `bus` runs on either clock: it only feeds the decoded inputs to the [`Localizer`] and turns
+//! what it refuses into counted rejections.
 //!
 //! Timing. A [`DeadReckoning`] message reports the mean velocity measured over (t_end − interval, t_end],
 //! and it arrives at t_end, after the ranges of that interval. Rather than hold the ranges back, the
