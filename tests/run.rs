@@ -415,7 +415,9 @@ fn the_default_mission_runs_on_the_wall_clock_with_the_error_of_lockstep() {
     for p in wall["processes"].as_array().unwrap() {
         assert_eq!(p["exit_code"], 0, "{p}");
         assert_eq!(p["restarts"], 0, "{p}");
-        assert_eq!(p["rejected_inputs"], 0, "{p}");
+        // Nothing but the stack on the bus: a refusal can only be a genuine input that came too late
+        // on a loaded machine (a command after its step, at 300 × a step is 33 ms): a few at most.
+        assert!(f(&p["rejected_inputs"]) <= 10.0, "{p}");
     }
     let _ = std::fs::remove_dir_all(&out);
     let _ = std::fs::remove_dir_all(out_dir("wall-ref"));

@@ -198,6 +198,18 @@ impl RangeEkf {
         self.position_m += delta_m;
     }
 
+    /// Adds `variance_m2` to each axis's variance (uncertainty the model's α does not cover, such as an
+    /// interval without velocity measurements). A negative or non-finite variance is an error and
+    /// leaves the state unchanged.
+    pub fn inflate(&mut self, variance_m2: f64) -> Result<(), EkfError> {
+        let variance_m2 = finite("variance", variance_m2)?;
+        if variance_m2 < 0.0 {
+            return Err(EkfError::NonFinite { what: "variance" });
+        }
+        self.covariance_m2 += Matrix2::identity() * variance_m2;
+        Ok(())
+    }
+
     /// A range `range_m` (standard deviation `sigma_m`) from a beacon at `beacon_m`, measured at the
     /// filter's current time (predict to the reception time first): h(x) = |x − b|, H = (x − b)ᵀ/|x − b|;
     /// Joseph-form covariance update; innovation gating.

@@ -37,6 +37,11 @@ pub const GATE_NIS: f64 = 9.0;
 /// times are whole nanoseconds and intervals are f64 seconds, so they never agree to the last bit.
 const INTERVAL_TOLERANCE_S: f64 = 1e-6;
 
+/// Across a gap in dead reckoning (messages lost, the process restarting) the AUV is assumed to follow
+/// its planned path, with an uncertainty on its unmeasured velocity of this fraction of its planned
+/// speed (per axis): the position's variance grows by (fraction × speed × gap)² on top of α per second.
+pub const GAP_VELOCITY_FRACTION: f64 = 0.1;
+
 /// Why the localizer refuses an input (or, for [`LocalizerError::UnknownAuv`] and
 /// [`LocalizerError::NoModemAddress`], cannot start). As a node, it counts a refused input and goes on.
 #[derive(Debug, PartialEq, thiserror::Error)]
@@ -185,6 +190,11 @@ pub struct Localizer {
     /// The latest DR velocity (m/s; zero before the first DR): what the filter predicts with until the
     /// next DR says what the velocity really was.
     velocity_mps: Vec2,
+    /// The AUV's planned path: what it follows across a gap in dead reckoning.
+    path: navcore::survey::SurveyPath,
+    /// Resumed from an estimate and no dead reckoning since: the first interval may begin before the
+    /// estimate's time (its part before is already in the estimate).
+    resumed: bool,
     /// Estimates produced so far (the next one's sequence number).
     estimates: u64,
     /// Error reports produced so far (the next one's sequence number).
@@ -227,6 +237,8 @@ impl Localizer {
             t_ns: 0,
             dr_end_ns: 0,
             velocity_mps: Vec2::zeros(),
+            path: mission.auvs[index].path.clone(),
+            resumed: false,
             estimates: 0,
             reports: 0,
         })
@@ -252,9 +264,10 @@ impl Localizer {
             GATE_NIS,
         );
         let path = &mission.auvs[index].path;
-        localizer.velocity_mps = (path.position_at(t_s + 1.0) - path.position_at(t_s)) / 1.0;
+        localizer.velocity_mps = path.position_at(t_s + 1.0) - path.position_at(t_s);
         localizer.t_ns = estimate.header.t_ns;
         localizer.dr_end_ns = estimate.header.t_ns;
+        localizer.resumed = true;
         Ok(localizer)
     }
 
@@ -294,7 +307,7 @@ impl Localizer {
         let acceptable = dr.interval_s.is_finite()
             && dr.interval_s > 0.0
             && t_end_ns > self.dr_end_ns
-            && start_s >= previous_end_s - INTERVAL_TOLERANCE_S;
+            && (start_s >= previous_end_s - INTERVAL_TOLERANCE_S || self.resumed);
         if !acceptable {
             return Err(LocalizerError::DeadReckoningInterval {
                 t_end_s,
@@ -302,14 +315,17 @@ impl Localizer {
                 previous_end_s,
             });
         }
-        if start_s > previous_end_s + INTERVAL_TOLERANCE_S {
-            tracing::debug!(
-                auv = self.address,
-                gap_s = start_s - previous_end_s,
-                "dead reckoning resumes after a gap"
-            );
-        }
         let velocity_mps = Vec2::new(dr.velocity_mps[0], dr.velocity_mps[1]);
+        if !(velocity_mps.x.is_finite() && velocity_mps.y.is_finite()) {
+            return Err(LocalizerError::Ekf {
+                context: format!("dead reckoning ending at t = {t_end_s} s"),
+                source: navcore::ekf::EkfError::NonFinite { what: "velocity" },
+            });
+        }
+        if start_s > previous_end_s + INTERVAL_TOLERANCE_S {
+            self.bridge_gap(start_s)?;
+        }
+        self.resumed = false;
         // Time already predicted into this interval with the velocity then known (≥ 0: the filter never
         // goes back before a DR's end).
         let start_ns = self.dr_end_ns.max(wire::ns_from_s(start_s));
@@ -320,13 +336,6 @@ impl Localizer {
             // back: move the mean by what the measured velocity changes over all the time predicted
             // since the interval's start, which is what dead reckoning with it would have given (the
             // next interval's message corrects the part after this one's end again).
-            let (v0, v1) = (velocity_mps.x, velocity_mps.y);
-            if !(v0.is_finite() && v1.is_finite()) {
-                return Err(LocalizerError::Ekf {
-                    context: format!("dead reckoning ending at t = {t_end_s} s"),
-                    source: navcore::ekf::EkfError::NonFinite { what: "velocity" },
-                });
-            }
             self.ekf
                 .translate((velocity_mps - self.velocity_mps) * predicted_s);
             self.velocity_mps = velocity_mps;
@@ -347,6 +356,44 @@ impl Localizer {
         self.dr_end_ns = t_end_ns;
         self.t_ns = t_end_ns;
         Ok(self.next_estimate())
+    }
+
+    /// Dead reckoning stopped at the previous interval's end and resumes at `start_s` (messages were lost,
+    /// or the process restarted): carry the estimate along the planned path over the gap, growing its
+    /// variance by α per second plus the unmeasured velocity's share ([`GAP_VELOCITY_FRACTION`]), and
+    /// take the planned velocity as the one known until the next interval's message.
+    fn bridge_gap(&mut self, start_s: f64) -> Result<(), LocalizerError> {
+        let from_s = s_from_ns(self.t_ns.max(self.dr_end_ns));
+        let gap_s = start_s - s_from_ns(self.dr_end_ns);
+        let context = || format!("bridging {gap_s} s without dead reckoning up to t = {start_s} s");
+        if start_s > from_s {
+            let planned_mps = (self.path.position_at(start_s) - self.path.position_at(from_s))
+                / (start_s - from_s);
+            self.ekf
+                .predict(start_s, planned_mps, self.alpha_m2_per_s)
+                .map_err(|source| LocalizerError::Ekf {
+                    context: context(),
+                    source,
+                })?;
+            self.t_ns = wire::ns_from_s(start_s);
+        }
+        let speed_mps =
+            (self.path.position_at(start_s + 1.0) - self.path.position_at(start_s)).norm();
+        self.ekf
+            .inflate((GAP_VELOCITY_FRACTION * speed_mps.max(0.5) * gap_s).powi(2))
+            .map_err(|source| LocalizerError::Ekf {
+                context: context(),
+                source,
+            })?;
+        self.velocity_mps = self.path.position_at(start_s + 1.0) - self.path.position_at(start_s);
+        self.dr_end_ns = self.t_ns.min(wire::ns_from_s(start_s));
+        tracing::warn!(
+            auv = self.address,
+            gap_s,
+            sigma_m = self.ekf.sigma_m(),
+            "dead reckoning resumes after a gap: carried along the planned path"
+        );
+        Ok(())
     }
 
     /// A received frame; for a ping: the range fix, the estimate after it, and the ErrorReport (already

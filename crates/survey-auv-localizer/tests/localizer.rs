@@ -385,24 +385,65 @@ fn out_of_contract_dead_reckoning_is_an_error() {
 }
 
 #[test]
-fn a_gap_in_dead_reckoning_is_bridged_with_the_velocity_then_known() {
-    // On the wall clock a DR message can be lost: the next one starts later than the last one ended.
+fn a_gap_in_dead_reckoning_is_bridged_along_the_planned_path_with_more_uncertainty() {
+    // On the wall clock DR messages can be lost (a partition): the next one starts later than the last
+    // one ended. auv2 plans 1.5 m/s due east from (10, 20).
     let v = Vec2::new(1.0, 0.5);
     let mut gapped = auv2();
     gapped.on_dead_reckoning(&dr(1, v)).unwrap();
-    let after_gap = gapped.on_dead_reckoning(&dr(3, v)).unwrap();
-    let mut full = auv2();
-    full.on_dead_reckoning(&dr(1, v)).unwrap();
-    full.on_dead_reckoning(&dr(2, v)).unwrap();
-    let reference = full.on_dead_reckoning(&dr(3, v)).unwrap();
-    // At constant velocity the bridged gap is exactly what the lost message would have said.
-    assert!((position(&after_gap) - position(&reference)).norm() < 1e-9);
-    assert!((after_gap.covariance_m2[0] - reference.covariance_m2[0]).abs() < 1e-9);
+    let before = gapped.ekf().position_m();
+    let sigma_before = gapped.ekf().sigma_m();
+    // 10..30 s lost; the interval 30..40 s arrives.
+    let after = gapped.on_dead_reckoning(&dr(4, v)).unwrap();
+    let planned_gap = Vec2::new(1.5 * 20.0, 0.0);
+    assert!(
+        (position(&after) - (before + planned_gap + v * TAU_S)).norm() < 1e-6,
+        "{:?}",
+        position(&after)
+    );
+    // Each axis's variance grew by α per second and by (0.1 × 1.5 m/s × 20 s)² for the gap.
+    let expected_var = sigma_before.powi(2) / 2.0 + ALPHA * 30.0 + (0.1 * 1.5 * 20.0f64).powi(2);
+    assert!(
+        (after.covariance_m2[0] - expected_var).abs() < 1e-6,
+        "{} vs {expected_var}",
+        after.covariance_m2[0]
+    );
     // The late message, arriving after all, is refused: it would count its interval twice.
     assert!(matches!(
         gapped.on_dead_reckoning(&dr(2, v)),
         Err(LocalizerError::DeadReckoningInterval { .. })
     ));
+}
+
+#[test]
+fn a_resumed_localizer_starts_from_the_estimate_and_takes_the_next_interval() {
+    let m = mission();
+    let mut first = auv2();
+    first
+        .on_dead_reckoning(&dr(1, Vec2::new(1.5, 0.0)))
+        .unwrap();
+    let out = first
+        .on_reception(&ping(0, 14.9, Vec2::new(300.0, 40.0), 15.1))
+        .unwrap()
+        .unwrap();
+    // The process dies; a new one resumes from the last published estimate (at 15.1 s).
+    let mut resumed = Localizer::resume(&m, "auv2", &out.estimate).unwrap();
+    assert_eq!(resumed.t_ns(), out.estimate.header.t_ns);
+    assert!((resumed.ekf().position_m() - position(&out.estimate)).norm() < 1e-12);
+    // The interval 10..20 s began before the estimate: taken from the estimate's time on.
+    let next = resumed
+        .on_dead_reckoning(&dr(2, Vec2::new(1.5, 0.0)))
+        .unwrap();
+    let expected = position(&out.estimate) + Vec2::new(1.5, 0.0) * 4.9;
+    assert!(
+        (position(&next) - expected).norm() < 1e-6,
+        "{:?}",
+        position(&next)
+    );
+    let reference = first
+        .on_dead_reckoning(&dr(2, Vec2::new(1.5, 0.0)))
+        .unwrap();
+    assert!((position(&next) - position(&reference)).norm() < 1e-6);
 }
 
 #[test]
