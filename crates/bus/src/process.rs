@@ -236,8 +236,10 @@ pub fn mission_end_ns(mission: &Mission) -> u64 {
 pub fn init_logging() {
     let filter = tracing_subscriber::EnvFilter::try_from_env("NAVSTACK_LOG")
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    // Colours only on a terminal: `navstack run` writes every process's stderr to a log file.
     let _ = tracing_subscriber::fmt()
         .with_env_filter(filter)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .with_writer(std::io::stderr)
         .try_init();
 }

@@ -113,10 +113,19 @@ pub async fn open(args: &BusArgs) -> Result<Session, BusError> {
 pub async fn open_waiting(args: &BusArgs) -> Result<Session, BusError> {
     let mut config = args.config()?;
     if args.mode == Mode::Client {
-        for (key, value) in [
+        // Wait for the router forever, and once it is lost (a partition, the router restarting) retry
+        // every 250 ms to 1 s rather than Zenoh's 1 to 4 s, so that a run resumes soon after.
+        let mut settings = vec![
             ("connect/timeout_ms", "-1"),
             ("connect/exit_on_failure", "false"),
-        ] {
+        ];
+        if args.zenoh_config.is_none() {
+            settings.push((
+                "connect/retry",
+                "{ period_init_ms: 250, period_max_ms: 1000, period_increase_factor: 2 }",
+            ));
+        }
+        for (key, value) in settings {
             config
                 .insert_json5(key, value)
                 .map_err(|e| BusError::Config(format!("setting `{key}`: {e}")))?;
