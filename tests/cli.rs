@@ -290,3 +290,58 @@ fn experiment_paper_reproduces_tables_ii_to_iv_and_draws_the_figures() {
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// A process's bad arguments are refused before it touches the network: here there is no router at
+/// all (port 1 on loopback), yet the answer comes at once, naming what is wrong.
+#[test]
+fn process_arguments_are_checked_before_the_network() {
+    let mission = "config/default.toml";
+    let started = std::time::Instant::now();
+    let no_router = "tcp/127.0.0.1:1";
+    assert_bad_input(
+        &navstack(&[
+            "survey-auv-localizer",
+            "--mission",
+            mission,
+            "--auv",
+            "auv9",
+            "--connect",
+            no_router,
+        ]),
+        &["--auv", "auv9", "auv1"],
+    );
+    assert_bad_input(
+        &navstack(&[
+            "world-sim",
+            "--mission",
+            mission,
+            "--connect",
+            no_router,
+            "--clock",
+            "wall",
+            "--epoch",
+            "yesterday",
+        ]),
+        &["--epoch", "RFC 3339"],
+    );
+    assert_bad_input(
+        &navstack(&[
+            "beacon-planner",
+            "--mission",
+            mission,
+            "--connect",
+            no_router,
+            "--time-scale",
+            "100",
+        ]),
+        &["--clock wall"],
+    );
+    assert_bad_input(
+        &navstack(&["run", "--clock", "wall", "--time-scale", "0"]),
+        &["--time-scale"],
+    );
+    assert!(
+        started.elapsed() < std::time::Duration::from_secs(10),
+        "no waiting for a router"
+    );
+}

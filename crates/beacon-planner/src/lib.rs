@@ -111,10 +111,8 @@ impl BeaconPlanner {
 
     /// An AUV's error report, received at `t_s`: it replaces the model of that AUV.
     pub fn on_report(&mut self, report: &ErrorReport) -> Result<(), PlannerError> {
-        let j = usize::from(report.auv)
-            .checked_sub(1)
-            .filter(|&j| j < self.beliefs.len());
-        let j = j.ok_or(PlannerError::UnknownAuv(report.auv))?;
+        let j = wire::table::auv_index(report.auv, self.beliefs.len())
+            .ok_or(PlannerError::UnknownAuv(report.auv))?;
         let t_s = acoustic::s_from_us(report.time_us);
         if t_s >= self.beliefs[j].t_s {
             self.beliefs[j] = Belief {

@@ -220,10 +220,8 @@ impl Localizer {
                 auv: auv.to_owned(),
                 known: mission.auvs.iter().map(|a| a.id.clone()).collect(),
             })?;
-        let address = index
-            .checked_add(1)
-            .and_then(|a| u8::try_from(a).ok())
-            .ok_or_else(|| LocalizerError::NoModemAddress {
+        let address =
+            wire::table::auv_address(index).ok_or_else(|| LocalizerError::NoModemAddress {
                 auv: auv.to_owned(),
                 index,
             })?;

@@ -36,6 +36,17 @@ pub mod members {
     }
 }
 
+/// The modem address of the mission's AUV number `index` (0-based): `index + 1`, if it fits a byte.
+pub fn auv_address(index: usize) -> Option<u8> {
+    index.checked_add(1).and_then(|a| u8::try_from(a).ok())
+}
+
+/// The AUV (0-based, of `auvs` in the mission) with modem address `address`; None for the beacon's
+/// address and for addresses beyond the mission's AUVs.
+pub fn auv_index(address: u8, auvs: usize) -> Option<usize> {
+    usize::from(address).checked_sub(1).filter(|&j| j < auvs)
+}
+
 /// Why a mission's nodes cannot be tabled.
 #[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
 pub enum TableError {
@@ -107,9 +118,7 @@ impl NodeTable {
 
     /// The AUV with a modem address (None for the beacon and unknown addresses).
     pub fn auv_index(&self, address: u8) -> Option<usize> {
-        usize::from(address)
-            .checked_sub(1)
-            .filter(|&j| j < self.auvs().len())
+        auv_index(address, self.auvs().len())
     }
 
     /// The members of a lockstep run of this mission: world-sim, the planner, the channel, one
