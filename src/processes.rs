@@ -45,15 +45,7 @@ pub fn world_sim(args: WorldSimArgs) -> ExitCode {
         |ctx| async move {
             let mut node = WorldNode::new(&ctx.mission);
             let ClockMode::Lockstep(timing) = ctx.driver.clock else {
-                return drive(
-                    &mut node,
-                    &ctx.session,
-                    &ctx.driver,
-                    ctx.rejections,
-                    ctx.shutdown,
-                )
-                .await
-                .map(|_| ());
+                return drive_node(node, ctx).await;
             };
             let mut members = table(&ctx.mission)?.members();
             members.extend(extra);

@@ -706,6 +706,37 @@ pub struct RunSummary {
 /// The most zero-length steps in a row: more means members keep answering each other at one instant.
 const MAX_MICROSTEPS: u32 = 1000;
 
+/// The clock's rule after a step at `t_ns`, shared by the master and [`crate::memory`]: if anything was
+/// `published`, a microstep at the same time (so that messages are handled at the time they were sent);
+/// else the earliest `next_event_ns` any member asked for; None when there is none by `end_ns` (the run
+/// is complete). More than [`MAX_MICROSTEPS`] microsteps in a row is an error.
+pub(crate) fn advance(
+    t_ns: u64,
+    published: bool,
+    next_event_ns: Option<u64>,
+    end_ns: u64,
+    microsteps: &mut u32,
+) -> Result<Option<u64>, BusError> {
+    if published {
+        *microsteps += 1;
+        if *microsteps > MAX_MICROSTEPS {
+            return Err(BusError::Protocol(format!(
+                "more than {MAX_MICROSTEPS} steps at t = {} s: members keep answering each other",
+                s_from_ns(t_ns)
+            )));
+        }
+        return Ok(Some(t_ns));
+    }
+    *microsteps = 0;
+    Ok(next_event_ns.filter(|&t| t <= end_ns).map(|t| t.max(t_ns)))
+}
+
+/// Folds a member's digest of a step into the run's, as the master does for every Ready (members in
+/// name order).
+pub(crate) fn fold(digest: &mut Digest, member: &str, member_digest: u64) {
+    digest.u64(member.len() as u64).u64(member_digest);
+}
+
 /// The clock: grants steps to a fixed set of members and advances time.
 pub struct Master {
     mission: String,
@@ -848,7 +879,7 @@ impl Master {
         let mut step = 0u64;
         let mut t_ns = start_ns;
         let mut microsteps = 0u32;
-        let mut digest = wire::node::Digest::new();
+        let mut digest = Digest::new();
         loop {
             on_step(step, t_ns);
             let before = self.counts.clone();
@@ -864,7 +895,7 @@ impl Master {
             let readies = self.collect_readies(step, t_ns, &payload).await?;
             let mut next: Option<u64> = None;
             for (member, ready) in &readies {
-                digest.u64(member.len() as u64).u64(ready.digest);
+                fold(&mut digest, member, ready.digest);
                 for (key, n) in &ready.published {
                     let count = self.counts.entry(key.clone()).or_insert(0);
                     *count = (*count).max(*n);
@@ -874,20 +905,9 @@ impl Master {
                 }
             }
             step += 1;
-            if self.counts != before {
-                microsteps += 1;
-                if microsteps > MAX_MICROSTEPS {
-                    return Err(BusError::Protocol(format!(
-                        "more than {MAX_MICROSTEPS} steps at t = {} s: members keep answering each other",
-                        s_from_ns(t_ns)
-                    )));
-                }
-                continue;
-            }
-            microsteps = 0;
-            match next {
-                Some(t) if t <= end_ns => t_ns = t.max(t_ns),
-                _ => {
+            match advance(t_ns, self.counts != before, next, end_ns, &mut microsteps)? {
+                Some(t) => t_ns = t,
+                None => {
                     return Ok(RunSummary {
                         steps: step,
                         final_t_ns: t_ns,

@@ -7,6 +7,7 @@ use std::collections::BTreeMap;
 use wire::node::{Digest, Node, NodeError, Outbox, Publication};
 use zenoh::key_expr::KeyExpr;
 
+use crate::clock::{advance, fold};
 use crate::gate::Rejections;
 use crate::BusError;
 
@@ -68,9 +69,6 @@ impl<N: Node> AnyNode for N {
     }
 }
 
-/// The most zero-length steps in a row, as the clock's master allows.
-const MAX_MICROSTEPS: u32 = 1000;
-
 /// One member of the in-memory clock.
 struct Slot<'a> {
     node: &'a mut dyn AnyNode,
@@ -129,36 +127,25 @@ pub fn run(nodes: Vec<&mut dyn AnyNode>, end_ns: u64) -> Result<RunSummary, BusE
                 );
             }
             published.extend(out.publications);
-            let name = slot.node.name();
-            digest.u64(name.len() as u64).u64(slot.node.digest());
+            fold(&mut digest, slot.node.name(), slot.node.digest());
             if let Some(t) = slot.node.next_event_ns() {
                 next = Some(next.map_or(t, |n| n.min(t)));
             }
         }
         step += 1;
-        if !published.is_empty() {
-            for p in published {
-                let key = KeyExpr::new(p.key.clone())
-                    .map_err(|e| BusError::Protocol(format!("published on `{}`: {e}", p.key)))?;
-                for (i, slot) in slots.iter().enumerate() {
-                    if slot.subscriptions.iter().any(|s| s.includes(&key)) {
-                        pending[i].entry(p.key.clone()).or_default().push(p.clone());
-                    }
+        let any = !published.is_empty();
+        for p in published {
+            let key = KeyExpr::new(p.key.clone())
+                .map_err(|e| BusError::Protocol(format!("published on `{}`: {e}", p.key)))?;
+            for (i, slot) in slots.iter().enumerate() {
+                if slot.subscriptions.iter().any(|s| s.includes(&key)) {
+                    pending[i].entry(p.key.clone()).or_default().push(p.clone());
                 }
             }
-            microsteps += 1;
-            if microsteps > MAX_MICROSTEPS {
-                return Err(BusError::Protocol(format!(
-                    "more than {MAX_MICROSTEPS} steps at t = {} s: members keep answering each other",
-                    wire::s_from_ns(t_ns)
-                )));
-            }
-            continue;
         }
-        microsteps = 0;
-        match next {
-            Some(t) if t <= end_ns => t_ns = t.max(t_ns),
-            _ => {
+        match advance(t_ns, any, next, end_ns, &mut microsteps)? {
+            Some(t) => t_ns = t,
+            None => {
                 return Ok(RunSummary {
                     steps: step,
                     final_t_ns: t_ns,
