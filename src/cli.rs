@@ -125,6 +125,10 @@ pub struct RunArgs {
     /// Lockstep: how long a process may be away from the bus before the run gives up on it (s).
     #[arg(long, value_name = "SECONDS", default_value_t = 60.0)]
     pub partition_grace_s: f64,
+    /// Every process's node in this one process on the in-memory lockstep clock: the same report
+    /// (digest included) as the multi-process run, without processes or a bus.
+    #[arg(long, conflicts_with_all = ["listen", "reverse_start"])]
+    pub in_process: bool,
 }
 
 #[derive(Debug, Args)]

@@ -179,7 +179,23 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         .worker_threads(2)
         .enable_all()
         .build()?;
-    let launched = runtime.block_on(launch(&mission, &mission_file, &out, args))?;
+    let launched = if args.in_process {
+        if args.clock == Clock::Wall {
+            return Err(missions::BadInput(
+                "--in-process runs on the lockstep clock: drop --clock wall".into(),
+            )
+            .into());
+        }
+        let (_, obs) = navstack::in_process::run(&mission)?;
+        Launched {
+            obs,
+            processes: Vec::new(),
+            evaluator_rejected: 0,
+            completed: true,
+        }
+    } else {
+        runtime.block_on(launch(&mission, &mission_file, &out, args))?
+    };
     let wall_time_s = started.elapsed().as_secs_f64();
     let report = write_outputs(
         &mission,

@@ -2,13 +2,8 @@
 //! (`bus::memory`), as mini-redis tests its handler without a socket. The same nodes, the same steps and
 //! the same digest as the multi-process run, in milliseconds.
 
-use acoustic_channel_emulator::ChannelNode;
-use beacon_planner::PlannerNode;
-use bus::memory::{self, AnyNode};
+use bus::memory;
 use navcore::mission::Mission;
-use navstack::evaluator::Evaluator;
-use survey_auv_localizer::LocalizerNode;
-use world_sim::WorldNode;
 
 fn mission(text: &str) -> Mission {
     Mission::parse(text, "builtin").expect("a valid mission")
@@ -16,23 +11,7 @@ fn mission(text: &str) -> Mission {
 
 /// Runs `mission` in memory with the run's evaluator; returns the summary and what the evaluator saw.
 fn run(mission: &Mission) -> (memory::RunSummary, navstack::evaluator::Observations) {
-    let mut world = WorldNode::new(mission);
-    let mut planner = PlannerNode::new(mission);
-    let mut channel = ChannelNode::new(mission).unwrap();
-    let mut localizers: Vec<LocalizerNode> = mission
-        .auvs
-        .iter()
-        .map(|a| LocalizerNode::new(mission, &a.id).unwrap())
-        .collect();
-    let mut evaluator = Evaluator::new(mission, |_| {}).unwrap();
-    let mut nodes: Vec<&mut dyn AnyNode> =
-        vec![&mut world, &mut planner, &mut channel, &mut evaluator];
-    for l in &mut localizers {
-        nodes.push(l);
-    }
-    let summary = memory::run(nodes, bus::process::mission_end_ns(mission)).unwrap();
-    let obs = evaluator.observations(None);
-    (summary, obs)
+    navstack::in_process::run(mission).expect("the mission runs in memory")
 }
 
 fn rms(values: impl Iterator<Item = f64>) -> f64 {
