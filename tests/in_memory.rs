@@ -70,5 +70,31 @@ fn in_memory_and_separate_processes_give_the_same_digest_and_errors() {
         report["auvs"][0]["true_error_m"]["rms"].as_f64().unwrap(),
         true_rms
     );
+    // `navstack run --in-process` writes that same report, but for the wall-clock fields and processes.
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_navstack"))
+        .args([
+            "run",
+            "--in-process",
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let in_process: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    let comparable = |r: &serde_json::Value| {
+        let mut r = r.clone();
+        for key in ["wall_time_s", "real_time_factor", "processes"] {
+            r.as_object_mut().unwrap().remove(key);
+        }
+        r
+    };
+    assert_eq!(comparable(&in_process), comparable(&report));
+    assert_eq!(in_process["processes"], serde_json::json!([]));
     let _ = std::fs::remove_dir_all(&out);
 }
