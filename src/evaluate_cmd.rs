@@ -78,21 +78,40 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
             ..BusArgs::client("")
         })
         .await?;
-        // The processes' statuses, for their refusal counts.
-        let statuses: Arc<Mutex<BTreeMap<String, NodeStatus>>> = Arc::default();
+        // The processes' statuses, for their refusal counts: the mission's members only, per member and
+        // incarnation the latest (a restarted process is a new incarnation; their counts add up).
+        let members =
+            wire::table::NodeTable::new(mission.auvs.iter().map(|a| a.id.as_str()))?.members();
+        let statuses: Arc<Mutex<BTreeMap<(String, u64), NodeStatus>>> = Arc::default();
         let sink = statuses.clone();
         let name = mission.name.clone();
+        let known = members.clone();
         let _status = session
             .declare_subscriber(wire::keys::status_any(&mission.name))
             .callback(move |sample| {
                 let key = sample.key_expr().as_str();
                 let payload = sample.payload().to_bytes();
                 let attachment = sample.attachment().map(|a| a.to_bytes().into_owned());
-                let checked = check_origin(&name, key, attachment.as_deref(), &payload, u64::MAX)
-                    .ok()
-                    .and_then(|_| wire::decode::<NodeStatus>(&payload).ok());
-                if let (Some(status), Ok(mut all)) = (checked, sink.lock()) {
-                    all.insert(status.member.clone(), status);
+                let Some(origin) =
+                    check_origin(&name, key, attachment.as_deref(), &payload, u64::MAX).ok()
+                else {
+                    return;
+                };
+                let Some(status) = wire::decode::<NodeStatus>(&payload).ok().filter(|s| {
+                    s.member == origin.sender
+                        && s.incarnation == origin.incarnation
+                        && known.contains(&s.member)
+                }) else {
+                    return;
+                };
+                if let Ok(mut all) = sink.lock() {
+                    let id = (status.member.clone(), status.incarnation);
+                    if all
+                        .get(&id)
+                        .is_none_or(|s| s.header.seq < status.header.seq)
+                    {
+                        all.insert(id, status);
+                    }
                 }
             })
             .await
@@ -114,32 +133,47 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
         )
         .await?;
         // Every process publishes a last status when it stops: wait a little for them.
-        let members =
-            wire::table::NodeTable::new(mission.auvs.iter().map(|a| a.id.as_str()))?.members();
-        let deadline = tokio::time::Instant::now() + Duration::from_secs(3);
-        let all_stopped = || {
-            statuses.lock().is_ok_and(|all| {
-                members
-                    .iter()
-                    .all(|m| all.get(m).is_some_and(|s| s.stopped))
-            })
+        let latest_stopped = |all: &BTreeMap<(String, u64), NodeStatus>, m: &String| {
+            all.iter()
+                .filter(|((member, _), _)| member == m)
+                .max_by_key(|(_, s)| s.header.t_ns)
+                .is_some_and(|(_, s)| s.stopped)
         };
-        while !all_stopped() && tokio::time::Instant::now() < deadline {
+        let deadline = tokio::time::Instant::now() + Duration::from_secs(3);
+        while !statuses
+            .lock()
+            .is_ok_and(|all| members.iter().all(|m| latest_stopped(&all, m)))
+            && tokio::time::Instant::now() < deadline
+        {
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
         let processes = statuses
             .lock()
             .map(|all| {
-                all.values()
-                    .filter(|s| s.member != wire::table::members::EVALUATOR)
-                    .map(|s| ProcessReport {
-                        name: s.member.clone(),
-                        pid: None,
-                        exit_code: None,
-                        restarts: 0,
-                        rejected_inputs: s.rejected_total(),
-                        rejected_by_key: s.rejected.iter().cloned().collect(),
-                        input_lateness_ms: None,
+                members
+                    .iter()
+                    .filter_map(|m| {
+                        let incarnations: Vec<&NodeStatus> = all
+                            .iter()
+                            .filter(|((member, _), _)| member == m)
+                            .map(|(_, s)| s)
+                            .collect();
+                        let mut by_key: BTreeMap<String, u64> = BTreeMap::new();
+                        for s in &incarnations {
+                            for (key, n) in &s.rejected {
+                                *by_key.entry(key.clone()).or_insert(0) += n;
+                            }
+                        }
+                        let restarts = u32::try_from(incarnations.len().checked_sub(1)?).ok()?;
+                        Some(ProcessReport {
+                            name: m.clone(),
+                            pid: None,
+                            exit_code: None,
+                            restarts,
+                            rejected_inputs: by_key.values().sum(),
+                            rejected_by_key: by_key,
+                            input_lateness_ms: None,
+                        })
                     })
                     .collect()
             })

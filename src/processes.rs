@@ -65,7 +65,7 @@ pub fn world_sim(args: WorldSimArgs) -> ExitCode {
                         master.wait_joined(join_timeout).await?;
                         master.run(0, end_ns, |_, _| {}).await
                     } => outcome.map_err(ProcessError::Bus),
-                    () = interrupt.requested() => Err(ProcessError::Failed("interrupted".into())),
+                    () = interrupt.requested() => Err(ProcessError::Interrupted),
                 };
                 match outcome {
                     Ok(summary) => {
@@ -74,9 +74,9 @@ pub fn world_sim(args: WorldSimArgs) -> ExitCode {
                             .await?;
                         Ok(())
                     }
-                    Err(ProcessError::Failed(reason)) => {
+                    Err(ProcessError::Interrupted) => {
                         // A signal: a clean stop for everyone.
-                        master.stop(false, &reason, 0, 0).await?;
+                        master.stop(false, "interrupted", 0, 0).await?;
                         Ok(())
                     }
                     Err(err) => {

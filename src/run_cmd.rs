@@ -374,6 +374,13 @@ async fn launch(
         status_file: None,
     };
     let rejections = Rejections::new();
+    // On the wall clock, the instant the mission ends (less a little, for the processes' own exits).
+    let ends_at = epoch.map(|epoch| {
+        let end = epoch + Duration::from_secs_f64(wire::s_from_ns(driver.end_ns) / args.time_scale)
+            - Duration::from_millis(500);
+        let ahead = end.duration_since(SystemTime::now()).unwrap_or_default();
+        std::time::Instant::now() + ahead
+    });
     // Run until the evaluator has seen the end, a process fails (lockstep) or fails too often (wall), or
     // a signal.
     let outcome: anyhow::Result<bus::driver::Finished> = {
@@ -388,9 +395,17 @@ async fn launch(
         loop {
             tokio::select! {
                 result = &mut evaluation => break result.map_err(anyhow::Error::from),
-                (i, status) = first_failure(&mut processes) => {
+                (i, status) = first_failure(&mut processes, ends_at) => {
                     let total: u32 = 1 + processes.iter().map(|p| p.restarts).sum::<u32>();
                     let p = &mut processes[i];
+                    if p.name == members::WORLD_SIM && wall {
+                        // The simulated truth lives in it: a new world-sim would start the mission over.
+                        break Err(anyhow::anyhow!(
+                            "process `{}` exited with {status}: {} (world-sim holds the simulated truth and is not restarted)",
+                            p.name,
+                            last_line(&p.log)
+                        ));
+                    }
                     if !wall || total > MAX_RESTARTS {
                         break Err(anyhow::anyhow!(
                             "process `{}` exited with {status}: {}{}",
@@ -513,11 +528,18 @@ fn read_status(path: &Path) -> (u64, BTreeMap<String, u64>) {
 
 /// Waits until some process exits unsuccessfully (never resolves while all run or exit cleanly);
 /// returns its index and exit status.
-async fn first_failure(processes: &mut [Process]) -> (usize, String) {
+///
+/// With `ends_at` (the wall clock: when the mission ends), an exit before then counts too, even a
+/// clean one (a process stopped by a signal someone else sent): the mission still needs it.
+async fn first_failure(
+    processes: &mut [Process],
+    ends_at: Option<std::time::Instant>,
+) -> (usize, String) {
     loop {
+        let early = ends_at.is_some_and(|end| std::time::Instant::now() < end);
         for (i, p) in processes.iter_mut().enumerate() {
             if let Ok(Some(status)) = p.child.try_wait() {
-                if !status.success() {
+                if !status.success() || early {
                     return (i, status.to_string());
                 }
             }

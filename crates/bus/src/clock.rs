@@ -100,6 +100,13 @@ const JOIN_REPEAT: Duration = Duration::from_millis(200);
 /// member's: no member publishes that much in one step), so a flood cannot grow the pending buffers.
 const MAX_AHEAD: u64 = 1 << 16;
 
+/// The most streams (key, publisher) a member keeps: a mission has a few per node. Keys are chosen by
+/// whoever sends, so without a bound a flood of invented keys would grow them.
+const MAX_STREAMS: usize = 4096;
+
+/// The most payloads waiting to be handed out, over every stream: a step's worth is a few per node.
+const MAX_PENDING: usize = 1 << 18;
+
 /// Every bus message of the simulation is sent with the same priority, so that one link never reorders
 /// them, and blocks rather than drops under congestion: in simulation the channel emulator, not the
 /// bus, decides what is lost.
@@ -249,6 +256,8 @@ pub struct Member {
     data_rx: mpsc::UnboundedReceiver<Raw>,
     subscriptions: Vec<(KeyExpr<'static>, Subscriber<()>)>,
     streams: BTreeMap<String, Stream>,
+    /// Payloads in every stream's `pending`.
+    pending_total: usize,
     outlet: Outlet,
     /// Data published so far, per key; reported in every Ready.
     published: BTreeMap<String, u64>,
@@ -307,6 +316,7 @@ impl Member {
             data_rx,
             subscriptions: Vec::new(),
             streams: BTreeMap::new(),
+            pending_total: 0,
             outlet,
             published: BTreeMap::new(),
             history: VecDeque::new(),
@@ -464,6 +474,8 @@ impl Member {
                 _ = join_repeat.tick(), if self.last_step.is_none() => {
                     self.send_ready(Ready::JOINED, None, 0).await?;
                 }
+                // Take in data while waiting, so that a flood cannot pile up in the channel.
+                Some(raw) = self.data_rx.recv() => self.receive(raw),
                 _ = tokio::time::sleep_until(deadline) => {
                     return Err(BusError::Stalled {
                         step: self.expected_step(),
@@ -539,6 +551,7 @@ impl Member {
                     payload,
                 });
                 stream.consumed += 1;
+                self.pending_total -= 1;
             }
         }
         self.last_step = Some(grant.step);
@@ -604,6 +617,20 @@ impl Member {
             Ok(origin) => origin,
             Err(why) => return self.rejections.reject(&raw.key, &why),
         };
+        if !self.streams.contains_key(&raw.key) && self.streams.len() >= MAX_STREAMS {
+            return self.rejections.reject(
+                &raw.key,
+                &Refusal::Unexpected(format!("more than {MAX_STREAMS} streams")),
+            );
+        }
+        if self.pending_total >= MAX_PENDING {
+            return self.rejections.reject(
+                &raw.key,
+                &Refusal::Unexpected(format!(
+                    "{MAX_PENDING} payloads already wait to be handed out"
+                )),
+            );
+        }
         let stream = self
             .streams
             .entry(raw.key.clone())
@@ -634,6 +661,7 @@ impl Member {
             Some(why) => self.rejections.reject(&raw.key, &why),
             None => {
                 stream.pending.insert(origin.seq, raw.payload);
+                self.pending_total += 1;
             }
         }
     }
@@ -708,8 +736,9 @@ const MAX_MICROSTEPS: u32 = 1000;
 
 /// The clock's rule after a step at `t_ns`, shared by the master and [`crate::memory`]: if anything was
 /// `published`, a microstep at the same time (so that messages are handled at the time they were sent);
-/// else the earliest `next_event_ns` any member asked for; None when there is none by `end_ns` (the run
-/// is complete). More than [`MAX_MICROSTEPS`] microsteps in a row is an error.
+/// else the earliest `next_event_ns` any member asked for (an event in the past is now); None when there
+/// is none by `end_ns` (the run is complete). More than [`MAX_MICROSTEPS`] steps in a row at one instant
+/// (members answering each other, or one asking for the past again and again) is an error.
 pub(crate) fn advance(
     t_ns: u64,
     published: bool,
@@ -717,18 +746,24 @@ pub(crate) fn advance(
     end_ns: u64,
     microsteps: &mut u32,
 ) -> Result<Option<u64>, BusError> {
-    if published {
+    let next = if published {
+        Some(t_ns)
+    } else {
+        next_event_ns.filter(|&t| t <= end_ns).map(|t| t.max(t_ns))
+    };
+    if next == Some(t_ns) {
         *microsteps += 1;
         if *microsteps > MAX_MICROSTEPS {
             return Err(BusError::Protocol(format!(
-                "more than {MAX_MICROSTEPS} steps at t = {} s: members keep answering each other",
+                "more than {MAX_MICROSTEPS} steps at t = {} s: members keep answering each other, \
+                 or ask for a time that has passed",
                 s_from_ns(t_ns)
             )));
         }
-        return Ok(Some(t_ns));
+    } else {
+        *microsteps = 0;
     }
-    *microsteps = 0;
-    Ok(next_event_ns.filter(|&t| t <= end_ns).map(|t| t.max(t_ns)))
+    Ok(next)
 }
 
 /// Folds a member's digest of a step into the run's, as the master does for every Ready (members in
@@ -745,6 +780,8 @@ pub struct Master {
     rejections: Rejections,
     readies: Subscriber<FifoChannelHandler<Sample>>,
     liveliness: Subscriber<FifoChannelHandler<Sample>>,
+    /// Members' statuses: one that says its member stopped ends the run at once.
+    statuses: Subscriber<FifoChannelHandler<Sample>>,
     outlet: Outlet,
     /// Messages published so far per key, from the members' latest Ready.
     counts: BTreeMap<String, u64>,
@@ -773,6 +810,10 @@ impl Master {
             .history(true)
             .await
             .map_err(BusError::zenoh("subscribing to liveliness"))?;
+        let statuses = session
+            .declare_subscriber(keys::status_any(mission))
+            .await
+            .map_err(BusError::zenoh("subscribing to statuses"))?;
         let mut outlet = Outlet::new(
             session,
             wire::table::members::WORLD_SIM,
@@ -787,6 +828,7 @@ impl Master {
             rejections,
             readies,
             liveliness,
+            statuses,
             outlet,
             counts: BTreeMap::new(),
             absent: BTreeMap::new(),
@@ -975,6 +1017,12 @@ impl Master {
                         progress = Instant::now();
                     }
                 }
+                s = self.statuses.recv_async() => {
+                    let s = s.map_err(|e| BusError::Protocol(format!("status subscription closed: {e}")))?;
+                    if let Some(member) = self.stopped_member(&s) {
+                        return Err(BusError::MemberStopped { member, step });
+                    }
+                }
                 _ = retry.tick() => {
                     tracing::debug!(step, waiting_for = ?self.members.iter().filter(|m| !readies.contains_key(*m)).collect::<Vec<_>>(), "granting the step again");
                     // A new publication, so that members can tell it from a replay.
@@ -998,6 +1046,23 @@ impl Master {
             }
         }
         Ok(readies)
+    }
+
+    /// The member whose status this is, if it says that member (the incarnation that joined) stopped.
+    fn stopped_member(&self, sample: &Sample) -> Option<String> {
+        let raw = Raw::of(sample);
+        let origin = check_origin(
+            &self.mission,
+            &raw.key,
+            raw.attachment.as_deref(),
+            &raw.payload,
+            u64::MAX,
+        )
+        .ok()?;
+        let status: wire::node::NodeStatus = decode(&raw.payload).ok()?;
+        let joined = self.member_origins.get(&origin.sender)?.0;
+        (status.stopped && status.member == origin.sender && origin.incarnation == joined)
+            .then_some(origin.sender)
     }
 
     /// Follows members' liveliness; true when a member came back.

@@ -104,6 +104,9 @@ pub struct Finished {
 /// How much earlier than an event the wall-clock driver wakes, to make up for the timer's resolution.
 const TIMER_SLACK: Duration = Duration::from_micros(1200);
 
+/// How far ahead of the local wall clock a payload's time may be before it is refused.
+const MAX_CLOCK_SKEW: Duration = Duration::from_secs(2);
+
 /// How often the status is published and written.
 const STATUS_EVERY: Duration = Duration::from_secs(1);
 
@@ -285,42 +288,66 @@ async fn drive_lockstep<N: Node>(
     member.join().await?;
     tracing::info!(member = %name, "joined the clock");
     let mut t_ns = 0;
-    let (stop, interrupted) = loop {
+    let outcome = lockstep_steps(
+        node,
+        &mut member,
+        &mut status,
+        &rejections,
+        &mut shutdown,
+        &mut t_ns,
+    )
+    .await;
+    node.finish();
+    // The last status says the node stopped, whatever the reason: the clock ends the run at once
+    // instead of waiting out the grace period for a member that will not come back.
+    let last = status.report(t_ns, &rejections, true).await;
+    let (stop, interrupted) = outcome?;
+    match &stop {
+        Some(stop) => {
+            tracing::info!(member = %name, completed = stop.completed, reason = %stop.reason, "run stopped")
+        }
+        None => tracing::info!(member = %name, "stop requested"),
+    }
+    Ok(Finished {
+        stop,
+        interrupted,
+        status: last?,
+    })
+}
+
+/// The lockstep loop: steps until the clock's Stop (returned) or a signal (`interrupted`).
+async fn lockstep_steps<N: Node>(
+    node: &mut N,
+    member: &mut Member,
+    status: &mut StatusReporter,
+    rejections: &Rejections,
+    shutdown: &mut Shutdown,
+    t_ns: &mut u64,
+) -> Result<(Option<Stop>, bool), ProcessError> {
+    loop {
         let step = tokio::select! {
             step = member.next_step() => step?,
-            () = shutdown.requested() => break (None, true),
+            () = shutdown.requested() => return Ok((None, true)),
         };
         let (grant, inbox) = match step {
-            Step::Stop(stop) => break (Some(stop), false),
+            Step::Stop(stop) => return Ok((Some(stop), false)),
             Step::Run { grant, inbox } => (grant, inbox),
         };
-        t_ns = grant.t_ns;
+        *t_ns = grant.t_ns;
         let inputs = inbox
             .iter()
-            .filter_map(|d| decode_for(node, &d.key, &d.payload, &rejections))
+            .filter_map(|d| decode_for(node, &d.key, &d.payload, rejections))
             .collect();
         let mut out = Outbox::default();
         node.step(grant.t_ns, inputs, &mut out)
             .map_err(ProcessError::Node)?;
-        count_node_rejections(&out, &rejections);
+        count_node_rejections(&out, rejections);
         for p in out.publications {
             member.publish(&p.key, p.payload).await?;
         }
         member.done(node.next_event_ns(), node.digest()).await?;
-        status.report(t_ns, &rejections, false).await?;
-    };
-    if let Some(stop) = &stop {
-        tracing::info!(member = %name, completed = stop.completed, reason = %stop.reason, "run stopped");
-    } else {
-        tracing::info!(member = %name, "stop requested");
+        status.report(*t_ns, rejections, false).await?;
     }
-    node.finish();
-    let status = status.report(t_ns, &rejections, true).await?;
-    Ok(Finished {
-        stop,
-        interrupted,
-        status,
-    })
 }
 
 /// The windows of the streams a wall-clock node receives, at most [`MAX_STREAMS`] of them (the oldest
@@ -389,6 +416,8 @@ async fn drive_wall<N: Node>(
         )))?;
     tracing::info!(member = %name, time_scale = wall.time_scale, "running on the wall clock");
     let mut windows = Windows::default();
+    // How far ahead of this host's wall clock a payload's time may be: hosts' clocks disagree a little.
+    let max_ahead_ns = (MAX_CLOCK_SKEW.as_secs_f64() * wall.time_scale * 1e9) as u64;
     let mut last_ns = 0u64;
     let mut status_tick = tokio::time::interval(STATUS_EVERY);
     let interrupted = loop {
@@ -406,23 +435,39 @@ async fn drive_wall<N: Node>(
                     Ok(origin) => origin,
                     Err(why) => { rejections.reject(&raw.key, &why); continue; }
                 };
+                // How late it came: its header's time is when its publisher acted on the wall clock
+                // (world-sim's sensors, the planner's fixes), so this is the hop's latency plus the
+                // publisher's waking; for other messages it includes their own meaning of the time.
+                // A time further ahead than clocks can disagree is refused: it would move a node's
+                // time past everything genuine still to come.
+                if let Some(header) = wire::peek_header(&raw.payload) {
+                    let now_ns = wall.now_ns();
+                    if header.t_ns > now_ns.saturating_add(max_ahead_ns) {
+                        rejections.reject(&raw.key, &Refusal::Invalid {
+                            message: "header",
+                            reason: format!(
+                                "time {} s is ahead of the wall clock's {} s",
+                                wire::s_from_ns(header.t_ns),
+                                wire::s_from_ns(now_ns)
+                            ),
+                        });
+                        continue;
+                    }
+                    if header.t_ns > 0 {
+                        rejections.late(now_ns.saturating_sub(header.t_ns) as f64 / 1e6 / wall.time_scale);
+                    }
+                }
+                // Decoded before its sequence number counts, so that garbage cannot use numbers up.
+                let input = match node.decode(&raw.key, &raw.payload) {
+                    Ok(input) => input,
+                    Err(why) => { rejections.reject(&raw.key, &why); continue; }
+                };
                 if !windows.accept(&raw.key, &origin.sender, origin.incarnation, origin.seq) {
                     rejections.reject(&raw.key, &Refusal::Stale { sender: origin.sender, seq: origin.seq });
                     continue;
                 }
-                // How late it came: its header's time is when its publisher acted on the wall clock
-                // (world-sim's sensors, the planner's fixes), so this is the hop's latency plus the
-                // publisher's waking; for other messages it includes their own meaning of the time.
-                if let Some(header) = wire::peek_header(&raw.payload) {
-                    let late_ns = wall.now_ns().saturating_sub(header.t_ns) as f64;
-                    if header.t_ns > 0 {
-                        rejections.late(late_ns / 1e6 / wall.time_scale);
-                    }
-                }
-                match decode_for(node, &raw.key, &raw.payload, &rejections) {
-                    Some(input) => (vec![input], 0),
-                    None => continue,
-                }
+                rejections.accept();
+                (vec![input], 0)
             }
             // Woken for an event. tokio's timer rounds a sleep up to its next millisecond: sleep until
             // just before the event and yield the last stretch, so that events (world-sim's sensors,

@@ -11,6 +11,12 @@ use wire::node::Refusal;
 use wire::origin::Origin;
 use wire::table::publisher_allowed;
 
+/// The most distinct keys refusals are counted under; the rest go under [`OTHER_KEYS`].
+const MAX_KEYS: usize = 256;
+
+/// Where refusals on keys beyond the first [`MAX_KEYS`] are counted.
+pub const OTHER_KEYS: &str = "(other keys)";
+
 /// How often (at most) refusals are logged, per process.
 const LOG_EVERY: Duration = Duration::from_secs(5);
 
@@ -56,7 +62,13 @@ impl Rejections {
     /// (then the next log line says how many went unlogged).
     pub fn reject(&self, key: &str, why: &Refusal) {
         let mut c = self.lock();
-        *c.rejected.entry(key.to_owned()).or_insert(0) += 1;
+        // Keys are chosen by whoever sends: past MAX_KEYS distinct ones, count the rest together.
+        let entry = if c.rejected.contains_key(key) || c.rejected.len() < MAX_KEYS {
+            key
+        } else {
+            OTHER_KEYS
+        };
+        *c.rejected.entry(entry.to_owned()).or_insert(0) += 1;
         let now = Instant::now();
         if c.last_log
             .is_none_or(|t| now.duration_since(t) >= LOG_EVERY)

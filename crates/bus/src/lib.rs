@@ -58,6 +58,14 @@ pub enum BusError {
         /// The grace period (s).
         grace_s: f64,
     },
+    /// A member stopped (a signal, its own failure) before the run ended: its last status said so.
+    #[error("member `{member}` stopped during step {step}")]
+    MemberStopped {
+        /// The member.
+        member: String,
+        /// The step in progress.
+        step: u64,
+    },
     /// A step did not complete in time.
     #[error("step {step} (t = {t_s} s) stalled for {timeout_s:.1} s waiting for {waiting_for:?}")]
     Stalled {

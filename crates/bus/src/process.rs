@@ -134,6 +134,9 @@ pub enum ProcessError {
     /// Anything else that stops the process, with what happened.
     #[error("{0}")]
     Failed(String),
+    /// A signal asked the process to stop (a clean stop, exit status 0).
+    #[error("interrupted")]
+    Interrupted,
 }
 
 /// Resolves once the process has been asked to stop (Ctrl-C, SIGTERM).
@@ -290,7 +293,7 @@ where
         })
     })();
     match result {
-        Ok(()) => ExitCode::SUCCESS,
+        Ok(()) | Err(ProcessError::Interrupted) => ExitCode::SUCCESS,
         Err(err) => {
             eprintln!("error: {name}: {err}");
             match err {

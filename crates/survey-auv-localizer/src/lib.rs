@@ -190,10 +190,12 @@ pub struct Localizer {
     /// The latest DR velocity (m/s; zero before the first DR): what the filter predicts with until the
     /// next DR says what the velocity really was.
     velocity_mps: Vec2,
+    /// τ (ns): dead reckoning comes every period.
+    tau_ns: u64,
     /// The AUV's planned path: what it follows across a gap in dead reckoning.
     path: navcore::survey::SurveyPath,
-    /// Resumed from an estimate and no dead reckoning since: the first interval may begin before the
-    /// estimate's time (its part before is already in the estimate).
+    /// Resumed from an estimate, or carried across a gap up to a range, and no dead reckoning since: the
+    /// next interval may begin before the filter's time (its part before is already accounted for).
     resumed: bool,
     /// Estimates produced so far (the next one's sequence number).
     estimates: u64,
@@ -235,6 +237,7 @@ impl Localizer {
             t_ns: 0,
             dr_end_ns: 0,
             velocity_mps: Vec2::zeros(),
+            tau_ns: wire::ns_from_s(mission.model.tau_s),
             path: mission.auvs[index].path.clone(),
             resumed: false,
             estimates: 0,
@@ -389,7 +392,7 @@ impl Localizer {
             auv = self.address,
             gap_s,
             sigma_m = self.ekf.sigma_m(),
-            "dead reckoning resumes after a gap: carried along the planned path"
+            "no dead reckoning over a gap: the estimate is carried along the planned path"
         );
         Ok(())
     }
@@ -431,6 +434,14 @@ impl Localizer {
                 ping.seq, rx.from
             )
         };
+        // No dead reckoning for over two periods (a partition, a restart): carry the estimate along the
+        // planned path, with the uncertainty that goes with it, before the range is weighed against it.
+        // One late period is not a gap: its message may still come and be folded in.
+        if rx.arrival_ns > self.dr_end_ns.saturating_add(2 * self.tau_ns) {
+            self.bridge_gap(arrival_s)?;
+            // The interval whose message comes next began before the bridge's end.
+            self.resumed = true;
+        }
         let seen_from_m = if rx.arrival_ns >= self.t_ns {
             self.ekf
                 .predict(arrival_s, self.velocity_mps, self.alpha_m2_per_s)

@@ -416,6 +416,35 @@ fn a_gap_in_dead_reckoning_is_bridged_along_the_planned_path_with_more_uncertain
 }
 
 #[test]
+fn a_range_after_a_long_gap_is_weighed_against_the_planned_path_not_gated_out() {
+    // The last DR said 0.5 m/s; then nothing for three periods (a partition) while the AUV went on at its
+    // planned 1.5 m/s. The first range after the gap is 30 m from where dead reckoning alone would put
+    // it: carried along the plan with the gap's uncertainty, it is used, not taken for an outlier.
+    let mut loc = auv2();
+    loc.on_dead_reckoning(&dr(1, Vec2::new(0.5, 0.0))).unwrap();
+    let truth = Vec2::new(10.0 + 0.5 * 10.0 + 1.5 * 31.0, 20.0);
+    let beacon = Vec2::new(300.0, 40.0);
+    let arrival_s = 41.0;
+    let tx_s = arrival_s - (truth - beacon).norm() / C_MPS;
+    let out = loc
+        .on_reception(&ping(3, tx_s, beacon, arrival_s))
+        .unwrap()
+        .unwrap();
+    assert!(
+        matches!(out.fix.outcome, RangeOutcome::Accepted { .. }),
+        "{:?}",
+        out.fix.outcome
+    );
+    assert!(
+        (position(&out.estimate) - truth).norm() < 5.0,
+        "{:?}",
+        position(&out.estimate)
+    );
+    // The interval whose message comes next (40..50 s) began before the range: it is taken.
+    loc.on_dead_reckoning(&dr(5, Vec2::new(1.5, 0.0))).unwrap();
+}
+
+#[test]
 fn a_resumed_localizer_starts_from_the_estimate_and_takes_the_next_interval() {
     let m = mission();
     let mut first = auv2();

@@ -33,6 +33,10 @@ impl Message for Origin {
 /// How far back out-of-order sequence numbers are still accepted on the wall clock.
 pub const SEQ_WINDOW: u64 = 64;
 
+/// How far ahead of the highest sequence number seen a new one may be (publications lost in between).
+/// A stream's first number may be anything: a receiver may start in the middle of a run.
+pub const MAX_JUMP: u64 = 1 << 20;
+
 /// Duplicate and stale detection for one stream (one key, one sender incarnation): the highest sequence
 /// number seen and a bitmap of the [`SEQ_WINDOW`] before it, as IPsec's anti-replay window.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -44,8 +48,13 @@ pub struct SeqWindow {
 }
 
 impl SeqWindow {
-    /// Accepts `seq` if it is new and within the window; false for a duplicate or one too old.
+    /// Accepts `seq` if it is new and within the window; false for a duplicate, one too old, one more
+    /// than [`MAX_JUMP`] ahead of the highest seen (no publisher skips that many: it would reset the
+    /// window), or `u64::MAX` (never reached by counting from 0).
     pub fn accept(&mut self, seq: u64) -> bool {
+        if seq == u64::MAX || (self.next > 0 && seq > (self.next - 1).saturating_add(MAX_JUMP)) {
+            return false;
+        }
         if seq >= self.next {
             let shift = seq - self.next + 1;
             self.seen = if shift >= 64 { 0 } else { self.seen << shift };
@@ -83,5 +92,12 @@ mod tests {
         assert!(w.accept(100 - SEQ_WINDOW + 1));
         assert!(w.accept(1000));
         assert!(!w.accept(999 - SEQ_WINDOW + 1 - 1));
+        assert!(!w.accept(u64::MAX), "no overflow, no reset");
+        assert!(!w.accept(1001 + MAX_JUMP), "too far ahead");
+        assert!(w.accept(1000 + MAX_JUMP));
+        assert!(!w.accept(1000), "the window moved on");
+        let mut fresh = SeqWindow::default();
+        assert!(fresh.accept(5_000_000), "a stream may be joined late");
+        assert!(!fresh.accept(u64::MAX));
     }
 }
