@@ -551,3 +551,31 @@ fn sigterm_stops_the_run_and_every_process_and_writes_what_it_has() {
     }
     let _ = std::fs::remove_dir_all(&out);
 }
+
+#[test]
+fn a_process_stopped_by_sigterm_in_lockstep_ends_the_run_at_once_naming_it() {
+    let out = out_dir("term-one");
+    let child = start_and_wait_for_steps(&out, 300);
+    let pid =
+        find_process(&["survey-auv-localizer", out.to_str().unwrap()]).expect("the localizer runs");
+    let stopped = Instant::now();
+    assert!(Command::new("kill")
+        .args(["-TERM", &pid.to_string()])
+        .status()
+        .unwrap()
+        .success());
+    let output = child.wait_with_output().unwrap();
+    // Its last status said it stopped: no waiting out the 60 s grace for a member that left for good.
+    assert!(
+        stopped.elapsed() < Duration::from_secs(20),
+        "{:?}",
+        stopped.elapsed()
+    );
+    assert_eq!(output.status.code(), Some(1), "the run did not complete");
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        stderr.contains("localizer-auv1") && stderr.contains("stopped"),
+        "{stderr}"
+    );
+    let _ = std::fs::remove_dir_all(&out);
+}
