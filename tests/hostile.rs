@@ -1031,14 +1031,9 @@ fn a_hostile_session_changes_nothing_in_lockstep_and_every_bad_payload_is_counte
     );
     // Keys exactly one process reads, all published while it was subscribed: every payload refused
     // exactly once (the replays too: their sequence numbers were taken).
-    // Every reader of every key, exactly: replays of grants and Readies are the only payloads the
-    // clock lets go uncounted (it ignores repeats of earlier steps).
-    check_counts(&hostile, &log, true, true, |key| {
-        matches!(
-            keys::parse(MISSION, key),
-            Some(Key::SimGrant | Key::SimReady(_))
-        )
-    });
+    // Every reader of every key, exactly, replays of grants and Readies included: the master's own
+    // repeats are new publications, so a replay is a duplicate and refused.
+    check_counts(&hostile, &log, true, true, |_| false);
     for (process, key) in [
         ("localizer-auv1", keys::dead_reckoning(MISSION, "auv1")),
         ("beacon-planner", keys::beacon_nav(MISSION)),
