@@ -14,7 +14,7 @@ use wire::table::publisher_allowed;
 /// The most distinct keys refusals are counted under; the rest go under [`OTHER_KEYS`].
 const MAX_KEYS: usize = 256;
 
-/// Where refusals on keys beyond the first [`MAX_KEYS`] are counted.
+/// Where refusals are counted once 256 distinct keys have had some: keys are chosen by whoever sends.
 pub const OTHER_KEYS: &str = "(other keys)";
 
 /// How often (at most) refusals are logged, per process.
