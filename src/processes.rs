@@ -10,6 +10,7 @@ use beacon_planner::PlannerNode;
 use bus::clock::Master;
 use bus::driver::{drive, ClockMode};
 use bus::process::{self, Context, ProcessArgs, ProcessError};
+use bus::BusError;
 use survey_auv_localizer::{Localizer, LocalizerNode};
 use wire::nav::Estimate;
 use wire::table::NodeTable;
@@ -74,8 +75,16 @@ pub fn world_sim(args: WorldSimArgs) -> ExitCode {
                             .await?;
                         Ok(())
                     }
+                    // A signal (here, or one that stopped a member just before ours came): a clean stop
+                    // for everyone.
+                    Err(ProcessError::Interrupted)
+                    | Err(ProcessError::Bus(BusError::MemberStopped { .. }))
+                        if interrupt.is_requested() =>
+                    {
+                        master.stop(false, "interrupted", 0, 0).await?;
+                        Ok(())
+                    }
                     Err(ProcessError::Interrupted) => {
-                        // A signal: a clean stop for everyone.
                         master.stop(false, "interrupted", 0, 0).await?;
                         Ok(())
                     }

@@ -382,20 +382,41 @@ async fn launch(
         std::time::Instant::now() + ahead
     });
     // Run until the evaluator has seen the end, a process fails (lockstep) or fails too often (wall), or
-    // a signal.
+    // a signal. On a signal the children are asked to stop first (world-sim then stops the clock for
+    // everyone), and the evaluator after them, so that no process takes the evaluator's stopping for a
+    // failure of the run.
+    let (stop_evaluator, evaluator_shutdown) = Shutdown::manual();
+    let mut signal = shutdown.clone();
+    let mut signalled = false;
     let outcome: anyhow::Result<bus::driver::Finished> = {
         let evaluation = drive(
             &mut evaluator,
             &router,
             &driver,
             rejections.clone(),
-            shutdown.clone(),
+            evaluator_shutdown,
         );
         tokio::pin!(evaluation);
+        let give_up = tokio::time::sleep(Duration::from_secs(3600 * 24 * 365));
+        tokio::pin!(give_up);
         loop {
             tokio::select! {
                 result = &mut evaluation => break result.map_err(anyhow::Error::from),
-                (i, status) = first_failure(&mut processes, ends_at) => {
+                () = signal.requested(), if !signalled => {
+                    signalled = true;
+                    for p in &processes {
+                        if let Some(pid) = p.child.id() {
+                            terminate(pid);
+                        }
+                    }
+                    // Lockstep: world-sim's Stop ends the evaluator; the wall clock has none to wait for.
+                    let wait = if wall { Duration::ZERO } else { Duration::from_secs(10) };
+                    give_up.as_mut().reset(tokio::time::Instant::now() + wait);
+                }
+                () = &mut give_up, if signalled => {
+                    let _ = stop_evaluator.send(true);
+                }
+                (i, status) = first_failure(&mut processes, ends_at), if !signalled => {
                     let total: u32 = 1 + processes.iter().map(|p| p.restarts).sum::<u32>();
                     let p = &mut processes[i];
                     if p.name == members::WORLD_SIM && wall {
@@ -422,7 +443,7 @@ async fn launch(
     progress.finish_and_clear();
     let mut reports = finish(
         &mut processes,
-        outcome.as_ref().is_ok_and(|f| !f.interrupted),
+        !signalled && outcome.as_ref().is_ok_and(|f| !f.interrupted),
         wall,
     )
     .await;
@@ -437,7 +458,7 @@ async fn launch(
             logs.display()
         ))
     })?;
-    let completed = !finished.interrupted;
+    let completed = !finished.interrupted && !signalled;
     if completed && !wall {
         match &finished.stop {
             Some(stop) if stop.completed => {}
