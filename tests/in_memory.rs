@@ -14,6 +14,21 @@ fn run(mission: &Mission) -> (memory::RunSummary, navstack::evaluator::Observati
     navstack::in_process::run(mission).expect("the mission runs in memory")
 }
 
+/// `navstack run --json` with `args`, which must succeed: its report.
+fn navstack_run(args: &[&str]) -> serde_json::Value {
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_navstack"))
+        .args(["run", "--json"])
+        .args(args)
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    serde_json::from_slice(&output.stdout).unwrap()
+}
+
 fn rms(values: impl Iterator<Item = f64>) -> f64 {
     let v: Vec<f64> = values.collect();
     (v.iter().map(|x| x * x).sum::<f64>() / v.len() as f64).sqrt()
@@ -53,16 +68,7 @@ fn in_memory_and_separate_processes_give_the_same_digest_and_errors() {
     let m = mission(include_str!("../config/default.toml"));
     let (summary, obs) = run(&m);
     let out = std::env::temp_dir().join(format!("navstack-in-memory-{}", std::process::id()));
-    let output = std::process::Command::new(env!("CARGO_BIN_EXE_navstack"))
-        .args(["run", "--json", "--out", out.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
-    let report: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    let report = navstack_run(&["--out", out.to_str().unwrap()]);
     assert_eq!(report["digest"], format!("{:016x}", summary.digest));
     assert_eq!(report["steps"], summary.steps);
     let true_rms = rms(obs.auvs[0].iter().map(|s| s.true_error_m()));
@@ -71,22 +77,7 @@ fn in_memory_and_separate_processes_give_the_same_digest_and_errors() {
         true_rms
     );
     // `navstack run --in-process` writes that same report, but for the wall-clock fields and processes.
-    let output = std::process::Command::new(env!("CARGO_BIN_EXE_navstack"))
-        .args([
-            "run",
-            "--in-process",
-            "--json",
-            "--out",
-            out.to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        output.status.success(),
-        "{}",
-        String::from_utf8_lossy(&output.stderr)
-    );
-    let in_process: serde_json::Value = serde_json::from_slice(&output.stdout).unwrap();
+    let in_process = navstack_run(&["--in-process", "--out", out.to_str().unwrap()]);
     let comparable = |r: &serde_json::Value| {
         let mut r = r.clone();
         for key in ["wall_time_s", "real_time_factor", "processes"] {

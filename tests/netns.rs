@@ -111,28 +111,6 @@ fn sweep_stale() {
     });
 }
 
-/// UTC `YYYY-MM-DDTHH:MM:SSZ` (what `--epoch` takes) of a whole-second instant.
-fn rfc3339(t: SystemTime) -> String {
-    let secs = t.duration_since(UNIX_EPOCH).expect("after 1970").as_secs();
-    let (days, rem) = ((secs / 86_400) as i64, secs % 86_400);
-    // Civil date from days since 1970-01-01 (H. Hinnant's algorithm).
-    let z = days + 719_468;
-    let era = z.div_euclid(146_097);
-    let doe = z.rem_euclid(146_097);
-    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
-    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
-    let mp = (5 * doy + 2) / 153;
-    let day = doy - (153 * mp + 2) / 5 + 1;
-    let month = if mp < 10 { mp + 3 } else { mp - 9 };
-    let year = yoe + era * 400 + i64::from(month <= 2);
-    format!(
-        "{year:04}-{month:02}-{day:02}T{:02}:{:02}:{:02}Z",
-        rem / 3600,
-        rem % 3600 / 60,
-        rem % 60
-    )
-}
-
 // ---------------------------------------------------------------------------------------------------
 // The lab: namespaces, links, processes
 
@@ -823,7 +801,7 @@ fn a_wall_clock_run_recovers_from_a_20_s_partition() {
         "--time-scale",
         &SCALE.to_string(),
         "--epoch",
-        &rfc3339(epoch),
+        &bus::process::format_epoch(epoch),
     ]
     .iter()
     .map(|s| s.to_string())

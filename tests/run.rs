@@ -231,6 +231,22 @@ fn find_process(needles: &[&str]) -> Option<u32> {
     None
 }
 
+/// Asserts that no process of the run writing to `out` is left.
+fn assert_no_process_of(out: &Path) {
+    for process in [
+        "world-sim",
+        "beacon-planner",
+        "acoustic-channel-emulator",
+        "survey-auv-localizer",
+    ] {
+        assert_eq!(
+            find_process(&[process, out.to_str().unwrap()]),
+            None,
+            "{process} still runs"
+        );
+    }
+}
+
 /// Starts `navstack run` on the default mission and waits until its localizer has taken `steps` steps.
 /// The caller owns the child and waits for it.
 #[allow(clippy::zombie_processes)]
@@ -273,18 +289,7 @@ fn ctrl_c_stops_every_process() {
     assert_eq!(output.status.code(), Some(1));
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(stderr.contains("interrupted"), "{stderr}");
-    for process in [
-        "world-sim",
-        "beacon-planner",
-        "acoustic-channel-emulator",
-        "survey-auv-localizer",
-    ] {
-        assert_eq!(
-            find_process(&[process, out.to_str().unwrap()]),
-            None,
-            "{process} still runs"
-        );
-    }
+    assert_no_process_of(&out);
     std::fs::remove_dir_all(&out).unwrap();
 }
 
@@ -537,18 +542,7 @@ fn sigterm_stops_the_run_and_every_process_and_writes_what_it_has() {
     for p in r["processes"].as_array().unwrap() {
         assert_eq!(p["exit_code"], 0, "{p}");
     }
-    for process in [
-        "world-sim",
-        "beacon-planner",
-        "acoustic-channel-emulator",
-        "survey-auv-localizer",
-    ] {
-        assert_eq!(
-            find_process(&[process, out.to_str().unwrap()]),
-            None,
-            "{process} still runs"
-        );
-    }
+    assert_no_process_of(&out);
     let _ = std::fs::remove_dir_all(&out);
 }
 

@@ -121,6 +121,18 @@ pub(crate) struct Raw {
 }
 
 impl Raw {
+    /// Its origin, checked by [`check_origin`] against `mission`'s node table; a header time after
+    /// `end_ns` is refused too.
+    pub(crate) fn origin(&self, mission: &str, end_ns: u64) -> Result<Origin, Refusal> {
+        check_origin(
+            mission,
+            &self.key,
+            self.attachment.as_deref(),
+            &self.payload,
+            end_ns,
+        )
+    }
+
     pub(crate) fn of(sample: &Sample) -> Self {
         Self {
             key: sample.key_expr().as_str().to_owned(),
@@ -403,13 +415,7 @@ impl Member {
     /// publications, so a replay is told from them and refused).
     fn checked<T: wire::Message>(&mut self, sample: &Sample) -> Option<T> {
         let raw = Raw::of(sample);
-        let result = check_origin(
-            &self.mission,
-            &raw.key,
-            raw.attachment.as_deref(),
-            &raw.payload,
-            u64::MAX,
-        )
+        let result = raw.origin(&self.mission, u64::MAX)
         .and_then(|origin| {
             let value = decode::<T>(&raw.payload)?;
             match &self.master {
@@ -607,13 +613,7 @@ impl Member {
 
     /// Files an arrived payload under its stream, or refuses it.
     fn receive(&mut self, raw: Raw) {
-        let origin = match check_origin(
-            &self.mission,
-            &raw.key,
-            raw.attachment.as_deref(),
-            &raw.payload,
-            self.end_ns,
-        ) {
+        let origin = match raw.origin(&self.mission, self.end_ns) {
             Ok(origin) => origin,
             Err(why) => return self.rejections.reject(&raw.key, &why),
         };
@@ -840,13 +840,7 @@ impl Master {
     /// incarnation that sent its first Ready, with a sequence number not seen before.
     fn checked_ready(&mut self, sample: &Sample) -> Option<Ready> {
         let raw = Raw::of(sample);
-        let result = check_origin(
-            &self.mission,
-            &raw.key,
-            raw.attachment.as_deref(),
-            &raw.payload,
-            u64::MAX,
-        )
+        let result = raw.origin(&self.mission, u64::MAX)
         .and_then(|origin| {
             let ready = decode::<Ready>(&raw.payload)?;
             if ready.member != origin.sender || !self.members.contains(&ready.member) {
@@ -1051,14 +1045,7 @@ impl Master {
     /// The member whose status this is, if it says that member (the incarnation that joined) stopped.
     fn stopped_member(&self, sample: &Sample) -> Option<String> {
         let raw = Raw::of(sample);
-        let origin = check_origin(
-            &self.mission,
-            &raw.key,
-            raw.attachment.as_deref(),
-            &raw.payload,
-            u64::MAX,
-        )
-        .ok()?;
+        let origin = raw.origin(&self.mission, u64::MAX).ok()?;
         let status: wire::node::NodeStatus = decode(&raw.payload).ok()?;
         let joined = self.member_origins.get(&origin.sender)?.0;
         (status.stopped && status.member == origin.sender && origin.incarnation == joined)

@@ -26,7 +26,7 @@ use wire::sim::Stop;
 use wire::{keys, Header};
 
 use crate::clock::{Member, Outlet, Raw, Step, Timing};
-use crate::gate::{check_origin, Rejections};
+use crate::gate::Rejections;
 use crate::process::{ProcessError, Shutdown};
 use crate::BusError;
 
@@ -154,17 +154,27 @@ impl StatusReporter {
         }
     }
 
-    /// Reports if a second has passed since the last report (or always, when `stopped`).
-    async fn report(
-        &mut self,
-        t_ns: u64,
-        rejections: &Rejections,
-        stopped: bool,
-    ) -> Result<NodeStatus, BusError> {
-        let status = self.status(t_ns, rejections, stopped);
-        if !stopped && self.last.elapsed() < STATUS_EVERY {
-            return Ok(status);
+    /// Publishes the status if a second has passed since it last did. Called at every step: nothing is
+    /// built until a report is due.
+    async fn tick(&mut self, t_ns: u64, rejections: &Rejections) -> Result<(), BusError> {
+        if self.last.elapsed() >= STATUS_EVERY {
+            let status = self.status(t_ns, rejections, false);
+            self.publish(status, rejections).await?;
         }
+        Ok(())
+    }
+
+    /// Publishes the node's last status (it stopped), and returns it.
+    async fn last(&mut self, t_ns: u64, rejections: &Rejections) -> Result<NodeStatus, BusError> {
+        let status = self.status(t_ns, rejections, true);
+        self.publish(status, rejections).await
+    }
+
+    async fn publish(
+        &mut self,
+        status: NodeStatus,
+        rejections: &Rejections,
+    ) -> Result<NodeStatus, BusError> {
         self.last = tokio::time::Instant::now();
         self.seq += 1;
         let key = self.key.clone();
@@ -300,7 +310,7 @@ async fn drive_lockstep<N: Node>(
     node.finish();
     // The last status says the node stopped, whatever the reason: the clock ends the run at once
     // instead of waiting out the grace period for a member that will not come back.
-    let last = status.report(t_ns, &rejections, true).await;
+    let last = status.last(t_ns, &rejections).await;
     let (stop, interrupted) = outcome?;
     match &stop {
         Some(stop) => {
@@ -346,7 +356,7 @@ async fn lockstep_steps<N: Node>(
             member.publish(&p.key, p.payload).await?;
         }
         member.done(node.next_event_ns(), node.digest()).await?;
-        status.report(*t_ns, rejections, false).await?;
+        status.tick(*t_ns, rejections).await?;
     }
 }
 
@@ -431,7 +441,7 @@ async fn drive_wall<N: Node>(
         let (inputs, floor_ns) = tokio::select! {
             raw = rx.recv() => {
                 let Some(raw) = raw else { break false };
-                let origin = match check_origin(&mission, &raw.key, raw.attachment.as_deref(), &raw.payload, config.end_ns) {
+                let origin = match raw.origin(&mission, config.end_ns) {
                     Ok(origin) => origin,
                     Err(why) => { rejections.reject(&raw.key, &why); continue; }
                 };
@@ -479,7 +489,7 @@ async fn drive_wall<N: Node>(
                 (Vec::new(), wake_ns)
             }
             _ = status_tick.tick() => {
-                status.report(now_ns, &rejections, false).await?;
+                status.tick(now_ns, &rejections).await?;
                 continue;
             }
             () = shutdown.requested() => break true,
@@ -499,7 +509,7 @@ async fn drive_wall<N: Node>(
     };
     tracing::info!(member = %name, interrupted, "stopped");
     node.finish();
-    let status = status.report(last_ns, &rejections, true).await?;
+    let status = status.last(last_ns, &rejections).await?;
     drop(subscribers);
     Ok(Finished {
         stop: None,
