@@ -1,0 +1,1 @@
+//! EvoLogics S2C AT driver (in progress).

@@ -1,0 +1,1 @@
+//! WHOI Micro-Modem NMEA driver (in progress).
