@@ -35,6 +35,9 @@ pub enum Command {
     SurveyAuvLocalizer(navstack::processes::LocalizerArgs),
     /// Plan the beacon's path offline with the error model alone, and report the errors it predicts.
     Plan(PlanArgs),
+    /// Run a mission for many seeds and mission values, in-process and in parallel, and tabulate the
+    /// true error (mean, standard deviation, worst case).
+    Sweep(SweepArgs),
     /// Reproduce published experiments.
     #[command(subcommand)]
     Experiment(ExperimentCommand),
@@ -159,6 +162,31 @@ pub struct EvaluateArgs {
     #[arg(long, value_name = "SECONDS", default_value_t = 60.0)]
     pub partition_grace_s: f64,
     /// Print report.json to stdout instead of the summary table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct SweepArgs {
+    /// Mission file (TOML). Without one, the built-in default mission (config/default.toml).
+    pub mission: Option<PathBuf>,
+    /// Seeds per combination: the mission's seed (or --seed) and the N - 1 after it.
+    #[arg(long, value_name = "N", default_value_t = 20)]
+    pub seeds: u64,
+    /// The first seed, instead of the mission's.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// A swept mission value: a dotted key and its values, e.g.
+    /// channel.dropout_probability=0,0.1,0.2 (repeatable: every combination is run).
+    #[arg(long = "set", value_name = "KEY=V1,V2,...", value_parser = crate::sweep_cmd::parse_set)]
+    pub set: Vec<crate::sweep_cmd::Sweep>,
+    /// Runs at once (default: one per core).
+    #[arg(long, value_name = "J", value_parser = clap::value_parser!(u16).range(1..))]
+    pub jobs: Option<u16>,
+    /// Directory for sweep.csv, runs.csv, sweep.json and the plot (default: `runs/sweep-<mission>-<UTC time>/`).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Print sweep.json to stdout instead of the table (and no progress bar).
     #[arg(long)]
     pub json: bool,
 }

@@ -14,9 +14,22 @@ mod plan_cmd;
 mod plot;
 mod run_cmd;
 mod summary;
+mod sweep_cmd;
 
 fn main() -> ExitCode {
     let cli = cli::Cli::parse();
+    if matches!(
+        cli.command,
+        cli::Command::Plan(_) | cli::Command::Sweep(_) | cli::Command::Experiment(_)
+    ) {
+        // Commands without sockets: output piped into `head` and the like ends them quietly, as Unix
+        // tools do, rather than a panic in `println!`. (Where sockets are written, SIGPIPE stays
+        // ignored, so that a peer gone is an error, not death.)
+        // SAFETY: restoring a signal's default disposition before any thread starts.
+        unsafe {
+            libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+        }
+    }
     let result = match cli.command {
         // The processes of `navstack run`: the launcher starts this same executable once per process.
         cli::Command::WorldSim(args) => return processes::world_sim(args),
@@ -29,6 +42,7 @@ fn main() -> ExitCode {
         cli::Command::Router(args) => run_cmd::router(&args),
         cli::Command::Evaluate(args) => evaluate_cmd::run(&args),
         cli::Command::Plan(args) => plan_cmd::run(&args),
+        cli::Command::Sweep(args) => sweep_cmd::run(&args),
         cli::Command::Experiment(cli::ExperimentCommand::Paper(args)) => {
             experiment::run_paper(&args)
         }

@@ -470,6 +470,142 @@ fn legend_position(
         .map_or(UpperRight, |(_, corner)| corner)
 }
 
+/// One curve of a sweep plot: at each x, the mean, the standard deviation and the worst case.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct BandSeries {
+    /// Legend text.
+    pub label: String,
+    /// (x, mean, sd, max), in any order (sorted by x when drawn).
+    pub points: Vec<(f64, f64, f64, f64)>,
+}
+
+/// A one-panel figure of a statistic against a swept value: mean lines, ±1 sd bands, worst-case marks.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct SweepFigure {
+    /// Drawn above the panel.
+    pub title: String,
+    /// The swept value's name.
+    pub x_label: String,
+    /// What is plotted.
+    pub y_label: String,
+    /// One curve per AUV and combination of the other swept values.
+    pub series: Vec<BandSeries>,
+}
+
+/// Output size of a sweep figure in pixels.
+const SWEEP_SIZE: (u32, u32) = (900, 600);
+
+/// Writes `<stem>.svg` and `<stem>.png` of a sweep figure and returns both paths.
+pub fn write_sweep_figure(figure: &SweepFigure, stem: &Path) -> Result<Vec<PathBuf>> {
+    ensure_font_registered()?;
+    let svg = with_suffix(stem, "svg");
+    render_sweep(SVGBackend::new(&svg, SWEEP_SIZE), figure)
+        .with_context(|| format!("writing figure {}", svg.display()))?;
+    let png = with_suffix(stem, "png");
+    render_sweep(BitMapBackend::new(&png, SWEEP_SIZE), figure)
+        .with_context(|| format!("writing figure {}", png.display()))?;
+    Ok(vec![svg, png])
+}
+
+fn render_sweep<DB: DrawingBackend>(backend: DB, figure: &SweepFigure) -> DrawResult<DB> {
+    let root = backend.into_drawing_area();
+    root.fill(&WHITE)?;
+    let area = root.margin(8, 0, 0, 0);
+    let area = if figure.title.is_empty() {
+        area
+    } else {
+        area.titled(&figure.title, font(TITLE_FONT_SIZE))?
+    };
+    let mut series: Vec<BandSeries> = figure.series.clone();
+    for s in &mut series {
+        s.points.retain(|p| p.0.is_finite() && p.1.is_finite());
+        s.points.sort_by(|a, b| a.0.total_cmp(&b.0));
+    }
+    let corners = series.iter().flat_map(|s| {
+        s.points.iter().flat_map(|&(x, mean, sd, max)| {
+            let sd = if sd.is_finite() { sd } else { 0.0 };
+            [
+                (x, mean - sd),
+                (x, (mean + sd).max(if max.is_finite() { max } else { mean })),
+            ]
+        })
+    });
+    let extent = Extent::of(corners);
+    let (mut x_range, y_range) = error_ranges(extent);
+    if let Some(e) = extent {
+        // Pad x on both sides, so end points are not on the frame.
+        let span = (e.max.0 - e.min.0).max(1e-9);
+        x_range = e.min.0 - 0.05 * span..e.max.0 + 0.05 * span;
+    }
+    let mut chart = ChartBuilder::on(&area)
+        .margin_top(15)
+        .margin_left(10)
+        .margin_right(30)
+        .margin_bottom(10)
+        .x_label_area_size(50)
+        .y_label_area_size(75)
+        .build_cartesian_2d(x_range, y_range)?;
+    chart
+        .configure_mesh()
+        .x_desc(figure.x_label.as_str())
+        .y_desc(figure.y_label.as_str())
+        .axis_desc_style(font(AXIS_DESC_FONT_SIZE))
+        .label_style(font(LABEL_FONT_SIZE))
+        .bold_line_style(GRID_COLOUR)
+        .light_line_style(TRANSPARENT)
+        .x_label_formatter(&format_tick)
+        .y_label_formatter(&format_tick)
+        .x_labels(10)
+        .y_labels(6)
+        .draw()?;
+    for (i, s) in series.iter().enumerate() {
+        let colour = PALETTE[i % PALETTE.len()];
+        let band: Vec<(f64, f64)> = s
+            .points
+            .iter()
+            .map(|p| (p.0, p.1 + p.2))
+            .chain(s.points.iter().rev().map(|p| (p.0, p.1 - p.2)))
+            .filter(is_finite)
+            .collect();
+        if s.points.len() > 1 {
+            chart.draw_series(std::iter::once(Polygon::new(
+                band,
+                colour.mix(0.18).filled(),
+            )))?;
+        }
+        let style = colour.stroke_width(LINE_WIDTH);
+        chart
+            .draw_series(LineSeries::new(s.points.iter().map(|p| (p.0, p.1)), style))?
+            .label(format!("{} mean ± sd", s.label))
+            .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 25, y)], style));
+        chart.draw_series(
+            s.points
+                .iter()
+                .map(|p| Circle::new((p.0, p.1), 4, colour.filled())),
+        )?;
+        chart
+            .draw_series(
+                s.points
+                    .iter()
+                    .filter(|p| p.3.is_finite())
+                    .map(|p| Cross::new((p.0, p.3), 5, colour.stroke_width(2))),
+            )?
+            .label(format!("{} worst", s.label))
+            .legend(move |(x, y)| Cross::new((x + 12, y), 5, colour.stroke_width(2)));
+    }
+    if !series.is_empty() {
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .margin(12)
+            .label_font(font(LABEL_FONT_SIZE))
+            .background_style(WHITE.mix(0.85))
+            .border_style(BLACK)
+            .draw()?;
+    }
+    root.present()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

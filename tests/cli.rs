@@ -345,3 +345,119 @@ fn process_arguments_are_checked_before_the_network() {
         "no waiting for a router"
     );
 }
+
+#[test]
+fn sweep_runs_every_combination_and_seed_and_agrees_with_single_runs() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = dir.path().join("sweep");
+    let v = json_of(&navstack(&[
+        "sweep",
+        "--seeds",
+        "3",
+        "--set",
+        "channel.dropout_probability=0.1,0.5",
+        "--set",
+        "planner.strategy=greedy,la4",
+        "--jobs",
+        "2",
+        "--json",
+        "--out",
+        out.to_str().unwrap(),
+    ]));
+    assert_eq!(v["seeds"], 3);
+    assert_eq!(v["runs"], 12);
+    let rows = v["rows"].as_array().unwrap();
+    assert_eq!(rows.len(), 4);
+    // The first key varies slowest.
+    assert_eq!(rows[0]["values"]["channel.dropout_probability"], 0.1);
+    assert_eq!(rows[0]["values"]["planner.strategy"], "greedy");
+    assert_eq!(rows[1]["values"]["planner.strategy"], "la4");
+    assert_eq!(rows[2]["values"]["channel.dropout_probability"], 0.5);
+
+    // The (0.1, la4) row is the default mission: its seed-1 run must be `navstack run`'s.
+    let single = json_of(&navstack(&[
+        "run",
+        "--in-process",
+        "--json",
+        "--out",
+        dir.path().join("single").to_str().unwrap(),
+    ]));
+    let runs = std::fs::read_to_string(out.join("runs.csv")).unwrap();
+    let header: Vec<&str> = runs.lines().next().unwrap().split(',').collect();
+    assert_eq!(
+        header,
+        [
+            "channel.dropout_probability",
+            "planner.strategy",
+            "seed",
+            "auv",
+            "true_rms_m",
+            "true_max_m",
+            "ekf_sigma_rms_m",
+            "steps",
+            "digest"
+        ]
+    );
+    let default_run: Vec<&str> = runs
+        .lines()
+        .find(|l| l.starts_with("0.1,la4,1,"))
+        .expect("the default mission's seed-1 run")
+        .split(',')
+        .collect();
+    let rms: f64 = default_run[4].parse().unwrap();
+    assert_eq!(
+        rms,
+        single["auvs"][0]["true_error_m"]["rms"].as_f64().unwrap()
+    );
+    assert_eq!(default_run[8], single["digest"].as_str().unwrap());
+    assert_eq!(runs.lines().count(), 13);
+
+    // Mean, sd and worst case of the three seeds, from the runs themselves.
+    let la4_01: Vec<f64> = runs
+        .lines()
+        .filter(|l| l.starts_with("0.1,la4,"))
+        .map(|l| l.split(',').nth(4).unwrap().parse().unwrap())
+        .collect();
+    let mean = la4_01.iter().sum::<f64>() / 3.0;
+    let stats = &rows[1]["auvs"][0]["true_rms_m"];
+    assert!((stats["mean"].as_f64().unwrap() - mean).abs() < 1e-12);
+    assert_eq!(
+        stats["max"].as_f64().unwrap(),
+        la4_01.iter().copied().fold(f64::MIN, f64::max)
+    );
+    assert!(stats["sd"].as_f64().unwrap() > 0.0, "seeds differ");
+    for file in ["sweep.csv", "sweep.json", "sweep.svg", "sweep.png"] {
+        assert!(out.join(file).is_file(), "{file} written");
+    }
+    assert_eq!(
+        std::fs::read_to_string(out.join("sweep.csv"))
+            .unwrap()
+            .lines()
+            .count(),
+        5
+    );
+}
+
+#[test]
+fn sweep_refuses_a_bad_value_before_running_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let out = navstack(&[
+        "sweep",
+        "--seeds",
+        "2",
+        "--set",
+        "channel.dropout_probability=0.1,1.5",
+        "--out",
+        dir.path().join("s").to_str().unwrap(),
+    ]);
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("channel.dropout_probability=1.5") && err.contains("dropout_probability"),
+        "{err}"
+    );
+    assert!(!dir.path().join("s").exists(), "nothing written");
+    let out = navstack(&["sweep", "--set", "channel.dropout=0.1"]);
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("dropout"));
+}
