@@ -44,7 +44,10 @@ pub const BROADCAST: u8 = 255;
 /// What a driver needs to know before it talks to its modem.
 #[derive(Clone, Debug, PartialEq)]
 pub struct DriverConfig {
-    /// This modem's address (0 the beacon, j + 1 the j-th AUV).
+    /// This node's address in the node table (0 the beacon, j + 1 the j-th AUV). Events and requests
+    /// use node addresses; each driver maps them to its modem's own on the wire (both real modems
+    /// reserve 0, so both put node n at modem address n + 1 and [`BROADCAST`] at the modem's
+    /// broadcast).
     pub address: u8,
     /// Unix time of the mission epoch, ns. Mission time t is the modem's UTC `epoch_unix_ns + t`.
     pub epoch_unix_ns: i64,

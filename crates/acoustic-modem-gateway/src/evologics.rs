@@ -8,8 +8,8 @@
 //! taking exactly `<len>` body bytes; any other byte is burst data (the driver sends none), skipped and
 //! counted once per run in [`DriverStats::garbage`]. Received messages carry binary data as their last
 //! field, so a command-mode `RECVIM`/`RECVIMS`/`RECVPBM` line is cut by its length field, not at the first
-//! newline. Both readers accept `\r\n` or `\n` and any chunking; input is bounded (a record claiming more
-//! than 2048 bytes is garbage) and resynchronised at the next line (command mode) or `+++AT` (data mode).
+//! newline. Both readers accept `\r\n` or `\n` and any chunking; input is bounded (a received message claiming
+//! more than 64 data bytes, or any record more than 2048, is garbage) and resynchronised at the next line (command mode) or `+++AT` (data mode).
 //!
 //! What the driver writes ends with `\n`, the S2C's default for its TCP interface; serial interfaces
 //! default to `\r`: choose with [`EvoLogicsDriver::with_line_ending`].
@@ -232,6 +232,17 @@ struct Pending {
     attempts: u32,
 }
 
+/// A reply that answers the pending command.
+#[derive(Debug)]
+enum Answer {
+    /// `OK` / `[*]OK`.
+    Ok,
+    /// A requested number.
+    Number(u64),
+    /// `ERROR ...` / `BUSY ...`, the modem's words.
+    Refused(String),
+}
+
 /// How far an accepted transmission has got.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 enum Phase {
@@ -406,11 +417,11 @@ impl EvoLogicsDriver {
         self.clock = None;
         self.pending = None;
         let Some(own) = self.own_wire_address() else {
-            let message = format!(
+            // Permanent: no point in trying again.
+            self.event(ModemEvent::ModemError(format!(
                 "configuration failed: node address {} has no S2C address with offset {}",
                 self.config.address, self.address_offset
-            );
-            self.configuration_failed(now_ns, message);
+            )));
             return;
         };
         let mut steps = vec![Step::ExtendedNotifications];
@@ -446,30 +457,26 @@ impl EvoLogicsDriver {
         self.reconfigure_at_ns = Some(now_ns.saturating_add(self.config.command_timeout_ns));
     }
 
-    fn on_config_reply(&mut self, now_ns: u64, pending: Pending, step: usize, reply: Reply) {
+    fn on_config_answer(&mut self, now_ns: u64, step: usize, pending: &Pending, answer: Answer) {
         let Some(&s) = self.steps.get(step) else {
             return;
         };
-        match (s, reply) {
-            (Step::Clock, Reply::Value(v)) => match v.trim().parse::<u32>() {
+        match answer {
+            Answer::Refused(e) => {
+                let message = format!("{}: {e}", pending.text);
+                self.step_failed(now_ns, s, step, message);
+            }
+            Answer::Number(n) => match u32::try_from(n) {
                 Ok(counter) => {
                     self.set_clock(pending.sent_ns, now_ns, counter);
                     self.send_step(now_ns, step + 1);
                 }
                 Err(_) => {
-                    self.stats.garbage += 1;
-                    self.pending = Some(pending);
+                    let message = format!("{}: {n} is not a 32-bit counter", pending.text);
+                    self.step_failed(now_ns, s, step, message);
                 }
             },
-            (Step::Clock, Reply::Ok) | (_, Reply::Value(_)) => {
-                self.stats.garbage += 1;
-                self.pending = Some(pending);
-            }
-            (_, Reply::Ok) => self.send_step(now_ns, step + 1),
-            (_, Reply::Error(e) | Reply::Busy(e)) => {
-                let message = format!("{}: {e}", pending.text);
-                self.step_failed(now_ns, s, step, message);
-            }
+            Answer::Ok => self.send_step(now_ns, step + 1),
         }
     }
 
@@ -501,7 +508,7 @@ impl EvoLogicsDriver {
     }
 
     fn mission_time(&self, counter: u32, now_ns: u64) -> Option<u64> {
-        self.clock.and_then(|c| c.to_mission(counter, now_ns))
+        self.clock.and_then(|c| c.mission_time_of(counter, now_ns))
     }
 
     // ----- requests -----
@@ -568,7 +575,7 @@ impl EvoLogicsDriver {
                     self.fail(job, "the modem clock offset is unknown".to_string());
                     return;
                 };
-                format!("AT*SENDIMS,{len},{dst},{},", clock.to_modem(t))
+                format!("AT*SENDIMS,{len},{dst},{},", clock.counter_at(t))
             }
             (JobKind::Transmit, TxTiming::Now) if job.ack => {
                 format!("AT*SENDIM,{len},{dst},ack,")
@@ -591,62 +598,34 @@ impl EvoLogicsDriver {
         });
     }
 
-    fn on_send_reply(&mut self, now_ns: u64, pending: Pending, job: Job, reply: Reply) {
-        match reply {
-            Reply::Ok => {
-                let start = match job.timing {
-                    TxTiming::At(t) if job.kind == JobKind::Transmit => t.max(now_ns),
-                    _ => now_ns,
-                };
-                self.active = Some(Active {
-                    job,
-                    phase: Phase::AwaitSendEnd,
-                    sent_reported: false,
-                    deadline_ns: start.saturating_add(self.config.command_timeout_ns),
-                });
-            }
-            Reply::Error(e) | Reply::Busy(e) => {
-                self.fail(job, e);
-                self.pump(now_ns);
-            }
-            Reply::Value(_) => {
-                self.stats.garbage += 1;
-                self.pending = Some(Pending {
-                    purpose: Purpose::Send(job),
-                    ..pending
-                });
-            }
+    fn on_send_answer(&mut self, now_ns: u64, job: Job, answer: Answer) {
+        if let Answer::Refused(e) = answer {
+            self.fail(job, e);
+            self.pump(now_ns);
+            return;
         }
+        let start = match job.timing {
+            TxTiming::At(t) if job.kind == JobKind::Transmit => t.max(now_ns),
+            _ => now_ns,
+        };
+        self.active = Some(Active {
+            job,
+            phase: Phase::AwaitSendEnd,
+            sent_reported: false,
+            deadline_ns: start.saturating_add(self.config.command_timeout_ns),
+        });
     }
 
-    fn on_range_time(&mut self, now_ns: u64, pending: Pending, dest: u8, reply: Reply) {
-        match reply {
-            Reply::Value(v) => match v.trim().parse::<u64>() {
-                Ok(us) if us > 0 => {
-                    self.event(ModemEvent::Range {
-                        dest,
-                        one_way_s: us as f64 / 1e6,
-                    });
-                    self.pump(now_ns);
-                }
-                Ok(_) => {
-                    self.range_failed(dest, format!("{}: no propagation time", pending.text));
-                    self.pump(now_ns);
-                }
-                Err(_) => {
-                    self.stats.garbage += 1;
-                    self.pending = Some(pending);
-                }
-            },
-            Reply::Error(e) | Reply::Busy(e) => {
-                self.range_failed(dest, format!("{}: {e}", pending.text));
-                self.pump(now_ns);
-            }
-            Reply::Ok => {
-                self.stats.garbage += 1;
-                self.pending = Some(pending);
-            }
+    fn on_range_answer(&mut self, now_ns: u64, dest: u8, pending: &Pending, answer: Answer) {
+        match answer {
+            Answer::Number(us) if us > 0 => self.event(ModemEvent::Range {
+                dest,
+                one_way_s: us as f64 / 1e6,
+            }),
+            Answer::Refused(e) => self.range_failed(dest, format!("{}: {e}", pending.text)),
+            _ => self.range_failed(dest, format!("{}: no propagation time", pending.text)),
         }
+        self.pump(now_ns);
     }
 
     fn range_failed(&mut self, dest: u8, reason: String) {
@@ -654,24 +633,21 @@ impl EvoLogicsDriver {
         self.event(ModemEvent::Failed { dest, reason });
     }
 
-    fn on_clock_sync(&mut self, now_ns: u64, pending: Pending, reply: Reply) {
-        match reply {
-            Reply::Value(v) => match v.trim().parse::<u32>() {
-                Ok(counter) => self.set_clock(pending.sent_ns, now_ns, counter),
-                Err(_) => {
-                    self.stats.garbage += 1;
-                    self.pending = Some(pending);
-                    return;
-                }
-            },
-            Reply::Error(e) | Reply::Busy(e) => {
+    fn on_clock_answer(&mut self, now_ns: u64, pending: &Pending, answer: Answer) {
+        match answer {
+            Answer::Number(n) if n <= u64::from(u32::MAX) => {
+                self.set_clock(pending.sent_ns, now_ns, n as u32);
+            }
+            Answer::Refused(e) => {
                 self.event(ModemEvent::ModemError(format!("{}: {e}", pending.text)));
                 self.next_clock_sync_ns = self.resync_time(now_ns);
             }
-            Reply::Ok => {
-                self.stats.garbage += 1;
-                self.pending = Some(pending);
-                return;
+            _ => {
+                self.event(ModemEvent::ModemError(format!(
+                    "{}: not a counter",
+                    pending.text
+                )));
+                self.next_clock_sync_ns = self.resync_time(now_ns);
             }
         }
         self.pump(now_ns);
@@ -708,33 +684,54 @@ impl EvoLogicsDriver {
         }
     }
 
+    /// Whether `reply` answers `pending`: the head (data mode) names its command, and a query gets a
+    /// number, a setting or a send `OK`; `ERROR`/`BUSY` answer anything.
+    fn answers(&self, pending: &Pending, head: Option<&str>, reply: &Reply) -> bool {
+        if head.is_some_and(|h| h != "AT" && !pending.text.starts_with(h)) {
+            return false;
+        }
+        let wants_number = match pending.purpose {
+            Purpose::Configure { step } => self.steps.get(step) == Some(&Step::Clock),
+            Purpose::ClockSync | Purpose::RangeTime { .. } => true,
+            Purpose::Send(_) => false,
+        };
+        match reply {
+            Reply::Ok => !wants_number,
+            Reply::Value(v) => wants_number && v.trim().parse::<u64>().is_ok(),
+            Reply::Error(_) | Reply::Busy(_) => true,
+        }
+    }
+
     fn on_reply(&mut self, now_ns: u64, head: Option<&str>, reply: Reply) {
         if matches!(reply, Reply::Error(_)) {
             self.stats.modem_errors += 1;
         }
-        let matches = |p: &Pending| head.is_none_or(|h| h == "AT" || p.text.starts_with(h));
-        let Some(pending) = self.pending.take_if(|p| matches(p)) else {
-            match reply {
-                Reply::Error(e) => self.event(ModemEvent::ModemError(e)),
-                _ => self.stats.garbage += 1,
+        let answers = self
+            .pending
+            .as_ref()
+            .is_some_and(|p| self.answers(p, head, &reply));
+        let pending = match self.pending.take() {
+            Some(pending) if answers => pending,
+            other => {
+                // Unsolicited, or a late answer to a command already given up on.
+                self.pending = other;
+                match reply {
+                    Reply::Error(e) => self.event(ModemEvent::ModemError(e)),
+                    _ => self.stats.garbage += 1,
+                }
+                return;
             }
-            return;
         };
-        self.route_reply(now_ns, pending, reply);
-    }
-
-    fn route_reply(&mut self, now_ns: u64, mut pending: Pending, reply: Reply) {
-        match std::mem::replace(&mut pending.purpose, Purpose::ClockSync) {
-            Purpose::Configure { step } => {
-                pending.purpose = Purpose::Configure { step };
-                self.on_config_reply(now_ns, pending, step, reply);
-            }
-            Purpose::ClockSync => self.on_clock_sync(now_ns, pending, reply),
-            Purpose::Send(job) => self.on_send_reply(now_ns, pending, job, reply),
-            Purpose::RangeTime { dest } => {
-                pending.purpose = Purpose::RangeTime { dest };
-                self.on_range_time(now_ns, pending, dest, reply);
-            }
+        let answer = match reply {
+            Reply::Ok => Answer::Ok,
+            Reply::Value(v) => Answer::Number(v.trim().parse().unwrap_or(0)),
+            Reply::Error(e) | Reply::Busy(e) => Answer::Refused(e),
+        };
+        match pending.purpose {
+            Purpose::Configure { step } => self.on_config_answer(now_ns, step, &pending, answer),
+            Purpose::ClockSync => self.on_clock_answer(now_ns, &pending, answer),
+            Purpose::RangeTime { dest } => self.on_range_answer(now_ns, dest, &pending, answer),
+            Purpose::Send(job) => self.on_send_answer(now_ns, job, answer),
         }
     }
 
@@ -828,28 +825,28 @@ impl EvoLogicsDriver {
         }
     }
 
+    /// `ERROR EFAULT|OVERLOAD`: the transmission in progress failed, if there is one.
     fn on_tx_error(&mut self, now_ns: u64, text: String) {
         self.stats.modem_errors += 1;
-        if let Some(active) = self.active.take() {
-            self.fail(active.job, text);
-            self.pump(now_ns);
-        } else if matches!(
-            self.pending,
-            Some(Pending {
-                purpose: Purpose::Send(_),
-                ..
-            })
-        ) {
-            if let Some(Pending {
-                purpose: Purpose::Send(job),
-                ..
-            }) = self.pending.take()
+        let job = match self.active.take() {
+            Some(active) => Some(active.job),
+            None => match self
+                .pending
+                .take_if(|p| matches!(p.purpose, Purpose::Send(_)))
             {
+                Some(Pending {
+                    purpose: Purpose::Send(job),
+                    ..
+                }) => Some(job),
+                _ => None,
+            },
+        };
+        match job {
+            Some(job) => {
                 self.fail(job, text);
                 self.pump(now_ns);
             }
-        } else {
-            self.event(ModemEvent::ModemError(text));
+            None => self.event(ModemEvent::ModemError(text)),
         }
     }
 
@@ -893,21 +890,24 @@ impl EvoLogicsDriver {
     // ----- time -----
 
     fn on_pending_timeout(&mut self, now_ns: u64, mut pending: Pending) {
+        if let Purpose::Configure { .. } = pending.purpose {
+            if pending.attempts < CONFIG_ATTEMPTS {
+                self.outputs.push_back(pending.bytes.clone());
+                pending.attempts += 1;
+                pending.sent_ns = now_ns;
+                pending.deadline_ns = now_ns.saturating_add(self.config.command_timeout_ns);
+                self.pending = Some(pending);
+                return;
+            }
+        }
         let reason = format!(
             "no reply to {} within {}",
             pending.text,
             self.timeout_text()
         );
-        match std::mem::replace(&mut pending.purpose, Purpose::ClockSync) {
+        match pending.purpose {
             Purpose::Configure { step } => {
-                if pending.attempts < CONFIG_ATTEMPTS {
-                    self.outputs.push_back(pending.bytes.clone());
-                    pending.attempts += 1;
-                    pending.sent_ns = now_ns;
-                    pending.deadline_ns = now_ns.saturating_add(self.config.command_timeout_ns);
-                    pending.purpose = Purpose::Configure { step };
-                    self.pending = Some(pending);
-                } else if let Some(&s) = self.steps.get(step) {
+                if let Some(&s) = self.steps.get(step) {
                     self.step_failed(now_ns, s, step, reason);
                 }
             }

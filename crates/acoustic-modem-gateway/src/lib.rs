@@ -13,7 +13,9 @@
 //! - [`evologics`]: EvoLogics S2C, AT commands in command or data mode (`AT*SENDIMS`, `RECVIMS`,
 //!   `DELIVEREDIM`, `AT?T`, …).
 //!
-//! Modem addresses are the node table's ([`wire::table`]): 0 for the beacon, j + 1 for the j-th AUV.
+//! The gateway speaks node addresses, the node table's ([`wire::table`]): 0 for the beacon, j + 1 for
+//! the j-th AUV. Both modems reserve address 0 (the Micro-Modem's broadcast, an address the S2C
+//! refuses), so on the wire node n is modem address n + 1.
 
 pub mod driver;
 pub mod evologics;

@@ -178,7 +178,7 @@ const INFORMATIONAL: &[&str] = &[
     "CACFG", "CACYC", "CAMSG", "CAACK", "CADQF", "CASHF", "CAMFD", "CASNR", "CADOP", "CADBG",
     "CARXA", "CATXA", "CABBD", "CARSP", "CAMEC", "CAMEA", "CAMER", "CAHIB", "CAHBR", "CATRC",
     "CAALQ", "CARDP", "CATDP", "CARBR", "CARBS", "CAPAS", "CAPST", "CAFDR", "CASWP", "CAMSQ",
-    "CAXST", "SNTTA", "SNMFD", "SNCFR", "SNUTX", "SNPGT", "GPRMC", "GPGGA", "GPZDA",
+    "SNTTA", "SNMFD", "SNCFR", "SNUTX", "SNPGT", "GPRMC", "GPGGA", "GPZDA",
 ];
 
 /// One configuration step.

@@ -79,8 +79,9 @@ fn configure_at(d: &mut EvoLogicsDriver, now: u64, counter: u32) {
 }
 
 /// A ready driver for node `address`, configured at [`T_CONF`] with the clock reading `counter`.
+/// (The periodic clock reading is off: see `the_clock_is_read_again_while_idle`.)
 fn ready(address: u8, mode: EvoMode, counter: u32) -> EvoLogicsDriver {
-    let mut d = EvoLogicsDriver::new(config(address), mode);
+    let mut d = EvoLogicsDriver::new(config(address), mode).with_clock_resync(None);
     configure_at(&mut d, T_CONF, counter);
     d
 }
@@ -459,7 +460,7 @@ fn the_microsecond_counter_wraps() {
     );
     // A reception that started before the wrap, reported after it.
     d.receive_bytes(
-        T_CONF + 1 * S,
+        T_CONF + S,
         b"RECVIMS,2,1,2,4294967000,182272,-40,120,0.1,ab\r\n",
     );
     // One that started after it.
@@ -633,7 +634,7 @@ fn failedim_fails_an_acknowledged_message() {
     assert_out(&mut d, &[b"+++AT*SENDIM,4,10,ack,test\n"]);
     d.receive_bytes(
         11 * S,
-        b"+++AT*SENDIM:2:OK\r\n+++AT:31:SENDEND,10,im,1000000,182272\r\n",
+        b"+++AT*SENDIM:2:OK\r\n+++AT:28:SENDEND,10,im,1000000,182272\r\n",
     );
     d.receive_bytes(16 * S, b"+++AT:11:FAILEDIM,10\r\n");
     assert_eq!(
@@ -809,6 +810,28 @@ fn identity_addresses() {
     );
 }
 
+#[test]
+fn a_node_without_an_s2c_address_never_gets_ready() {
+    let mut d = EvoLogicsDriver::new(config(254), EvoMode::Command);
+    d.connected(T_CONF);
+    assert_out(&mut d, &[]);
+    assert_eq!(
+        events(&mut d),
+        vec![ModemEvent::ModemError(
+            "configuration failed: node address 254 has no S2C address with offset 1".to_string()
+        )]
+    );
+    assert_eq!(d.next_deadline_ns(), None);
+}
+
+#[test]
+fn a_cancelled_message_fails() {
+    let mut d = ready(0, EvoMode::Command, 0);
+    d.transmit(11 * S, at_tx(1, b"x", 12 * S)).unwrap();
+    d.receive_bytes(11 * S, b"OK\r\nCANCELLEDIMS,2\r\n");
+    assert_eq!(events(&mut d), vec![failed(1, "CANCELLEDIMS,2")]);
+}
+
 // ----- two-way ranging -----
 
 #[test]
@@ -842,15 +865,15 @@ fn two_way_range_in_data_mode_and_failures() {
     d.range(11 * S, 3).unwrap();
     d.range(11 * S, 4).unwrap();
     assert_out(&mut d, &[b"+++AT*SENDIM,4,3,ack,\0RNG\n"]);
-    d.receive_bytes(11 * S, b"+++AT*SENDIM:2:OK\r\n+++AT:11:FAILEDIM,3\r\n");
+    d.receive_bytes(11 * S, b"+++AT*SENDIM:2:OK\r\n+++AT:10:FAILEDIM,3\r\n");
     assert_eq!(events(&mut d), vec![failed(2, "FAILEDIM,3")]);
     assert_out(&mut d, &[b"+++AT*SENDIM,4,4,ack,\0RNG\n"]);
-    d.receive_bytes(11 * S, b"+++AT*SENDIM:2:OK\r\n+++AT:14:DELIVEREDIM,4\r\n");
+    d.receive_bytes(11 * S, b"+++AT*SENDIM:2:OK\r\n+++AT:13:DELIVEREDIM,4\r\n");
     assert_out(&mut d, &[b"+++AT?T\n"]);
     d.receive_bytes(11 * S, b"+++AT?T:1:0\r\n");
     assert_eq!(events(&mut d), vec![failed(3, "AT?T: no propagation time")]);
     assert_out(&mut d, &[b"+++AT*SENDIM,4,5,ack,\0RNG\n"]);
-    d.receive_bytes(11 * S, b"+++AT*SENDIM:2:OK\r\n+++AT:14:DELIVEREDIM,5\r\n");
+    d.receive_bytes(11 * S, b"+++AT*SENDIM:2:OK\r\n+++AT:13:DELIVEREDIM,5\r\n");
     assert_out(&mut d, &[b"+++AT?T\n"]);
     d.receive_bytes(11 * S, b"+++AT?T:5:12000\r\n");
     assert_eq!(
@@ -962,7 +985,7 @@ fn garbage_is_counted_and_skipped_in_command_mode() {
     outputs(&mut d);
     d.receive_bytes(
         11 * S,
-        b"\x00\xff\x13zz\r\nnot a reply\r\nRECVIM,99,1,2,ack,1,1,1,1,short\r\nOK\r\n",
+        b"\x00\xff\x13zz\r\nnot a reply\r\nRECVIM,65,1,2,ack,1,1,1,1,short\r\nOK\r\n",
     );
     d.receive_bytes(11 * S, b"DELIVEREDIM,zz\r\n\r\n\nDELIVEREDIM,10\r\n");
     assert_eq!(
@@ -988,7 +1011,7 @@ fn garbage_is_counted_and_skipped_in_data_mode() {
     let mut d = ready(0, EvoMode::Data, 0);
     d.receive_bytes(
         12 * S,
-        b"burst data\r\n++ + +++ATX+++AT:99999:x\r\n+++AT:4:RECVIM\r\n",
+        b"burst data\r\n++ + +++ATX+++AT:99999:x\r\n+++AT:6:RECVIM\r\n",
     );
     d.receive_bytes(
         12 * S,

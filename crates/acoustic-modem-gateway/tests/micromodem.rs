@@ -103,9 +103,14 @@ fn answer_setup(d: &mut MicroModemDriver, now: u64) -> Vec<String> {
 
 /// A ready driver for `address`, configured at mission 1000.060 s (in the clock window).
 fn ready(cfg: DriverConfig) -> MicroModemDriver {
+    ready_at(cfg, at(1000, 60))
+}
+
+/// A ready driver configured at `now` (which must be in the clock window).
+fn ready_at(cfg: DriverConfig, now: u64) -> MicroModemDriver {
     let mut d = MicroModemDriver::new(cfg);
-    d.connected(at(1000, 60));
-    answer_setup(&mut d, at(1000, 60));
+    d.connected(now);
+    answer_setup(&mut d, now);
     assert_eq!(events(&mut d), vec![ModemEvent::Ready]);
     d
 }
@@ -597,6 +602,30 @@ fn a_timed_transmission_is_issued_half_a_second_before_its_second() {
             tx_ns: Some(t)
         }]
     );
+
+    // Confirmed only after its second: it leaves on a later edge, so its time is not claimed.
+    feed(&mut d, at(1012, 0), "CAXST,1");
+    feed(&mut d, at(1013, 0), "CAXST,2");
+    let t = at(1020, 0);
+    let tx = Transmission {
+        dest: 1,
+        payload: b"late".to_vec(),
+        timing: TxTiming::At(t),
+        ack: false,
+    };
+    d.transmit(at(1013, 0), tx).unwrap();
+    d.tick(at(1019, 500));
+    assert_eq!(outputs(&mut d), vec![nm("CCCYC,0,1,2,0,0,1")]);
+    feed(&mut d, at(1019, 600), "CADRQ,181807,1,2,0,32,1");
+    assert_eq!(outputs(&mut d), vec![nm("CCTXD,1,2,0,6c617465")]);
+    feed(&mut d, t, "CATXD,1,2,0,4");
+    assert_eq!(
+        events(&mut d),
+        vec![ModemEvent::Sent {
+            dest: 1,
+            tx_ns: None
+        }]
+    );
 }
 
 #[test]
@@ -653,7 +682,8 @@ fn a_timed_transmission_must_be_on_a_whole_utc_second() {
         Err(Refused::Unsupported(_))
     ));
     // With an epoch off the second, mission whole seconds are not UTC ones.
-    let mut d = ready(DriverConfig::new(0, EPOCH + 250_000_000));
+    // (Mission 1000.810 s is UTC 60 ms past a second.)
+    let mut d = ready_at(DriverConfig::new(0, EPOCH + 250_000_000), at(1000, 810));
     let tx = Transmission {
         dest: 1,
         payload: vec![1],

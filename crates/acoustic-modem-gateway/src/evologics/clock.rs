@@ -27,20 +27,20 @@ impl ClockAnchor {
     }
 
     /// The counter at `mission_ns`, unwrapped (relative to the reading's own value), nearest µs.
-    fn unwrapped_at(&self, mission_ns: u64) -> i128 {
+    fn unwrapped_at(self, mission_ns: u64) -> i128 {
         let elapsed_ns = i128::from(mission_ns) - i128::from(self.mission_ns);
         i128::from(self.modem_us) + div_round(elapsed_ns, 1000)
     }
 
     /// The counter value at mission time `mission_ns` (what `AT*SENDIMS` takes).
-    pub(crate) fn to_modem(&self, mission_ns: u64) -> u32 {
+    pub(crate) fn counter_at(self, mission_ns: u64) -> u32 {
         // rem_euclid by 2^32 fits u32.
         self.unwrapped_at(mission_ns).rem_euclid(PERIOD_US) as u32
     }
 
     /// The mission time (ns) of counter value `timestamp_us`, taking its occurrence nearest `near_ns`;
     /// `None` before the mission epoch.
-    pub(crate) fn to_mission(&self, timestamp_us: u32, near_ns: u64) -> Option<u64> {
+    pub(crate) fn mission_time_of(self, timestamp_us: u32, near_ns: u64) -> Option<u64> {
         let near = self.unwrapped_at(near_ns);
         let mut diff = (i128::from(timestamp_us) - near).rem_euclid(PERIOD_US);
         if diff >= PERIOD_US / 2 {
@@ -70,17 +70,20 @@ mod tests {
     fn round_trip_and_wrap() {
         let a = ClockAnchor::new(10_000_000_000, u32::MAX - 999);
         // 1 ms later the counter has wrapped to 0.
-        assert_eq!(a.to_modem(10_001_000_000), 0);
-        assert_eq!(a.to_mission(0, 10_002_000_000), Some(10_001_000_000));
+        assert_eq!(a.counter_at(10_001_000_000), 0);
+        assert_eq!(a.mission_time_of(0, 10_002_000_000), Some(10_001_000_000));
         assert_eq!(
-            a.to_mission(u32::MAX - 999, 10_002_000_000),
+            a.mission_time_of(u32::MAX - 999, 10_002_000_000),
             Some(10_000_000_000)
         );
         // Before the epoch.
-        assert_eq!(a.to_mission(u32::MAX - 20_000_000, 10_000_000_000), None);
+        assert_eq!(
+            a.mission_time_of(u32::MAX - 20_000_000, 10_000_000_000),
+            None
+        );
         // Sub-µs rounds to nearest.
-        assert_eq!(a.to_modem(10_000_000_499), u32::MAX - 999);
-        assert_eq!(a.to_modem(10_000_000_500), u32::MAX - 998);
+        assert_eq!(a.counter_at(10_000_000_499), u32::MAX - 999);
+        assert_eq!(a.counter_at(10_000_000_500), u32::MAX - 998);
     }
 
     #[test]
@@ -89,7 +92,7 @@ mod tests {
         // Three wraps later, a timestamp near `now` lands near now.
         let now = 3 * (PERIOD_US as u64) * 1000 + 7_000;
         assert_eq!(
-            a.to_mission(10, now),
+            a.mission_time_of(10, now),
             Some(3 * (PERIOD_US as u64) * 1000 + 5_000)
         );
     }

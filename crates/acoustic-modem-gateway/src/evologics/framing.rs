@@ -255,20 +255,24 @@ fn scan_bes(buf: &[u8]) -> Scan {
     }
 }
 
-/// The received-message kinds whose last field is `<len>` binary bytes, with how many commas precede
-/// the data in each field order the driver knows (firmware 1.7 first, then 1.6).
-const RECV_LAYOUTS: [(&[u8], &[usize]); 4] = [
-    (b"RECVIMS,", &[9]),
-    (b"RECVIM,", &[9, 10]),
-    (b"RECVPBM,", &[8, 9]),
-    (b"RECV,", &[9]),
+/// The most data bytes an instant message carries: a longer claim is garbage, not a reason to swallow
+/// the records that follow.
+const MAX_IM: usize = 64;
+
+/// The received-message kinds whose last field is `<len>` binary bytes: how many commas precede the
+/// data in each field order the driver knows (firmware 1.7 first, then 1.6), and the longest `<len>`.
+const RECV_LAYOUTS: [(&[u8], &[usize], usize); 4] = [
+    (b"RECVIMS,", &[9], MAX_IM),
+    (b"RECVIM,", &[9, 10], MAX_IM),
+    (b"RECVPBM,", &[8, 9], MAX_IM),
+    (b"RECV,", &[9], MAX_BODY),
 ];
 
 /// A command-mode received-message line, cut by its `<len>`; `Invalid` if the line is not one.
 fn scan_recv(buf: &[u8]) -> Scan {
-    let Some((prefix, commas)) = RECV_LAYOUTS
+    let Some(&(prefix, commas, max_len)) = RECV_LAYOUTS
         .iter()
-        .find(|(prefix, _)| buf.starts_with(prefix))
+        .find(|(prefix, _, _)| buf.starts_with(prefix))
     else {
         return Scan::Invalid;
     };
@@ -286,7 +290,8 @@ fn scan_recv(buf: &[u8]) -> Scan {
         }
     }
     let len = match parse_len(buf, field) {
-        Ok(len) => len,
+        Ok(len) if len <= max_len => len,
+        Ok(_) => return Scan::Invalid,
         Err(scan) => return scan,
     };
     for &k in commas.iter() {

@@ -2,7 +2,7 @@
 //!
 //! A sentence is `$` + address (talker `CC` host→modem or `CA` modem→host, then a three-letter
 //! sentence id) + comma-separated fields + `*hh` + `\r\n`, where `hh` is the XOR of every byte strictly
-//! between `$` and `*`, in upper-case hex. [`format`] always writes the checksum; [`parse`] accepts a
+//! between `$` and `*`, in upper-case hex. [`format()`] always writes the checksum; [`parse`] accepts a
 //! sentence without one (the Micro-Modem allows it, and goby3 accepts it) and rejects a wrong one.
 //!
 //! [`LineReader`] cuts a byte stream into lines at `\r` and/or `\n`, whatever the chunking, and bounds a
