@@ -1,0 +1,1 @@
+//! A simulated EvoLogics S2C modem (in progress).

@@ -1,0 +1,1 @@
+//! A simulated WHOI Micro-Modem (in progress).

@@ -1,0 +1,1 @@
+//! The water between the modems (in progress).
