@@ -83,7 +83,8 @@ pub enum Outcome {
         emission: Emission,
         /// When its first arrival reached the receiver (mission ns, range noise included).
         arrival_ns: u64,
-        /// When its last bit did (`arrival_ns + duration_ns`): when the modem can report it.
+        /// When the modem can report it: its last bit's arrival plus the modem's processing latency
+        /// (`arrival_ns + duration_ns + latency`, the mission's `[channel] latency_s`).
         end_ns: u64,
     },
     /// The signal reached the receiver but could not be decoded: the modem detected a packet but its
@@ -93,7 +94,7 @@ pub enum Outcome {
         emission: Emission,
         /// When its first arrival reached the receiver.
         arrival_ns: u64,
-        /// When its last bit did.
+        /// When the modem can report it (as for [`Outcome::Heard`]).
         end_ns: u64,
         /// Why it was lost.
         why: Loss,
