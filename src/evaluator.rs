@@ -296,4 +296,9 @@ impl Node for Evaluator {
     fn digest(&self) -> u64 {
         0
     }
+
+    /// What it records is keyed by the messages' own times and counts, so batches change nothing.
+    fn sink(&self) -> bool {
+        true
+    }
 }

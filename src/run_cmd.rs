@@ -272,9 +272,18 @@ fn common_args(
             "--epoch".to_owned(),
             bus::process::format_epoch(epoch),
         ]),
+        // Lockstep: peers of one another (through the router's gossip), so that a message goes from
+        // its publisher to its subscribers directly, not through the router: the clock's round trips
+        // are the run's critical path (default mission 2.5 s → 2.2 s, ten AUVs 13.2 s → 11.3 s). A
+        // message lost while peers connect is recovered by the clock's re-grants; on the wall clock,
+        // where nothing is re-sent, every process stays a client of the router.
         None => common.extend([
             "--partition-grace-s".to_owned(),
             args.partition_grace_s.to_string(),
+            "--mode".to_owned(),
+            "peer".to_owned(),
+            "--listen".to_owned(),
+            "tcp/127.0.0.1:0".to_owned(),
         ]),
     }
     common
@@ -287,7 +296,8 @@ async fn launch(
     args: &RunArgs,
 ) -> anyhow::Result<Launched> {
     let shutdown = Shutdown::on_signals();
-    let (router, endpoint) = bus::session::open_loopback_router(&args.listen).await?;
+    let (router, endpoint) =
+        bus::session::open_loopback_router(&args.listen, args.clock == Clock::Lockstep).await?;
     let wall = args.clock == Clock::Wall;
     // On the wall clock every process shares an epoch a little ahead, so that all have started by then.
     let epoch = wall.then(|| WallClock::next_whole_second() + Duration::from_secs(1));

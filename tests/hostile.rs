@@ -316,7 +316,7 @@ impl Recorder {
             return;
         }
         match keys::parse(mission, key) {
-            Some(Key::SimGrant) => {
+            Some(Key::SimGrant(_)) => {
                 if let Ok(grant) = wire::decode::<Grant>(&payload) {
                     seen.last_grant = Some(seen.last_grant.unwrap_or(0).max(grant.step));
                 }
@@ -431,12 +431,11 @@ fn data_keys() -> Vec<String> {
 /// The clock's keys of the default mission (read by members and the master in lockstep only).
 fn sim_keys() -> Vec<String> {
     let m = MISSION;
-    let mut all = vec![keys::sim_grant(m), keys::sim_stop(m)];
-    all.extend(
-        run_members()
-            .iter()
-            .map(|member| keys::sim_ready(m, member)),
-    );
+    let mut all = vec![keys::sim_stop(m)];
+    for member in run_members() {
+        all.push(keys::sim_grant(m, &member));
+        all.push(keys::sim_ready(m, &member));
+    }
     all
 }
 
@@ -457,9 +456,11 @@ fn readers(key: &str, lockstep: bool) -> Vec<&'static str> {
         Key::BeaconNav => vec![planner],
         Key::BeaconCommand => vec![world],
         Key::Estimate(_) | Key::PlannerState => vec![evaluator],
-        Key::SimGrant | Key::SimStop if lockstep => {
-            vec![world, planner, channel, localizer, evaluator]
-        }
+        Key::SimStop if lockstep => vec![world, planner, channel, localizer, evaluator],
+        Key::SimGrant(member) if lockstep => [world, planner, channel, localizer, evaluator]
+            .into_iter()
+            .filter(|m| *m == member)
+            .collect(),
         Key::SimReady(_) if lockstep => vec![world],
         _ => vec![],
     }
@@ -537,10 +538,11 @@ fn valid_message(key: &Key<'_>) -> Vec<u8> {
             feasible: true,
             model: vec![],
         }),
-        Key::SimGrant => encode(&Grant {
+        Key::SimGrant(_) => encode(&Grant {
             step: 0,
             t_ns: 0,
             expect: vec![],
+            act: true,
         }),
         Key::SimReady(member) => encode(&Ready {
             member: member.to_owned(),
@@ -548,6 +550,8 @@ fn valid_message(key: &Key<'_>) -> Vec<u8> {
             next_event_ns: None,
             published: vec![],
             digest: 0,
+            subscriptions: vec![],
+            sink: false,
         }),
         Key::SimStop => encode(&Stop {
             completed: true,
@@ -618,8 +622,10 @@ fn impossible_message(key: &Key<'_>) -> Vec<u8> {
             next_event_ns: Some(u64::MAX),
             published: vec![],
             digest: 0,
+            subscriptions: vec![],
+            sink: false,
         }),
-        Key::SimGrant | Key::SimStop => valid_message(key),
+        Key::SimGrant(_) | Key::SimStop => valid_message(key),
         other => panic!("no message for {other:?}"),
     }
 }
@@ -691,7 +697,7 @@ fn attack(session: &Session, keys_: &[String], pool: &BTreeMap<String, Vec<Recor
     for i in 0..PER_KEY {
         for (key, publisher) in keys_.iter().zip(&publishers) {
             let parsed = keys::parse(MISSION, key).expect("a mission key");
-            let sim = matches!(parsed, Key::SimGrant | Key::SimStop | Key::SimReady(_));
+            let sim = matches!(parsed, Key::SimGrant(_) | Key::SimStop | Key::SimReady(_));
             let genuine = pool.get(key).filter(|p| !p.is_empty());
             let sample = genuine.map(|p| &p[i % p.len()]);
             let valid = sample.map_or_else(|| valid_message(&parsed), |s| s.payload.clone());
@@ -920,7 +926,7 @@ fn check_counts(
 fn attack_run(session: &Session, recorder: &Recorder, lockstep: bool, clean_steps: u64) -> Attack {
     let mut wanted = data_keys();
     if lockstep {
-        wanted.push(keys::sim_grant(MISSION));
+        wanted.extend(run_members().iter().map(|m| keys::sim_grant(MISSION, m)));
         wanted.extend(run_members().iter().map(|m| keys::sim_ready(MISSION, m)));
     }
     let estimate = keys::estimate(MISSION, "auv1");
@@ -942,8 +948,9 @@ fn attack_run(session: &Session, recorder: &Recorder, lockstep: bool, clean_step
         .clone();
     if lockstep {
         // Replayed grants must be older than any step a member could still republish for (the last two).
-        let newest = pool[&keys::sim_grant(MISSION)]
+        let newest = run_members()
             .iter()
+            .flat_map(|m| &pool[&keys::sim_grant(MISSION, m)])
             .filter_map(|r| wire::decode::<Grant>(&r.payload).ok())
             .map(|g| g.step)
             .max()

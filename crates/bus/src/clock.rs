@@ -1,29 +1,35 @@
 //! The lockstep simulation clock over Zenoh.
 //!
 //! One [`Master`] (in world-sim) and a [`Member`] per simulated process. Each step:
-//! 1. the master publishes a [`Grant`] for step k at time t_k, listing how many messages each key
-//!    expression has carried so far (`expect`);
-//! 2. each member waits for the grant and for every message the grant expects on the keys it subscribes
-//!    to, takes exactly those (in key order, then in their publisher's sequence order: the same order on
-//!    every run), acts at t_k, publishes its outputs through its `Member` (which numbers them in their
-//!    [`Origin`]s), and reports [`Ready`] with its next own event;
-//! 3. when every member is ready, the master grants step k + 1: at the same time t_k if anything was
-//!    published in step k (a microstep, so that messages are handled at the time they were sent), else at
-//!    the earliest event any member asked for. With no event left, the run is complete.
+//! 1. the master publishes a [`Grant`] for step k at time t_k to each member that has something to do
+//!    in it (step 0: all of them; later: those subscribed to a key published on in step k − 1, and those
+//!    whose own next event is due), on the member's own grant key, listing how many messages each of
+//!    the member's keys has carried so far (`expect`). The others are not woken: the master folds their
+//!    last digest as if they had stepped with nothing to do, which is what they would have reported;
+//! 2. each granted member waits for every message the grant expects, takes exactly those (in key order,
+//!    then in their publisher's sequence order: the same order on every run), acts at t_k, publishes its
+//!    outputs through its `Member` (which numbers them in their [`Origin`]s), and reports [`Ready`] with
+//!    its next own event;
+//! 3. when every granted member is ready, the master grants step k + 1: at the same time t_k if anything
+//!    was published in step k (a microstep, so that messages are handled at the time they were sent),
+//!    else at the earliest event any member asked for. With no event left, the run is complete.
 //!
 //! Only members' messages count: a payload whose origin is not its key's publisher, or whose sequence
 //! number was already taken, is refused and counted ([`crate::gate`]), so traffic from other sessions
 //! never changes a step. Joining repeats the member's first Ready until the first grant comes, so it does
 //! not depend on who else subscribes. Lost messages are recovered: a step that makes no progress for
 //! [`RETRY_INTERVAL`] is granted again, and a member that sees a grant again republishes what that step
-//! expects of it (with the same origins, so receivers drop what they already have) and its Ready. The
+//! expects of it (with the same origins, so receivers drop what they already have) and its Ready; the
+//! members not granted the step are asked to republish too, by a grant without `act`. The
 //! master's repeats and the members' repeated Readies are new publications, and grants and stops are
 //! taken only from the incarnation of the master that sent the first grant, so a replayed grant, Ready
 //! or Stop (an earlier run's included) is refused and counted.
 //!
 //! Nothing here reads the wall clock except to detect failures: a member whose liveliness token has been
 //! gone for longer than the grace period, or a step that does not complete within the step timeout,
-//! stops the run with an error naming the member, the step, and what was awaited. A member that returns
+//! stops the run with an error naming the member, the step, and what was awaited. A member waits for
+//! its next grant as long as world-sim's liveliness token is there (it may have nothing to do for many
+//! steps), and up to the step timeout plus the grace period once it is gone. A member that returns
 //! within the grace period (a partition healed) is waited for, and the run resumes where it stopped.
 
 use std::collections::{BTreeMap, BTreeSet, VecDeque};
@@ -262,11 +268,21 @@ pub struct Member {
     end_ns: u64,
     rejections: Rejections,
     grants: Subscriber<FifoChannelHandler<Sample>>,
+    grant_key: String,
     stops: Subscriber<FifoChannelHandler<Sample>>,
+    /// world-sim's liveliness: while it is there, a member waits for its next grant without a deadline.
+    master_liveliness: Subscriber<FifoChannelHandler<Sample>>,
+    master_alive: bool,
     ready_key: String,
     data_tx: mpsc::UnboundedSender<Raw>,
     data_rx: mpsc::UnboundedReceiver<Raw>,
     subscriptions: Vec<(KeyExpr<'static>, Subscriber<()>)>,
+    /// What the member subscribes to, as given: announced in its joining Ready.
+    subscription_keys: Vec<String>,
+    /// Whether it is a sink (announced in its joining Ready).
+    sink: bool,
+    /// Whether it subscribes to a key, per key seen in a grant.
+    interest: BTreeMap<String, bool>,
     streams: BTreeMap<String, Stream>,
     /// Payloads in every stream's `pending`.
     pending_total: usize,
@@ -308,8 +324,15 @@ impl Member {
                     .map_err(BusError::zenoh(format!("subscribing to `{key}`")))
             }
         };
-        let grants = sub(keys::sim_grant(mission)).await?;
+        let grant_key = keys::sim_grant(mission, name);
+        let grants = sub(grant_key.clone()).await?;
         let stops = sub(keys::sim_stop(mission)).await?;
+        let master_liveliness = session
+            .liveliness()
+            .declare_subscriber(keys::node(mission, wire::table::members::WORLD_SIM))
+            .history(true)
+            .await
+            .map_err(BusError::zenoh("subscribing to world-sim's liveliness"))?;
         let ready_key = keys::sim_ready(mission, name);
         let mut outlet = Outlet::new(&session, name, CongestionControl::Block);
         outlet.declare(&ready_key).await?;
@@ -322,11 +345,17 @@ impl Member {
             end_ns,
             rejections,
             grants,
+            grant_key,
             stops,
+            master_liveliness,
+            master_alive: false,
             ready_key,
             data_tx,
             data_rx,
             subscriptions: Vec::new(),
+            subscription_keys: Vec::new(),
+            sink: false,
+            interest: BTreeMap::new(),
             streams: BTreeMap::new(),
             pending_total: 0,
             outlet,
@@ -381,7 +410,15 @@ impl Member {
             .await
             .map_err(BusError::zenoh(format!("subscribing to `{key}`")))?;
         self.subscriptions.push((key_expr, subscriber));
+        self.subscription_keys.push(key.to_owned());
+        self.interest.clear();
         Ok(())
+    }
+
+    /// Makes this member a sink ([`wire::node::Node::sink`]): the master hands it its messages in
+    /// batches and leaves it out of the digest. Before [`Member::join`].
+    pub fn set_sink(&mut self) {
+        self.sink = true;
     }
 
     /// Declares the publisher for `key` ahead of the run, so that subscribers know of it early.
@@ -405,7 +442,7 @@ impl Member {
         self.send_ready(Ready::JOINED, None, 0).await
     }
 
-    /// The step a grant must have to be the next one.
+    /// The first step this member could be granted next.
     fn expected_step(&self) -> u64 {
         self.last_step.map_or(0, |s| s + 1)
     }
@@ -428,7 +465,7 @@ impl Member {
                     )));
                 }
                 Some(_) => {}
-                None if raw.key == keys::sim_grant(&self.mission) => {
+                None if raw.key == self.grant_key => {
                     self.master = Some((origin.sender.clone(), origin.incarnation));
                 }
                 None => {}
@@ -459,11 +496,24 @@ impl Member {
     pub async fn next_step(&mut self) -> Result<Step, BusError> {
         let patience = self.timing.step_timeout + self.timing.grace;
         let waiting_since = Instant::now();
-        let deadline = waiting_since + patience;
+        // Without world-sim on the bus, wait up to `patience` from when it was last seen (or from now).
+        let mut master_gone_since = waiting_since;
         // Not `interval`: its first tick would wait for the timer driver's next millisecond.
         let mut join_repeat = tokio::time::interval_at(waiting_since + JOIN_REPEAT, JOIN_REPEAT);
         let grant = loop {
+            let deadline = if self.master_alive {
+                waiting_since + Duration::from_secs(365 * 86_400)
+            } else {
+                master_gone_since + patience
+            };
             tokio::select! {
+                sample = self.master_liveliness.recv_async() => {
+                    let sample = sample.map_err(|e| BusError::Protocol(format!("liveliness subscription closed: {e}")))?;
+                    self.master_alive = sample.kind() == SampleKind::Put;
+                    if !self.master_alive {
+                        master_gone_since = Instant::now();
+                    }
+                }
                 sample = self.grants.recv_async() => {
                     let sample = sample.map_err(|e| BusError::Protocol(format!("grant subscription closed: {e}")))?;
                     let Some(grant) = self.checked::<Grant>(&sample) else { continue };
@@ -487,7 +537,7 @@ impl Member {
                         step: self.expected_step(),
                         t_s: s_from_ns(self.last_t_ns),
                         timeout_s: waiting_since.elapsed().as_secs_f64(),
-                        waiting_for: vec![format!("a grant on `{}`", keys::sim_grant(&self.mission))],
+                        waiting_for: vec![format!("a grant on `{}`", self.grant_key)],
                     });
                 }
             }
@@ -521,7 +571,7 @@ impl Member {
                 sample = self.grants.recv_async() => {
                     let sample = sample.map_err(|e| BusError::Protocol(format!("grant subscription closed: {e}")))?;
                     if let Some(again) = self.checked::<Grant>(&sample) {
-                        if again.step <= grant.step {
+                        if again.step <= grant.step || !again.act {
                             self.republish_for(again.step).await?;
                         }
                     }
@@ -570,30 +620,19 @@ impl Member {
         Ok(Step::Run { grant, inbox })
     }
 
-    /// A checked grant: the next step's (returned), or a repeat of one already taken (answered by
-    /// republishing), or one out of sequence (refused).
+    /// A checked grant: a later step to act in (returned), or a repeat of one already taken, or a
+    /// request to republish (both answered by republishing).
     async fn take_grant(&mut self, grant: Grant) -> Result<Option<Grant>, BusError> {
-        let expected = self.expected_step();
-        if grant.step == expected {
+        if grant.act && grant.step >= self.expected_step() {
             return Ok(Some(grant));
         }
-        if grant.step < expected {
-            self.republish_for(grant.step).await?;
-        } else {
-            self.rejections.reject(
-                &keys::sim_grant(&self.mission),
-                &Refusal::Unexpected(format!(
-                    "grant for step {} while step {expected} is next",
-                    grant.step
-                )),
-            );
-        }
+        self.republish_for(grant.step).await?;
         Ok(None)
     }
 
     /// Step `step` was granted again: somebody lacks what it expects. Publish again what this member
-    /// published while handling the step before (what the grant counts), and the Ready of `step` if it
-    /// was sent.
+    /// published while handling the step before, if it was granted that step (what was published
+    /// earlier was taken in the steps after it), and the Ready of `step` if it was sent.
     async fn republish_for(&mut self, step: u64) -> Result<(), BusError> {
         if let Some(before) = step.checked_sub(1) {
             if let Some((_, sent)) = self.history.iter().find(|(s, _)| *s == before) {
@@ -700,6 +739,12 @@ impl Member {
                 .map(|(k, n)| (k.clone(), *n))
                 .collect(),
             digest,
+            subscriptions: if step == Ready::JOINED {
+                self.subscription_keys.clone()
+            } else {
+                Vec::new()
+            },
+            sink: self.sink && step == Ready::JOINED,
         };
         let key = self.ready_key.clone();
         // A new publication each time, repeats included: the master refuses duplicates as replays.
@@ -708,11 +753,19 @@ impl Member {
         Ok(())
     }
 
-    fn subscribed_to(&self, key: &str) -> bool {
-        match KeyExpr::new(key) {
+    fn subscribed_to(&mut self, key: &str) -> bool {
+        if let Some(&known) = self.interest.get(key) {
+            return known;
+        }
+        let known = match KeyExpr::new(key) {
             Ok(k) => self.subscriptions.iter().any(|(sub, _)| sub.includes(&k)),
             Err(_) => false,
+        };
+        // Keys in grants are the master's, a few per node: bounded like the streams.
+        if self.interest.len() < MAX_STREAMS {
+            self.interest.insert(key.to_owned(), known);
         }
+        known
     }
 
     fn available(&self, key: &str) -> u64 {
@@ -789,6 +842,17 @@ pub struct Master {
     absent: BTreeMap<String, Instant>,
     /// Each member's incarnation, fixed by its first Ready, and duplicate detection on its Readies.
     member_origins: BTreeMap<String, (u64, SeqWindow)>,
+    /// What each member subscribes to, from its joining Ready.
+    interests: BTreeMap<String, Vec<KeyExpr<'static>>>,
+    /// The members subscribed to each key published on so far.
+    audience: BTreeMap<String, BTreeSet<String>>,
+    /// Each member's last Ready: its next event and its digest.
+    last: BTreeMap<String, (Option<u64>, u64)>,
+    /// The keys published on so far that each member subscribes to, in key order.
+    keys_of: BTreeMap<String, Vec<String>>,
+    /// The members that joined as sinks, and those of them with messages not yet granted.
+    sinks: BTreeSet<String>,
+    sink_pending: BTreeSet<String>,
 }
 
 impl Master {
@@ -800,6 +864,7 @@ impl Master {
         timing: Timing,
         rejections: Rejections,
     ) -> Result<Self, BusError> {
+        let members: BTreeSet<String> = members.into_iter().collect();
         let readies = session
             .declare_subscriber(keys::sim_ready_any(mission))
             .await
@@ -819,11 +884,13 @@ impl Master {
             wire::table::members::WORLD_SIM,
             CongestionControl::Block,
         );
-        outlet.declare(&keys::sim_grant(mission)).await?;
+        for member in &members {
+            outlet.declare(&keys::sim_grant(mission, member)).await?;
+        }
         outlet.declare(&keys::sim_stop(mission)).await?;
         Ok(Self {
             mission: mission.to_owned(),
-            members: members.into_iter().collect(),
+            members,
             timing,
             rejections,
             readies,
@@ -833,6 +900,12 @@ impl Master {
             counts: BTreeMap::new(),
             absent: BTreeMap::new(),
             member_origins: BTreeMap::new(),
+            interests: BTreeMap::new(),
+            audience: BTreeMap::new(),
+            last: BTreeMap::new(),
+            keys_of: BTreeMap::new(),
+            sinks: BTreeSet::new(),
+            sink_pending: BTreeSet::new(),
         })
     }
 
@@ -885,6 +958,10 @@ impl Master {
                     let r = r.map_err(|e| BusError::Protocol(format!("ready subscription closed: {e}")))?;
                     if let Some(ready) = self.checked_ready(&r) {
                         if ready.step == Ready::JOINED {
+                            self.interests.insert(ready.member.clone(), ready.subscriptions.iter().filter_map(|k| KeyExpr::new(k.clone()).ok()).collect());
+                            if ready.sink {
+                                self.sinks.insert(ready.member.clone());
+                            }
                             joined.insert(ready.member);
                         }
                     }
@@ -916,41 +993,170 @@ impl Master {
         let mut t_ns = start_ns;
         let mut microsteps = 0u32;
         let mut digest = Digest::new();
+        // Keys published on in the step before: their audience acts in this one.
+        let mut fresh: Vec<String> = Vec::new();
+        let mut last_t_ns: Option<u64> = None;
         loop {
             on_step(step, t_ns);
-            let before = self.counts.clone();
-            let grant = Grant {
-                step,
-                t_ns,
-                expect: self.counts.iter().map(|(k, n)| (k.clone(), *n)).collect(),
-            };
-            let payload = encode(&grant);
-            self.outlet
-                .put(&keys::sim_grant(&self.mission), payload.clone())
-                .await?;
-            let readies = self.collect_readies(step, t_ns, &payload).await?;
-            let mut next: Option<u64> = None;
-            for (member, ready) in &readies {
-                fold(&mut digest, member, ready.digest);
+            let advanced = last_t_ns.is_none_or(|last| t_ns > last);
+            let involved = self.involved(step, t_ns, advanced, &fresh);
+            let grants: Vec<(String, Vec<u8>)> = involved
+                .iter()
+                .map(|m| (m.clone(), encode(&self.grant_for(m, step, t_ns, true))))
+                .collect();
+            for (member, payload) in &grants {
+                self.outlet
+                    .put(&keys::sim_grant(&self.mission, member), payload.clone())
+                    .await?;
+            }
+            let readies = self.collect_readies(step, t_ns, &grants).await?;
+            let mut published = BTreeSet::new();
+            for (member, ready) in readies {
                 for (key, n) in &ready.published {
-                    let count = self.counts.entry(key.clone()).or_insert(0);
-                    *count = (*count).max(*n);
+                    if self.count(key) < *n {
+                        self.set_count(key, *n);
+                        published.insert(key.clone());
+                    }
                 }
-                if let Some(t) = ready.next_event_ns {
+                self.last
+                    .insert(member, (ready.next_event_ns, ready.digest));
+            }
+            // Every member's digest, in name order: the granted members' new ones, the others' last;
+            // sinks left out.
+            let mut next: Option<u64> = None;
+            for member in &self.members {
+                let (next_event, member_digest) =
+                    self.last.get(member).copied().unwrap_or((None, 0));
+                if !self.sinks.contains(member) {
+                    fold(&mut digest, member, member_digest);
+                }
+                if let Some(t) = next_event {
                     next = Some(next.map_or(t, |n: u64| n.min(t)));
                 }
             }
+            fresh = published.into_iter().collect();
             step += 1;
-            match advance(t_ns, self.counts != before, next, end_ns, &mut microsteps)? {
+            last_t_ns = Some(t_ns);
+            match advance(t_ns, !fresh.is_empty(), next, end_ns, &mut microsteps)? {
                 Some(t) => t_ns = t,
                 None => {
+                    self.flush_sinks(step, t_ns).await?;
                     return Ok(RunSummary {
                         steps: step,
                         final_t_ns: t_ns,
                         digest: digest.value(),
-                    })
+                    });
                 }
             }
+        }
+    }
+
+    /// The members granted step `step` at `t_ns`: all of them in step 0; later, those subscribed to a
+    /// key in `fresh` (published on in the step before) and those whose next event is due. Sinks with
+    /// messages waiting are granted only when time has `advanced` (and at the end).
+    fn involved(
+        &mut self,
+        step: u64,
+        t_ns: u64,
+        advanced: bool,
+        fresh: &[String],
+    ) -> BTreeSet<String> {
+        if step == 0 {
+            return self.members.clone();
+        }
+        let mut involved: BTreeSet<String> = self
+            .last
+            .iter()
+            .filter(|(_, (next, _))| next.is_some_and(|e| e <= t_ns))
+            .map(|(m, _)| m.clone())
+            .collect();
+        for key in fresh {
+            let audience: Vec<String> = self.audience_of(key).iter().cloned().collect();
+            for member in audience {
+                if self.sinks.contains(&member) {
+                    self.sink_pending.insert(member);
+                } else {
+                    involved.insert(member);
+                }
+            }
+        }
+        if advanced {
+            involved.append(&mut self.sink_pending);
+        }
+        for member in &involved {
+            self.sink_pending.remove(member);
+        }
+        involved
+    }
+
+    /// The run is over: grants the sinks with messages waiting a last step (`step`, at `t_ns`; not
+    /// counted, not folded) and waits for them.
+    async fn flush_sinks(&mut self, step: u64, t_ns: u64) -> Result<(), BusError> {
+        let pending = std::mem::take(&mut self.sink_pending);
+        if pending.is_empty() {
+            return Ok(());
+        }
+        let grants: Vec<(String, Vec<u8>)> = pending
+            .iter()
+            .map(|m| (m.clone(), encode(&self.grant_for(m, step, t_ns, true))))
+            .collect();
+        for (member, payload) in &grants {
+            self.outlet
+                .put(&keys::sim_grant(&self.mission, member), payload.clone())
+                .await?;
+        }
+        self.collect_readies(step, t_ns, &grants).await.map(|_| ())
+    }
+
+    /// The members subscribed to `key`.
+    fn audience_of(&mut self, key: &str) -> &BTreeSet<String> {
+        if !self.audience.contains_key(key) {
+            let audience = match KeyExpr::new(key.to_owned()) {
+                Ok(k) => self
+                    .interests
+                    .iter()
+                    .filter(|(_, subs)| subs.iter().any(|s| s.includes(&k)))
+                    .map(|(m, _)| m.clone())
+                    .collect(),
+                Err(_) => BTreeSet::new(),
+            };
+            self.audience.insert(key.to_owned(), audience);
+        }
+        &self.audience[key]
+    }
+
+    /// Messages published on `key` so far.
+    fn count(&self, key: &str) -> u64 {
+        self.counts.get(key).copied().unwrap_or(0)
+    }
+
+    /// Records `n` messages published on `key`; a key seen for the first time is filed under the
+    /// members subscribed to it (in key order: the order their inboxes are in).
+    fn set_count(&mut self, key: &str, n: u64) {
+        if let Some(count) = self.counts.get_mut(key) {
+            *count = n;
+            return;
+        }
+        self.counts.insert(key.to_owned(), n);
+        let audience: Vec<String> = self.audience_of(key).iter().cloned().collect();
+        for member in audience {
+            let keys = self.keys_of.entry(member).or_default();
+            if let Err(at) = keys.binary_search_by(|k| k.as_str().cmp(key)) {
+                keys.insert(at, key.to_owned());
+            }
+        }
+    }
+
+    /// `member`'s grant of `step`: the counts of the keys it subscribes to.
+    fn grant_for(&mut self, member: &str, step: u64, t_ns: u64, act: bool) -> Grant {
+        let expect = self.keys_of.get(member).map_or_else(Vec::new, |keys| {
+            keys.iter().map(|k| (k.clone(), self.count(k))).collect()
+        });
+        Grant {
+            step,
+            t_ns,
+            expect,
+            act,
         }
     }
 
@@ -978,13 +1184,14 @@ impl Master {
         &mut self,
         step: u64,
         t_ns: u64,
-        grant: &[u8],
+        grants: &[(String, Vec<u8>)],
     ) -> Result<BTreeMap<String, Ready>, BusError> {
+        let granted: BTreeSet<&String> = grants.iter().map(|(m, _)| m).collect();
         let mut readies = BTreeMap::new();
         let started = Instant::now();
         let mut progress = started;
         let mut retry = tokio::time::interval_at(started + RETRY_INTERVAL, RETRY_INTERVAL);
-        while readies.len() < self.members.len() {
+        while readies.len() < granted.len() {
             // With a member away, wait for it up to the grace period; else up to the step timeout.
             let deadline = match self.absent.values().min() {
                 Some(&since) => since + self.timing.grace,
@@ -994,7 +1201,7 @@ impl Master {
                 r = self.readies.recv_async() => {
                     let r = r.map_err(|e| BusError::Protocol(format!("ready subscription closed: {e}")))?;
                     let Some(ready) = self.checked_ready(&r) else { continue };
-                    if ready.step == step {
+                    if ready.step == step && granted.contains(&ready.member) {
                         // Only a member's first Ready of the step is progress: repeats answer re-grants.
                         if readies.insert(ready.member.clone(), ready).is_none() {
                             progress = Instant::now();
@@ -1018,9 +1225,17 @@ impl Master {
                     }
                 }
                 _ = retry.tick() => {
-                    tracing::debug!(step, waiting_for = ?self.members.iter().filter(|m| !readies.contains_key(*m)).collect::<Vec<_>>(), "granting the step again");
-                    // A new publication, so that members can tell it from a replay.
-                    self.outlet.put(&keys::sim_grant(&self.mission), grant.to_vec()).await?;
+                    tracing::debug!(step, waiting_for = ?granted.iter().filter(|m| !readies.contains_key(**m)).collect::<Vec<_>>(), "granting the step again");
+                    // New publications, so that members can tell them from replays. The members not
+                    // granted the step are asked to republish their last step's messages.
+                    for (member, grant) in grants {
+                        self.outlet.put(&keys::sim_grant(&self.mission, member), grant.clone()).await?;
+                    }
+                    let others: Vec<String> = self.members.iter().filter(|m| !granted.contains(m)).cloned().collect();
+                    for member in others {
+                        let again = encode(&self.grant_for(&member, step, t_ns, false));
+                        self.outlet.put(&keys::sim_grant(&self.mission, &member), again).await?;
+                    }
                 }
                 _ = tokio::time::sleep_until(deadline) => {
                     if let Some((member, _)) = self.absent.iter().min_by_key(|(_, since)| **since) {
@@ -1034,7 +1249,7 @@ impl Master {
                         step,
                         t_s: s_from_ns(t_ns),
                         timeout_s: started.elapsed().as_secs_f64(),
-                        waiting_for: self.members.iter().filter(|m| !readies.contains_key(*m)).map(|m| format!("Ready from `{m}`")).collect(),
+                        waiting_for: granted.iter().filter(|m| !readies.contains_key(**m)).map(|m| format!("Ready from `{m}`")).collect(),
                     });
                 }
             }

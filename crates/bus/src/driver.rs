@@ -293,6 +293,9 @@ async fn drive_lockstep<N: Node>(
     for key in node.outputs() {
         member.declare_output(&key).await?;
     }
+    if node.sink() {
+        member.set_sink();
+    }
     let mut status =
         StatusReporter::new(session, &config.mission, &name, config.status_file.clone()).await?;
     member.join().await?;

@@ -29,6 +29,8 @@ pub trait AnyNode {
     fn next_event_ns(&self) -> Option<u64>;
     /// [`Node::digest`].
     fn digest(&self) -> u64;
+    /// [`Node::sink`].
+    fn sink(&self) -> bool;
 }
 
 impl<N: Node> AnyNode for N {
@@ -67,6 +69,10 @@ impl<N: Node> AnyNode for N {
     fn digest(&self) -> u64 {
         Node::digest(self)
     }
+
+    fn sink(&self) -> bool {
+        Node::sink(self)
+    }
 }
 
 /// One member of the in-memory clock.
@@ -80,7 +86,10 @@ struct Slot<'a> {
 pub use crate::clock::RunSummary;
 
 /// Runs `nodes` on the lockstep clock from 0 to `end_ns`, as world-sim's master would: each step hands
-/// each node what was published on its keys before the step (in key order, then publication order);
+/// each node what was published on its keys before the step (in key order, then publication order),
+/// and steps only the nodes with such messages or a due event (every node in step 0); sinks are left
+/// out of the digest (they are stepped here with every message at once: by their contract, the batches
+/// the multi-process clock hands them instead change nothing);
 /// a step in which anything was published is followed by a microstep at the same time, else time jumps
 /// to the earliest next event. Returns the summary, with the digest folded as the master folds it.
 pub fn run(nodes: Vec<&mut dyn AnyNode>, end_ns: u64) -> Result<RunSummary, BusError> {
@@ -109,6 +118,20 @@ pub fn run(nodes: Vec<&mut dyn AnyNode>, end_ns: u64) -> Result<RunSummary, BusE
         let mut published = Vec::new();
         let mut next: Option<u64> = None;
         for (i, slot) in slots.iter_mut().enumerate() {
+            // As the master grants: after step 0, only nodes with messages or a due event step; the
+            // others' digests are folded unchanged.
+            let idle = step > 0
+                && pending[i].is_empty()
+                && slot.node.next_event_ns().is_none_or(|e| e > t_ns);
+            if idle {
+                if !slot.node.sink() {
+                    fold(&mut digest, slot.node.name(), slot.node.digest());
+                }
+                if let Some(t) = slot.node.next_event_ns() {
+                    next = Some(next.map_or(t, |n| n.min(t)));
+                }
+                continue;
+            }
             let inbox: Vec<Publication> = std::mem::take(&mut pending[i])
                 .into_values()
                 .flatten()
@@ -127,7 +150,9 @@ pub fn run(nodes: Vec<&mut dyn AnyNode>, end_ns: u64) -> Result<RunSummary, BusE
                 );
             }
             published.extend(out.publications);
-            fold(&mut digest, slot.node.name(), slot.node.digest());
+            if !slot.node.sink() {
+                fold(&mut digest, slot.node.name(), slot.node.digest());
+            }
             if let Some(t) = slot.node.next_event_ns() {
                 next = Some(next.map_or(t, |n| n.min(t)));
             }

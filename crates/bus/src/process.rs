@@ -264,7 +264,7 @@ where
         let clock = args.clock_mode()?;
         check(&mission)?;
         let runtime = tokio::runtime::Builder::new_multi_thread()
-            .worker_threads(2)
+            .worker_threads(1)
             .enable_all()
             .build()
             .map_err(|e| ProcessError::Failed(format!("starting the async runtime: {e}")))?;

@@ -153,8 +153,13 @@ pub async fn open_waiting(args: &BusArgs) -> Result<Session, BusError> {
 /// Opens a router on a free loopback port, for the processes of one machine to connect to. Returns the
 /// session and the endpoint to give them (`tcp/127.0.0.1:PORT`).
 ///
-/// `also_listen` adds endpoints (e.g. `tcp/0.0.0.0:7447`) for outside tools to reach the router.
-pub async fn open_loopback_router(also_listen: &[String]) -> Result<(Session, String), BusError> {
+/// `also_listen` adds endpoints (e.g. `tcp/0.0.0.0:7447`) for outside tools to reach the router. With
+/// `mesh`, the router tells the peers that connect to it about each other (gossip), so that peers
+/// listening on loopback connect to each other directly and messages between them skip the router.
+pub async fn open_loopback_router(
+    also_listen: &[String],
+    mesh: bool,
+) -> Result<(Session, String), BusError> {
     // Zenoh reads a listener's port back only through an unstable API, so pick a free port first. Another
     // process may take it in between: then listening fails, and we try another port.
     let mut last_error = None;
@@ -177,7 +182,10 @@ pub async fn open_loopback_router(also_listen: &[String]) -> Result<(Session, St
             .insert_json5("listen/exit_on_failure", "true")
             .map_err(|e| BusError::Config(format!("listen/exit_on_failure: {e}")))?;
         config
-            .insert_json5("scouting/gossip/enabled", "false")
+            .insert_json5(
+                "scouting/gossip/enabled",
+                if mesh { "true" } else { "false" },
+            )
             .map_err(|e| BusError::Config(format!("scouting/gossip/enabled: {e}")))?;
         match zenoh::open(config).await {
             Ok(session) => return Ok((session, endpoint)),

@@ -52,9 +52,12 @@ async fn client(endpoint: &str) -> Session {
 }
 
 async fn router() -> (Session, String) {
-    within("opening the router", session::open_loopback_router(&[]))
-        .await
-        .expect("router")
+    within(
+        "opening the router",
+        session::open_loopback_router(&[], false),
+    )
+    .await
+    .expect("router")
 }
 
 /// What a run does: `a` publishes an estimate at each of its events (s), `b` only acts at its own.
@@ -78,6 +81,15 @@ impl Plan {
                 step_timeout: TIMEOUT,
                 grace: TIMEOUT,
             },
+        }
+    }
+
+    /// As [`Plan::schedule`], with b also having events at a's times, so that both are granted the
+    /// steps of a's events (0, 2, 4, 7): the same steps at the same times.
+    fn together(mission: &str) -> Self {
+        Self {
+            b_events_s: vec![0, 10, 25, 30, 70],
+            ..Self::schedule(mission)
         }
     }
 
@@ -362,8 +374,9 @@ impl Captured {
             && decode::<Ready>(&self.payload).is_ok_and(|r| r.step == step)
     }
 
+    /// A grant of `step`, to any member.
     fn is_grant(&self, mission: &str, step: u64) -> bool {
-        self.key == keys::sim_grant(mission)
+        self.key.starts_with(&keys::sim_grant(mission, ""))
             && decode::<Grant>(&self.payload).is_ok_and(|g| g.step == step)
     }
 }
@@ -449,19 +462,20 @@ fn forgeries(mission: &str, step: u64) -> Vec<Captured> {
             next_event_ns: Some(1),
             published: vec![],
             digest: 0,
+            subscriptions: vec![],
+            sink: false,
         })
     };
+    let grant = encode(&Grant {
+        step: step + 1,
+        t_ns: 5 * NS + 1,
+        expect: vec![],
+        act: true,
+    });
     let streams = [
         (keys::estimate(mission, "a"), estimate(NS + 1, 99), B),
-        (
-            keys::sim_grant(mission),
-            encode(&Grant {
-                step: step + 1,
-                t_ns: 5 * NS + 1,
-                expect: vec![],
-            }),
-            A,
-        ),
+        (keys::sim_grant(mission, A), grant.clone(), A),
+        (keys::sim_grant(mission, B), grant, A),
         (keys::sim_ready(mission, A), ready(A), B),
         (keys::sim_ready(mission, B), ready(B), A),
         (
@@ -695,7 +709,7 @@ async fn outsider_traffic_changes_nothing() {
             if !replayed.insert(c.clone()) {
                 continue;
             }
-            if c.key == keys::sim_grant(&mission) {
+            if c.key.starts_with(&keys::sim_grant(&mission, "")) {
                 let step = decode::<Grant>(&c.payload).expect("a grant").step;
                 for forged in forgeries(&mission, step) {
                     put_raw(&outsider, &forged).await;
@@ -725,9 +739,9 @@ async fn outsider_traffic_changes_nothing() {
     let m = &plan.mission;
     for (who, rejections, key) in [
         ("b", &parts.b_rejections, plan.data_key()),
-        ("b", &parts.b_rejections, keys::sim_grant(m)),
+        ("b", &parts.b_rejections, keys::sim_grant(m, B)),
         ("b", &parts.b_rejections, keys::sim_stop(m)),
-        ("a", &parts.a_rejections, keys::sim_grant(m)),
+        ("a", &parts.a_rejections, keys::sim_grant(m, A)),
         ("a", &parts.a_rejections, keys::sim_stop(m)),
         ("master", &parts.master_rejections, keys::sim_ready(m, A)),
         ("master", &parts.master_rejections, keys::sim_ready(m, B)),
@@ -762,17 +776,21 @@ async fn every_outsider_payload_is_refused_and_counted_once() {
     )
     .await
     .expect("marker subscriber");
-    // Step 6 (t = 30 s, b's event): a published nothing in steps 5 and 6, so re-grants of step 6 (the
-    // master's, every 500 ms while a is held, and the outsider's replay) make nobody republish data.
+    // Step 6 (t = 30 s, b's event, only b granted): a published nothing in step 5, so re-grants of
+    // step 6 (the master's, every 500 ms while b is held, to b and, without `act`, to a; and the
+    // outsider's replay) make nobody republish data.
     let (at_6, reached, release) = hold(6);
-    let run = start(&plan, &parts, Some(at_6), None).await;
-    within("a reaching step 6", reached)
+    let run = start(&plan, &parts, None, Some(at_6)).await;
+    within("b reaching step 6", reached)
         .await
-        .expect("a reaches step 6");
+        .expect("b reaches step 6");
     let m = plan.mission.clone();
-    tap.until("b's Ready for step 6", |c| c.is_ready(&m, B, 6))
-        .await;
     let grant_6 = tap.until("grant 6", |c| c.is_grant(&m, 6)).await;
+    assert_eq!(
+        grant_6.key,
+        keys::sim_grant(&m, B),
+        "only b is granted step 6"
+    );
     let before = [
         parts.master_rejections.rejected(),
         parts.a_rejections.rejected(),
@@ -785,10 +803,15 @@ async fn every_outsider_payload_is_refused_and_counted_once() {
         .filter(|c| c.key == plan.data_key())
         .collect();
     assert_eq!(data_replays.len(), 3, "a's estimates at 0, 10 and 25 s");
+    // Not the joining Readies: a member's first one may have reached the tap but not the master (its
+    // subscription still on the way to the router), so its replay would be new to the master.
     let ready_replays: Vec<Captured> = tap
         .distinct()
         .into_iter()
-        .filter(|c| c.key.starts_with(&keys::sim_ready(&m, "")))
+        .filter(|c| {
+            c.key.starts_with(&keys::sim_ready(&m, ""))
+                && decode::<Ready>(&c.payload).is_ok_and(|r| r.step != Ready::JOINED)
+        })
         .collect();
     for c in forgeries(&m, 6)
         .iter()
@@ -810,7 +833,7 @@ async fn every_outsider_payload_is_refused_and_counted_once() {
     within("the router routing the marker", marker.recv_async())
         .await
         .expect("marker");
-    release.send(()).expect("a is held");
+    release.send(()).expect("b is held");
     let outcome = finish(run).await;
     tap.until("the Stop", |c| c.key == keys::sim_stop(&m)).await;
     assert_eq!(outcome, clean, "the outsider changed the run");
@@ -847,7 +870,7 @@ async fn every_outsider_payload_is_refused_and_counted_once() {
     );
     assert_eq!(
         delta(&parts.a_rejections, &before[1]),
-        expect(&[(keys::sim_grant(&m), f + 1), (keys::sim_stop(&m), f)])
+        expect(&[(keys::sim_grant(&m, A), f), (keys::sim_stop(&m), f)])
     );
     // a republishes estimates only when it sees step 5 or 8 again (it published in steps 4 and 7): only
     // if the master re-granted one of them (it took more than 500 ms) does b refuse more than we sent.
@@ -864,7 +887,7 @@ async fn every_outsider_payload_is_refused_and_counted_once() {
     } else {
         assert_eq!(b_delta[&plan.data_key()], sent_on_data, "{b_delta:?}");
     }
-    assert_eq!(b_delta[&keys::sim_grant(&m)], f + 1, "{b_delta:?}");
+    assert_eq!(b_delta[&keys::sim_grant(&m, B)], f + 1, "{b_delta:?}");
     assert_eq!(b_delta[&keys::sim_stop(&m)], f, "{b_delta:?}");
     assert_eq!(b_delta.len(), 3, "{b_delta:?}");
 }
@@ -1008,11 +1031,11 @@ async fn a_member_away_for_less_than_the_grace_period_is_waited_for() {
             step_timeout: Duration::from_secs(5),
             grace: Duration::from_secs(10),
         },
-        ..Plan::schedule("t9")
+        ..Plan::together("t9")
     };
     let clean = clean_run(&plan).await;
-    // Held at step 6, released only once b is back: while b is away, the master waits for a's Ready.
-    let (outcome, away_for, _) = run_with_relay_restart(&plan, 6, false).await;
+    // Held at step 7, released only once b is back: while b is away, the master waits for a's Ready.
+    let (outcome, away_for, _) = run_with_relay_restart(&plan, 7, false).await;
     eprintln!("b away for {away_for:?} (relay restarted, released after)");
     assert_eq!(outcome, clean);
     assert!(away_for < plan.timing.grace);
@@ -1025,18 +1048,29 @@ async fn a_grant_and_a_message_lost_while_a_member_was_away_are_sent_again() {
             step_timeout: Duration::from_secs(5),
             grace: Duration::from_secs(10),
         },
-        ..Plan::schedule("t10")
+        ..Plan::together("t10")
     };
     let clean = clean_run(&plan).await;
     let m = plan.mission.clone();
     let data_key = plan.data_key();
 
-    // Held at step 6 and released while b is away: grant 7 is lost for b, only a re-grant reaches it.
-    let (outcome, away_for, tap) = run_with_relay_restart(&plan, 6, true).await;
-    eprintln!("b away for {away_for:?} (relay restarted, grant 7 lost)");
+    // Held at step 4 (t = 25 s) and released while b is away: grant 5 (b's alone) is lost for b, and
+    // a's estimate at 25 s; only a re-grant of 5 reaches b, and makes a (asked without `act`) publish
+    // the estimate again.
+    let (outcome, away_for, tap) = run_with_relay_restart(&plan, 4, true).await;
+    eprintln!("b away for {away_for:?} (relay restarted, grant 5 lost)");
     assert_eq!(outcome, clean);
-    let grants_7 = tap.seen.iter().filter(|c| c.is_grant(&m, 7)).count();
-    assert!(grants_7 > 1, "grant 7 sent {grants_7} times");
+    let grants_5 = tap.seen.iter().filter(|c| c.is_grant(&m, 5)).count();
+    assert!(grants_5 > 1, "grant 5 sent {grants_5} times");
+    let copies = tap
+        .seen
+        .iter()
+        .filter(|c| c.key == data_key && c.origin().is_some_and(|o| o.seq == 2))
+        .count();
+    assert!(
+        copies > 1,
+        "the estimate at 25 s was published {copies} times"
+    );
 
     // Held at step 7 (t = 70 s) and released while b is away: a's estimate at 70 s, and grant 8 that
     // counts it, are lost for b; a re-grant of 8 makes a publish the estimate again.

@@ -73,10 +73,15 @@ pub fn planned_path(mission: &str) -> String {
     format!("navstack/{mission}/beacon/plan")
 }
 
-/// `navstack/<mission>/sim/grant`: [`crate::sim::Grant`]. Published by the clock master (world-sim);
-/// subscribed by every member.
-pub fn sim_grant(mission: &str) -> String {
-    format!("navstack/{mission}/sim/grant")
+/// `navstack/<mission>/sim/grant/<member>`: [`crate::sim::Grant`]s for one member. Published by the
+/// clock master (world-sim); subscribed by that member.
+pub fn sim_grant(mission: &str, member: &str) -> String {
+    format!("navstack/{mission}/sim/grant/{member}")
+}
+
+/// `navstack/<mission>/sim/grant/*`.
+pub fn sim_grant_any(mission: &str) -> String {
+    format!("navstack/{mission}/sim/grant/*")
 }
 
 /// `navstack/<mission>/sim/ready/<member>`: [`crate::sim::Ready`]. Published by each member; subscribed
@@ -139,8 +144,8 @@ pub enum Key<'a> {
     PlannerState,
     /// [`planned_path`].
     PlannedPath,
-    /// [`sim_grant`].
-    SimGrant,
+    /// [`sim_grant`] of a member.
+    SimGrant(&'a str),
     /// [`sim_ready`] of a member.
     SimReady(&'a str),
     /// [`sim_stop`].
@@ -174,7 +179,7 @@ pub fn parse<'a>(mission: &str, key: &'a str) -> Option<Key<'a>> {
         ["auv", auv, "estimate"] => Key::Estimate(auv),
         ["beacon", "state"] => Key::PlannerState,
         ["beacon", "plan"] => Key::PlannedPath,
-        ["sim", "grant"] => Key::SimGrant,
+        ["sim", "grant", member] => Key::SimGrant(member),
         ["sim", "ready", member] => Key::SimReady(member),
         ["sim", "stop"] => Key::SimStop,
         ["node", name] => Key::Node(name),

@@ -142,6 +142,14 @@ pub trait Node {
 
     /// Called once when the run stops (for a last log line).
     fn finish(&mut self) {}
+
+    /// Whether the node is a sink: it publishes nothing, keeps no timers, and what it makes of its
+    /// inputs does not depend on when or in what batches it gets them (an evaluator, a recorder). The
+    /// lockstep clock then hands it its messages in batches (when time advances, and at the end) instead
+    /// of in the step after each is published, and leaves it out of the run's digest.
+    fn sink(&self) -> bool {
+        false
+    }
 }
 
 /// A stable hash (FNV-1a, 64 bits) of a node's state, for the digest it reports at every lockstep step:

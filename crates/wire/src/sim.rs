@@ -6,10 +6,16 @@ use serde::{Deserialize, Serialize};
 
 use crate::codec::Message;
 
-/// Master → members: process everything up to and including `t_ns`, then report [`Ready`].
+/// Master → one member, on that member's own key ([`crate::keys::sim_grant`]): with `act`, process
+/// everything up to and including `t_ns`, then report [`Ready`]. Only the members that have something
+/// to do in a step are granted it (messages on their keys, or an event due): the others are not woken,
+/// and the master folds their last digest. A grant without `act` is the master asking a member that
+/// has nothing to do in the step to publish again what it published in its last step before (a step
+/// has made no progress: somebody lacks a message).
 #[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Grant {
-    /// Step number, from 0, consecutive.
+    /// Step number, from 0, consecutive over the run (a member sees the steps it is granted, so its
+    /// numbers have gaps).
     pub step: u64,
     /// The simulated time of the step (ns since mission start).
     pub t_ns: u64,
@@ -17,6 +23,8 @@ pub struct Grant {
     /// [`Ready`]: a member acts on the grant only once it has received all of them on the streams it
     /// subscribes to.
     pub expect: Vec<(String, u64)>,
+    /// Whether the member acts in this step (else: republish only; see above).
+    pub act: bool,
 }
 
 impl Message for Grant {
@@ -38,6 +46,12 @@ pub struct Ready {
     pub published: Vec<(String, u64)>,
     /// A digest of the member's state after the step, for reproducibility checks.
     pub digest: u64,
+    /// The key expressions the member subscribes to, in its joining Ready ([`Ready::JOINED`]; empty
+    /// after): the master grants it the steps in which something was published on them.
+    pub subscriptions: Vec<String>,
+    /// In its joining Ready: the member is a sink (`wire::node::Node::sink`), granted its messages in
+    /// batches and left out of the digest.
+    pub sink: bool,
 }
 
 impl Ready {

@@ -149,7 +149,7 @@ pub fn publisher_allowed(key: &Key<'_>, sender: &str) -> bool {
         Key::BeaconCommand | Key::PlannerState | Key::PlannedPath => {
             sender == members::BEACON_PLANNER
         }
-        Key::Truth(_) | Key::SimGrant | Key::SimStop => sender == members::WORLD_SIM,
+        Key::Truth(_) | Key::SimGrant(_) | Key::SimStop => sender == members::WORLD_SIM,
         Key::Estimate(auv) => sender == members::localizer(auv),
         Key::SimReady(member) | Key::Status(member) => sender == member,
         Key::Node(_) => false,
@@ -230,7 +230,7 @@ mod tests {
             (keys::estimate(m, "auv1"), "localizer-auv1", "evaluator"),
             (keys::planner_state(m), "beacon-planner", "evaluator"),
             (keys::planned_path(m), "beacon-planner", "world-sim"),
-            (keys::sim_grant(m), "world-sim", "evaluator"),
+            (keys::sim_grant(m, "evaluator"), "world-sim", "evaluator"),
             (keys::sim_ready(m, "evaluator"), "evaluator", "world-sim"),
             (keys::sim_stop(m), "world-sim", "beacon-planner"),
             (keys::status(m, "world-sim"), "world-sim", "evaluator"),
