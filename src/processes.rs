@@ -61,13 +61,26 @@ pub fn world_sim(args: WorldSimArgs) -> ExitCode {
             let end_ns = ctx.driver.end_ns;
             let mut interrupt = ctx.shutdown.clone();
             let clock = async move {
-                let outcome = tokio::select! {
+                let mut outcome = tokio::select! {
                     outcome = async {
                         master.wait_joined(join_timeout).await?;
                         master.run(0, end_ns, |_, _| {}).await
                     } => outcome.map_err(ProcessError::Bus),
                     () = interrupt.requested() => Err(ProcessError::Interrupted),
                 };
+                // A Ctrl-C at a terminal signals every process of the group at once: a member's
+                // stopping on it can reach the master just before world-sim's own signal. Give that
+                // signal a moment to arrive before calling the member's stop a failure.
+                if let Err(ProcessError::Bus(BusError::MemberStopped { .. })) = &outcome {
+                    if !interrupt.is_requested() {
+                        let _ =
+                            tokio::time::timeout(Duration::from_millis(500), interrupt.requested())
+                                .await;
+                    }
+                }
+                if interrupt.is_requested() && outcome.is_err() {
+                    outcome = Err(ProcessError::Interrupted);
+                }
                 match outcome {
                     Ok(summary) => {
                         master
@@ -77,13 +90,6 @@ pub fn world_sim(args: WorldSimArgs) -> ExitCode {
                     }
                     // A signal (here, or one that stopped a member just before ours came): a clean stop
                     // for everyone.
-                    Err(ProcessError::Interrupted)
-                    | Err(ProcessError::Bus(BusError::MemberStopped { .. }))
-                        if interrupt.is_requested() =>
-                    {
-                        master.stop(false, "interrupted", 0, 0).await?;
-                        Ok(())
-                    }
                     Err(ProcessError::Interrupted) => {
                         master.stop(false, "interrupted", 0, 0).await?;
                         Ok(())

@@ -414,9 +414,15 @@ async fn launch(
                 result = &mut evaluation => break result.map_err(anyhow::Error::from),
                 () = signal.requested(), if !signalled => {
                     signalled = true;
+                    // Lockstep: world-sim alone, whose master then stops every member with an
+                    // "interrupted" Stop; signalled at once, a member's stopping could reach the master
+                    // before world-sim's own signal and read as a member failing. The rest are signalled
+                    // in `finish` if they have not stopped by then.
                     for p in &processes {
-                        if let Some(pid) = p.child.id() {
-                            terminate(pid);
+                        if wall || p.name == members::WORLD_SIM {
+                            if let Some(pid) = p.child.id() {
+                                terminate(pid);
+                            }
                         }
                     }
                     // Lockstep: world-sim's Stop ends the evaluator; the wall clock has none to wait for.

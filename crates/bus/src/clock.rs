@@ -37,7 +37,6 @@ use std::time::Duration;
 
 use tokio::sync::mpsc;
 use tokio::time::Instant;
-use zenoh::handlers::FifoChannelHandler;
 use zenoh::key_expr::KeyExpr;
 use zenoh::liveliness::LivelinessToken;
 use zenoh::pubsub::{Publisher, Subscriber};
@@ -145,6 +144,70 @@ impl Raw {
             payload: sample.payload().to_bytes().into_owned(),
             attachment: sample.attachment().map(|a| a.to_bytes().into_owned()),
         }
+    }
+}
+
+/// A subscription whose samples zenoh's callback queues without waiting. Zenoh's bounded FIFO handler
+/// makes the thread that delivers a sample wait while the FIFO is full; that thread also receives (and,
+/// with zenoh's runtimes handed over to one thread, sends) everything else, so a burst on one key (a
+/// hostile flood) could stall the process's whole bus. The clock takes its samples out as fast as they
+/// come and refuses bad ones at once, as the data path does.
+pub(crate) struct Inbox {
+    _subscriber: Subscriber<()>,
+    rx: mpsc::UnboundedReceiver<Sample>,
+}
+
+/// The subscription behind an [`Inbox`] was closed.
+#[derive(Debug)]
+pub(crate) struct InboxClosed;
+
+impl std::fmt::Display for InboxClosed {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("the subscription was closed")
+    }
+}
+
+impl Inbox {
+    /// Subscribes to `key`.
+    pub(crate) async fn subscribe(session: &Session, key: String) -> Result<Self, BusError> {
+        let (tx, rx) = mpsc::unbounded_channel();
+        let subscriber = session
+            .declare_subscriber(key.clone())
+            .callback(move |sample| {
+                // The receiver lives as long as the inbox; a send fails only while it is dropped.
+                let _ = tx.send(sample);
+            })
+            .await
+            .map_err(BusError::zenoh(format!("subscribing to `{key}`")))?;
+        Ok(Self {
+            _subscriber: subscriber,
+            rx,
+        })
+    }
+
+    /// Follows the liveliness tokens on `key`, those already declared included.
+    pub(crate) async fn liveliness(session: &Session, key: String) -> Result<Self, BusError> {
+        let (tx, rx) = mpsc::unbounded_channel();
+        let subscriber = session
+            .liveliness()
+            .declare_subscriber(key.clone())
+            .callback(move |sample| {
+                let _ = tx.send(sample);
+            })
+            .history(true)
+            .await
+            .map_err(BusError::zenoh(format!(
+                "subscribing to liveliness `{key}`"
+            )))?;
+        Ok(Self {
+            _subscriber: subscriber,
+            rx,
+        })
+    }
+
+    /// The next sample.
+    pub(crate) async fn recv_async(&mut self) -> Result<Sample, InboxClosed> {
+        self.rx.recv().await.ok_or(InboxClosed)
     }
 }
 
@@ -267,11 +330,11 @@ pub struct Member {
     timing: Timing,
     end_ns: u64,
     rejections: Rejections,
-    grants: Subscriber<FifoChannelHandler<Sample>>,
+    grants: Inbox,
     grant_key: String,
-    stops: Subscriber<FifoChannelHandler<Sample>>,
+    stops: Inbox,
     /// world-sim's liveliness: while it is there, a member waits for its next grant without a deadline.
-    master_liveliness: Subscriber<FifoChannelHandler<Sample>>,
+    master_liveliness: Inbox,
     master_alive: bool,
     ready_key: String,
     data_tx: mpsc::UnboundedSender<Raw>,
@@ -315,24 +378,14 @@ impl Member {
         rejections: Rejections,
         end_ns: u64,
     ) -> Result<Self, BusError> {
-        let sub = |key: String| {
-            let session = session.clone();
-            async move {
-                session
-                    .declare_subscriber(key.clone())
-                    .await
-                    .map_err(BusError::zenoh(format!("subscribing to `{key}`")))
-            }
-        };
         let grant_key = keys::sim_grant(mission, name);
-        let grants = sub(grant_key.clone()).await?;
-        let stops = sub(keys::sim_stop(mission)).await?;
-        let master_liveliness = session
-            .liveliness()
-            .declare_subscriber(keys::node(mission, wire::table::members::WORLD_SIM))
-            .history(true)
-            .await
-            .map_err(BusError::zenoh("subscribing to world-sim's liveliness"))?;
+        let grants = Inbox::subscribe(&session, grant_key.clone()).await?;
+        let stops = Inbox::subscribe(&session, keys::sim_stop(mission)).await?;
+        let master_liveliness = Inbox::liveliness(
+            &session,
+            keys::node(mission, wire::table::members::WORLD_SIM),
+        )
+        .await?;
         let ready_key = keys::sim_ready(mission, name);
         let mut outlet = Outlet::new(&session, name, CongestionControl::Block);
         outlet.declare(&ready_key).await?;
@@ -831,10 +884,10 @@ pub struct Master {
     members: BTreeSet<String>,
     timing: Timing,
     rejections: Rejections,
-    readies: Subscriber<FifoChannelHandler<Sample>>,
-    liveliness: Subscriber<FifoChannelHandler<Sample>>,
+    readies: Inbox,
+    liveliness: Inbox,
     /// Members' statuses: one that says its member stopped ends the run at once.
-    statuses: Subscriber<FifoChannelHandler<Sample>>,
+    statuses: Inbox,
     outlet: Outlet,
     /// Messages published so far per key, from the members' latest Ready.
     counts: BTreeMap<String, u64>,
@@ -865,20 +918,9 @@ impl Master {
         rejections: Rejections,
     ) -> Result<Self, BusError> {
         let members: BTreeSet<String> = members.into_iter().collect();
-        let readies = session
-            .declare_subscriber(keys::sim_ready_any(mission))
-            .await
-            .map_err(BusError::zenoh("subscribing to readies"))?;
-        let liveliness = session
-            .liveliness()
-            .declare_subscriber(keys::node_any(mission))
-            .history(true)
-            .await
-            .map_err(BusError::zenoh("subscribing to liveliness"))?;
-        let statuses = session
-            .declare_subscriber(keys::status_any(mission))
-            .await
-            .map_err(BusError::zenoh("subscribing to statuses"))?;
+        let readies = Inbox::subscribe(session, keys::sim_ready_any(mission)).await?;
+        let liveliness = Inbox::liveliness(session, keys::node_any(mission)).await?;
+        let statuses = Inbox::subscribe(session, keys::status_any(mission)).await?;
         let mut outlet = Outlet::new(
             session,
             wire::table::members::WORLD_SIM,

@@ -256,6 +256,7 @@ where
     Fut: Future<Output = Result<(), ProcessError>>,
 {
     init_logging();
+    session::configure_zenoh_runtime();
     let result = (|| {
         let mut mission = load_mission(&args.mission)?;
         if let Some(seed) = args.seed {

@@ -150,6 +150,26 @@ pub async fn open_waiting(args: &BusArgs) -> Result<Session, BusError> {
     }
 }
 
+/// Zenoh's own runtimes for a navstack process: everything handed over to one worker thread. By
+/// default zenoh runs six worker threads per process (rx 2, tx, net, acceptor, app); with a dozen
+/// processes on two cores, a message crossing three of them per hop costs more in thread wake-ups than
+/// in work (measured on the ten-AUV lockstep run: 17.4 s → 13.1 s before the peer mesh). It is safe
+/// because nothing makes zenoh's thread wait for the process: every subscription's callback queues its
+/// samples without bound (`clock::Inbox`, the data path's channels).
+pub const ZENOH_RUNTIME_DEFAULT: &str =
+    "(rx: (handover: app), tx: (handover: app), acc: (handover: app), net: (handover: app), app: (worker_threads: 1))";
+
+/// Sets `ZENOH_RUNTIME` to [`ZENOH_RUNTIME_DEFAULT`] unless the user set it. Call at the start of
+/// `main`, before any thread starts and before zenoh is used; `bus::process::main` does, for every
+/// process. (Not the launcher's router, which routes for everyone: it keeps zenoh's threads.)
+pub fn configure_zenoh_runtime() {
+    if std::env::var_os("ZENOH_RUNTIME").is_none() {
+        // Single-threaded at this point (the caller's contract), so nothing reads the environment
+        // concurrently.
+        std::env::set_var("ZENOH_RUNTIME", ZENOH_RUNTIME_DEFAULT);
+    }
+}
+
 /// Opens a router on a free loopback port, for the processes of one machine to connect to. Returns the
 /// session and the endpoint to give them (`tcp/127.0.0.1:PORT`).
 ///
