@@ -1042,16 +1042,7 @@ impl Master {
             on_step(step, t_ns);
             let advanced = last_t_ns.is_none_or(|last| t_ns > last);
             let involved = self.involved(step, t_ns, advanced, &fresh);
-            let grants: Vec<(String, Vec<u8>)> = involved
-                .iter()
-                .map(|m| (m.clone(), encode(&self.grant_for(m, step, t_ns, true))))
-                .collect();
-            for (member, payload) in &grants {
-                self.outlet
-                    .put(&keys::sim_grant(&self.mission, member), payload.clone())
-                    .await?;
-            }
-            let readies = self.collect_readies(step, t_ns, &grants).await?;
+            let readies = self.grant(&involved, step, t_ns).await?;
             let mut published = BTreeSet::new();
             for (member, ready) in readies {
                 for (key, n) in &ready.published {
@@ -1138,7 +1129,17 @@ impl Master {
         if pending.is_empty() {
             return Ok(());
         }
-        let grants: Vec<(String, Vec<u8>)> = pending
+        self.grant(&pending, step, t_ns).await.map(|_| ())
+    }
+
+    /// Grants `step` at `t_ns` to `members` and waits for their Readies.
+    async fn grant(
+        &mut self,
+        members: &BTreeSet<String>,
+        step: u64,
+        t_ns: u64,
+    ) -> Result<BTreeMap<String, Ready>, BusError> {
+        let grants: Vec<(String, Vec<u8>)> = members
             .iter()
             .map(|m| (m.clone(), encode(&self.grant_for(m, step, t_ns, true))))
             .collect();
@@ -1147,7 +1148,7 @@ impl Master {
                 .put(&keys::sim_grant(&self.mission, member), payload.clone())
                 .await?;
         }
-        self.collect_readies(step, t_ns, &grants).await.map(|_| ())
+        self.collect_readies(step, t_ns, &grants).await
     }
 
     /// The members subscribed to `key`.

@@ -123,33 +123,26 @@ pub fn run(nodes: Vec<&mut dyn AnyNode>, end_ns: u64) -> Result<RunSummary, BusE
             let idle = step > 0
                 && pending[i].is_empty()
                 && slot.node.next_event_ns().is_none_or(|e| e > t_ns);
-            if idle {
-                if !slot.node.sink() {
-                    fold(&mut digest, slot.node.name(), slot.node.digest());
+            if !idle {
+                let inbox: Vec<Publication> = std::mem::take(&mut pending[i])
+                    .into_values()
+                    .flatten()
+                    .collect();
+                let mut out = Outbox::default();
+                slot.node
+                    .step_raw(t_ns, &inbox, &slot.rejections, &mut out)
+                    .map_err(|e| BusError::Protocol(format!("{}: {e}", slot.node.name())))?;
+                for r in &out.rejections {
+                    slot.rejections.reject(
+                        &r.key,
+                        &wire::node::Refusal::Invalid {
+                            message: "input",
+                            reason: r.reason.clone(),
+                        },
+                    );
                 }
-                if let Some(t) = slot.node.next_event_ns() {
-                    next = Some(next.map_or(t, |n| n.min(t)));
-                }
-                continue;
+                published.extend(out.publications);
             }
-            let inbox: Vec<Publication> = std::mem::take(&mut pending[i])
-                .into_values()
-                .flatten()
-                .collect();
-            let mut out = Outbox::default();
-            slot.node
-                .step_raw(t_ns, &inbox, &slot.rejections, &mut out)
-                .map_err(|e| BusError::Protocol(format!("{}: {e}", slot.node.name())))?;
-            for r in &out.rejections {
-                slot.rejections.reject(
-                    &r.key,
-                    &wire::node::Refusal::Invalid {
-                        message: "input",
-                        reason: r.reason.clone(),
-                    },
-                );
-            }
-            published.extend(out.publications);
             if !slot.node.sink() {
                 fold(&mut digest, slot.node.name(), slot.node.digest());
             }
