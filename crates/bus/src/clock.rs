@@ -352,8 +352,10 @@ pub struct Member {
     outlet: Outlet,
     /// Data published so far, per key; reported in every Ready.
     published: BTreeMap<String, u64>,
-    /// What this member published while handling each of its last two steps, for republishing.
-    history: VecDeque<(u64, Vec<Sent>)>,
+    /// What this member published while handling each step (step, time, publications) at the last
+    /// two instants it was granted, for republishing: what a re-grant may ask for (see
+    /// [`Member::republish_for`]).
+    history: VecDeque<(u64, u64, Vec<Sent>)>,
     /// The last Ready sent (its step, next event and digest), to send again when its step is granted
     /// again.
     last_ready: Option<(u64, Option<u64>, u64)>,
@@ -665,10 +667,8 @@ impl Member {
         }
         self.last_step = Some(grant.step);
         self.last_t_ns = grant.t_ns;
-        self.history.push_back((grant.step, Vec::new()));
-        while self.history.len() > 2 {
-            self.history.pop_front();
-        }
+        self.history.push_back((grant.step, grant.t_ns, Vec::new()));
+        retain_last_two_instants(&mut self.history);
         tracing::debug!(member = %self.name, step = grant.step, t_s = s_from_ns(grant.t_ns), "step granted");
         Ok(Step::Run { grant, inbox })
     }
@@ -684,14 +684,16 @@ impl Member {
     }
 
     /// Step `step` was granted again: somebody lacks what it expects. Publish again what this member
-    /// published while handling the step before, if it was granted that step (what was published
-    /// earlier was taken in the steps after it), and the Ready of `step` if it was sent.
+    /// published in the steps before `step` at its last two instants, and the Ready of `step` if it
+    /// was sent. That covers every message a granted member can still lack: a member that is not a
+    /// sink takes messages in the step after they were published, at the same instant; a sink takes
+    /// them at the first step after they were published in which time advances, so from the instant
+    /// before; everything older was taken, because no step starts before every member granted the
+    /// one before it is ready. Receivers refuse the copies they already have.
     async fn republish_for(&mut self, step: u64) -> Result<(), BusError> {
-        if let Some(before) = step.checked_sub(1) {
-            if let Some((_, sent)) = self.history.iter().find(|(s, _)| *s == before) {
-                for s in sent {
-                    self.outlet.reput(s).await?;
-                }
+        for (_, _, sent) in self.history.iter().filter(|(s, _, _)| *s < step) {
+            for s in sent {
+                self.outlet.reput(s).await?;
             }
         }
         match self.last_ready {
@@ -760,9 +762,15 @@ impl Member {
 
     /// Publishes `payload` on `key` (declaring its publisher on first use) and counts it.
     pub async fn publish(&mut self, key: &str, payload: Vec<u8>) -> Result<(), BusError> {
+        if self.sink {
+            return Err(BusError::Protocol(format!(
+                "`{}` is a sink and published on `{key}`: a sink publishes nothing",
+                self.name
+            )));
+        }
         let sent = self.outlet.put(key, payload).await?;
         *self.published.entry(key.to_owned()).or_insert(0) += 1;
-        if let Some((_, log)) = self.history.back_mut() {
+        if let Some((_, _, log)) = self.history.back_mut() {
             log.push(sent);
         }
         Ok(())
@@ -770,6 +778,12 @@ impl Member {
 
     /// Reports the current step done: `next_event_ns` is when this member must next act on its own.
     pub async fn done(&mut self, next_event_ns: Option<u64>, digest: u64) -> Result<(), BusError> {
+        if self.sink && next_event_ns.is_some() {
+            return Err(BusError::Protocol(format!(
+                "`{}` is a sink and asked for an event: a sink keeps no timers",
+                self.name
+            )));
+        }
         let step = self
             .last_step
             .ok_or_else(|| BusError::Protocol("done() before any grant".into()))?;
@@ -823,6 +837,22 @@ impl Member {
 
     fn available(&self, key: &str) -> u64 {
         self.streams.get(key).map_or(0, Stream::available)
+    }
+}
+
+/// Drops the entries of `history` (in step order, so in time order) older than its last two instants.
+fn retain_last_two_instants<T>(history: &mut VecDeque<(u64, u64, T)>) {
+    let Some(&(_, last, _)) = history.back() else {
+        return;
+    };
+    let before = history
+        .iter()
+        .rev()
+        .map(|(_, t, _)| *t)
+        .find(|&t| t < last)
+        .unwrap_or(last);
+    while history.front().is_some_and(|(_, t, _)| *t < before) {
+        history.pop_front();
     }
 }
 
@@ -1348,3 +1378,25 @@ impl Master {
 }
 
 pub use wire::node::Digest;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn history_keeps_the_last_two_instants() {
+        let mut h: VecDeque<(u64, u64, ())> = VecDeque::new();
+        for (step, t) in [(0, 0), (1, 0), (2, 10), (3, 10), (4, 10)] {
+            h.push_back((step, t, ()));
+            retain_last_two_instants(&mut h);
+        }
+        let steps = |h: &VecDeque<(u64, u64, ())>| h.iter().map(|e| e.0).collect::<Vec<_>>();
+        assert_eq!(steps(&h), [0, 1, 2, 3, 4]);
+        h.push_back((7, 25, ()));
+        retain_last_two_instants(&mut h);
+        assert_eq!(steps(&h), [2, 3, 4, 7]);
+        h.push_back((9, 70, ()));
+        retain_last_two_instants(&mut h);
+        assert_eq!(steps(&h), [7, 9]);
+    }
+}

@@ -141,6 +141,14 @@ pub fn run(nodes: Vec<&mut dyn AnyNode>, end_ns: u64) -> Result<RunSummary, BusE
                         },
                     );
                 }
+                if slot.node.sink()
+                    && (!out.publications.is_empty() || slot.node.next_event_ns().is_some())
+                {
+                    return Err(BusError::Protocol(format!(
+                        "{} is a sink and published or asked for an event: a sink does neither",
+                        slot.node.name()
+                    )));
+                }
                 published.extend(out.publications);
             }
             if !slot.node.sink() {

@@ -66,6 +66,8 @@ struct Plan {
     mission: String,
     a_events_s: Vec<u64>,
     b_events_s: Vec<u64>,
+    /// Whether b is a sink (granted its messages only when time advances).
+    b_sink: bool,
     timing: Timing,
 }
 
@@ -77,6 +79,7 @@ impl Plan {
             mission: mission.into(),
             a_events_s: vec![0, 10, 25, 70],
             b_events_s: vec![30],
+            b_sink: false,
             timing: Timing {
                 step_timeout: TIMEOUT,
                 grace: TIMEOUT,
@@ -214,6 +217,9 @@ async fn member_b(session: Session, plan: &Plan, rejections: Rejections) -> Memb
     b.subscribe(&format!("navstack/{}/auv/*/estimate", plan.mission))
         .await
         .expect("subscription");
+    if plan.b_sink {
+        b.set_sink();
+    }
     b
 }
 
@@ -1086,4 +1092,44 @@ async fn a_grant_and_a_message_lost_while_a_member_was_away_are_sent_again() {
         copies > 1,
         "the estimate at 70 s was published {copies} times"
     );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_message_lost_for_a_sink_is_sent_again_steps_later() {
+    // b is a sink with no events of its own: it is granted a's estimates when time advances, so the
+    // estimate a publishes in step 2 (t = 10 s) is counted in b's grant of step 4 (t = 25 s), two
+    // steps later, with a granted nothing in between.
+    let plan = Plan {
+        b_events_s: vec![],
+        b_sink: true,
+        timing: Timing {
+            step_timeout: Duration::from_secs(5),
+            grace: Duration::from_secs(10),
+        },
+        ..Plan::schedule("t11")
+    };
+    let clean = clean_run(&plan).await;
+    let received: Vec<(u64, u64)> = clean
+        .received_by_b
+        .iter()
+        .map(|(t, d)| (*t / NS, estimate_time_s(d)))
+        .collect();
+    assert_eq!(received, [(10, 0), (25, 10), (70, 25), (70, 70)]);
+    let m = plan.mission.clone();
+    let data_key = plan.data_key();
+    // Held at step 2 and released while b is away: the estimate at 10 s is lost for b, and only a's
+    // republishing it, asked at step 4, lets b take its grant.
+    let (outcome, away_for, tap) = run_with_relay_restart(&plan, 2, true).await;
+    eprintln!("b away for {away_for:?} (relay restarted, estimate 10 s lost)");
+    assert_eq!(outcome, clean);
+    let copies = tap
+        .seen
+        .iter()
+        .filter(|c| c.key == data_key && c.origin().is_some_and(|o| o.seq == 1))
+        .count();
+    assert!(
+        copies > 1,
+        "the estimate at 10 s was published {copies} times"
+    );
+    assert!(tap.seen.iter().any(|c| c.is_grant(&m, 4)));
 }
