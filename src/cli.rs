@@ -17,6 +17,9 @@ pub struct Cli {
 pub enum Command {
     /// Run the whole stack as separate processes on an embedded Zenoh router, and report.
     Run(RunArgs),
+    /// Rehearse the field layout on this machine: a bus per vehicle, real modem gateways talking to
+    /// simulated modems (modem-sim) or real ones, every process on the wall clock; the same report.
+    Rehearse(RehearseArgs),
     /// Run a Zenoh router for processes started by hand, on this or other hosts, until Ctrl-C.
     Router(RouterArgs),
     /// Score a run whose processes were started by hand (on any hosts): report, tracks and plots.
@@ -33,6 +36,9 @@ pub enum Command {
     /// The survey-auv-localizer process (the same as the `survey-auv-localizer` binary).
     #[command(name = "survey-auv-localizer")]
     SurveyAuvLocalizer(navstack::processes::LocalizerArgs),
+    /// The acoustic-modem-gateway process (the same as the `acoustic-modem-gateway` binary).
+    #[command(name = "acoustic-modem-gateway")]
+    AcousticModemGateway(navstack::processes::GatewayArgs),
     /// Plan the beacon's path offline with the error model alone, and report the errors it predicts.
     Plan(PlanArgs),
     /// Run a mission for many seeds and mission values, in-process and in parallel, and tabulate the
@@ -132,6 +138,34 @@ pub struct RunArgs {
     /// (digest included) as the multi-process run, without processes or a bus.
     #[arg(long, conflicts_with_all = ["listen", "reverse_start"])]
     pub in_process: bool,
+}
+
+#[derive(Debug, Args)]
+pub struct RehearseArgs {
+    /// Mission file (TOML). Without one, the built-in default mission (config/default.toml).
+    pub mission: Option<PathBuf>,
+    /// The modems' protocol (default: the mission's `[modem] kind`).
+    #[arg(long, value_name = "KIND")]
+    pub modem: Option<acoustic_modem_gateway::driver::ModemKind>,
+    /// Mission seconds per UTC second (1: real time, as in the field).
+    #[arg(long, value_name = "K", default_value_t = 1.0)]
+    pub time_scale: f64,
+    /// Put each vehicle and the water in a Linux network namespace of its own.
+    #[arg(long)]
+    pub netns: bool,
+    /// Directory for the results (default: `runs/<mission>-rehearsal-<UTC time>/`).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Overrides the mission's seed.
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Print report.json to stdout instead of the summary table.
+    #[arg(long)]
+    pub json: bool,
+    /// Use modems already listening at `tcp:HOST:BASE` (node n's on port BASE + n + 1: the beacon's
+    /// on BASE + 1) instead of starting modem-sim.
+    #[arg(long, value_name = "tcp:HOST:BASE")]
+    pub modem_endpoint: Option<String>,
 }
 
 #[derive(Debug, Args)]

@@ -38,7 +38,9 @@ fn main() -> ExitCode {
             return processes::acoustic_channel_emulator(args)
         }
         cli::Command::SurveyAuvLocalizer(args) => return processes::survey_auv_localizer(args),
+        cli::Command::AcousticModemGateway(args) => return processes::acoustic_modem_gateway(args),
         cli::Command::Run(args) => run_cmd::run(&args),
+        cli::Command::Rehearse(args) => run_cmd::rehearse(&args),
         cli::Command::Router(args) => run_cmd::router(&args),
         cli::Command::Evaluate(args) => evaluate_cmd::run(&args),
         cli::Command::Plan(args) => plan_cmd::run(&args),

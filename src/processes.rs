@@ -6,9 +6,12 @@ use std::process::ExitCode;
 use std::time::Duration;
 
 use acoustic_channel_emulator::ChannelNode;
+use acoustic_modem_gateway::device::Device;
+use acoustic_modem_gateway::driver::{DriverConfig, ModemKind};
+use acoustic_modem_gateway::node::GatewayNode;
 use beacon_planner::PlannerNode;
 use bus::clock::Master;
-use bus::driver::{drive, ClockMode};
+use bus::driver::{drive, drive_with_local, ClockMode};
 use bus::process::{self, Context, ProcessArgs, ProcessError};
 use bus::BusError;
 use survey_auv_localizer::{Localizer, LocalizerNode};
@@ -204,6 +207,106 @@ pub fn survey_auv_localizer(args: LocalizerArgs) -> ExitCode {
             .map_err(|e| ProcessError::BadInput(e.to_string()))?;
             let node = LocalizerNode::from_localizer(localizer, &ctx.mission.name, &auv);
             drive_node(node, ctx).await
+        },
+    )
+}
+
+/// acoustic-modem-gateway's command line (also `navstack acoustic-modem-gateway`).
+#[derive(Clone, Debug, clap::Args)]
+pub struct GatewayArgs {
+    #[command(flatten)]
+    pub process: ProcessArgs,
+    /// The node whose modem this is: `beacon` or an AUV's id.
+    #[arg(long, value_name = "NODE")]
+    pub node: String,
+    /// The modem's protocol: micromodem or evologics (default: the mission's `[modem] kind`).
+    #[arg(long, value_name = "KIND")]
+    pub modem: Option<ModemKind>,
+    /// Where the modem is: `tcp:HOST:PORT` or `serial:/dev/PATH[:BAUD]` (19200 baud by default).
+    #[arg(long, value_name = "DEVICE")]
+    pub device: Device,
+}
+
+/// The modem kind a mission's `[modem] kind` names.
+pub fn mission_modem(mission: &navcore::mission::Mission) -> ModemKind {
+    match mission.modem.kind {
+        navcore::mission::ModemKindParam::Micromodem => ModemKind::MicroModem,
+        navcore::mission::ModemKindParam::Evologics => ModemKind::EvoLogics,
+    }
+}
+
+/// acoustic-modem-gateway: a vehicle's bus to its modem, on the wall clock.
+pub fn acoustic_modem_gateway(args: GatewayArgs) -> ExitCode {
+    let node_name = args.node;
+    let check_node = node_name.clone();
+    let device = args.device;
+    let kind = args.modem;
+    let lockstep = args.process.clock == process::Clock::Lockstep;
+    process::main(
+        "acoustic-modem-gateway",
+        args.process,
+        move |mission| {
+            if lockstep {
+                return Err(ProcessError::BadInput(
+                    "the gateway talks to a modem on the wall clock: add --clock wall".into(),
+                ));
+            }
+            let table = table(mission)?;
+            if table.address(&check_node).is_none() {
+                return Err(ProcessError::BadInput(format!(
+                    "--node: `{check_node}` is not one of the mission's nodes (beacon, {})",
+                    table.auvs().join(", ")
+                )));
+            }
+            Ok(())
+        },
+        |ctx| async move {
+            let ClockMode::Wall(wall) = ctx.driver.clock else {
+                return Err(ProcessError::BadInput("--clock wall is needed".into()));
+            };
+            let mission = &ctx.mission;
+            let table = table(mission)?;
+            let address = table.address(&node_name).unwrap_or_default();
+            let epoch_unix_ns = wall
+                .epoch
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_err(|_| ProcessError::BadInput("--epoch is before 1970".into()))?
+                .as_nanos() as i64;
+            let mut config = DriverConfig::new(address, epoch_unix_ns);
+            config.sound_speed_mps = mission.channel.sound_speed_mps;
+            config.long_rate = mission.modem.rate;
+            config.micromodem2 = mission.modem.micromodem2;
+            config.command_timeout_ns = wire::ns_from_s(mission.modem.command_timeout_s);
+            let kind = kind.unwrap_or_else(|| mission_modem(mission));
+            let hang_ns = 2 * config.command_timeout_ns;
+            let (to_device, commands) = tokio::sync::mpsc::unbounded_channel();
+            let (events, local) = tokio::sync::mpsc::unbounded_channel();
+            let mut node = GatewayNode::new(
+                &mission.name,
+                &table,
+                &node_name,
+                &device.to_string(),
+                acoustic_modem_gateway::driver::driver(kind, config),
+                to_device,
+                hang_ns,
+            )
+            .map_err(ProcessError::BadInput)?;
+            tracing::info!(node = %node_name, modem = %kind, %device, "gateway starting");
+            let link = tokio::spawn(acoustic_modem_gateway::device::run(
+                device, events, commands,
+            ));
+            let outcome = drive_with_local(
+                &mut node,
+                &ctx.session,
+                &ctx.driver,
+                ctx.rejections,
+                ctx.shutdown,
+                local,
+            )
+            .await;
+            drop(node);
+            let _ = link.await;
+            outcome.map(|_| ())
         },
     )
 }

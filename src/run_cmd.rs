@@ -132,8 +132,90 @@ pub(crate) struct Launched {
 }
 
 pub fn run(args: &RunArgs) -> anyhow::Result<()> {
+    run_layout(args, None)
+}
+
+/// The field layout of DESIGN 1.1 on one machine, for `navstack rehearse`.
+#[derive(Clone, Debug)]
+pub(crate) struct Rehearsal {
+    /// The modems' protocol.
+    pub modem: acoustic_modem_gateway::driver::ModemKind,
+    /// Modems already listening (`HOST`, `BASE`: node n's modem on port BASE + n + 1), instead of
+    /// modem-sim.
+    pub modem_endpoint: Option<(String, u16)>,
+}
+
+/// The least `[ranging] ping_delay_s` over a modem: the Micro-Modem needs its cycle command half a
+/// second before the PPS edge it transmits on (see the gateway's driver), the bus hop and the
+/// planner's decision come first.
+pub(crate) const MODEM_PING_DELAY_S: f64 = 1.0;
+
+/// The mission text a rehearsal runs: `text` with `[modem] kind` set to the modem used and
+/// `[ranging] ping_delay_s` at least [`MODEM_PING_DELAY_S`].
+fn rehearsal_text(text: &str, origin: &str, rehearsal: &Rehearsal) -> anyhow::Result<String> {
+    let mut table: toml::Table = text
+        .parse()
+        .map_err(|e| missions::BadInput(format!("mission `{origin}`: {e}")))?;
+    let section = |table: &mut toml::Table, name: &str| -> anyhow::Result<toml::Table> {
+        match table.remove(name) {
+            None => Ok(toml::Table::new()),
+            Some(toml::Value::Table(t)) => Ok(t),
+            Some(_) => Err(missions::BadInput(format!(
+                "mission `{origin}`: `{name}` is not a table"
+            ))
+            .into()),
+        }
+    };
+    let mut ranging = section(&mut table, "ranging")?;
+    let delay = ranging
+        .get("ping_delay_s")
+        .and_then(|v| v.as_float().or_else(|| v.as_integer().map(|i| i as f64)))
+        .unwrap_or(0.0);
+    if delay < MODEM_PING_DELAY_S {
+        ranging.insert(
+            "ping_delay_s".into(),
+            toml::Value::Float(MODEM_PING_DELAY_S),
+        );
+    }
+    table.insert("ranging".into(), toml::Value::Table(ranging));
+    let mut modem = section(&mut table, "modem")?;
+    modem.insert(
+        "kind".into(),
+        toml::Value::String(rehearsal.modem.name().into()),
+    );
+    table.insert("modem".into(), toml::Value::Table(modem));
+    Ok(toml::to_string(&table)?)
+}
+
+pub(crate) fn run_layout(args: &RunArgs, rehearsal: Option<&Rehearsal>) -> anyhow::Result<()> {
     let started = Instant::now();
     let mut mission = missions::load(args.mission.as_deref())?;
+    let rehearsal_mission = match rehearsal {
+        None => None,
+        Some(r) => {
+            let (text, origin) = match &args.mission {
+                Some(path) => (
+                    std::fs::read_to_string(path)
+                        .with_context(|| format!("reading `{}`", path.display()))?,
+                    path.display().to_string(),
+                ),
+                None => (
+                    missions::DEFAULT_MISSION.to_owned(),
+                    "config/default.toml".to_owned(),
+                ),
+            };
+            let text = rehearsal_text(&text, &origin, r)?;
+            mission = Mission::parse(&text, &mission.name)
+                .map_err(|e| missions::BadInput(format!("mission `{origin}`: {e}")))?;
+            if mission.ranging.ping_delay_s > MODEM_PING_DELAY_S {
+                eprintln!(
+                    "navstack: pings leave {} s after each decision ([ranging] ping_delay_s)",
+                    mission.ranging.ping_delay_s
+                );
+            }
+            Some(text)
+        }
+    };
     if let Some(seed) = args.seed {
         mission.seed = seed;
     }
@@ -169,9 +251,10 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
     }
     // Every process reads the same file, kept with the results.
     let mission_file = out.join("mission.toml");
-    match &args.mission {
-        Some(path) => std::fs::copy(path, &mission_file).map(|_| ()),
-        None => std::fs::write(&mission_file, missions::DEFAULT_MISSION),
+    match (&rehearsal_mission, &args.mission) {
+        (Some(text), _) => std::fs::write(&mission_file, text),
+        (None, Some(path)) => std::fs::copy(path, &mission_file).map(|_| ()),
+        (None, None) => std::fs::write(&mission_file, missions::DEFAULT_MISSION),
     }
     .with_context(|| format!("writing `{}`", mission_file.display()))?;
 
@@ -194,7 +277,7 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
             completed: true,
         }
     } else {
-        runtime.block_on(launch(&mission, &mission_file, &out, args))?
+        runtime.block_on(launch(&mission, &mission_file, &out, args, rehearsal))?
     };
     let wall_time_s = started.elapsed().as_secs_f64();
     let report = write_outputs(
@@ -217,6 +300,58 @@ pub fn run(args: &RunArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// `navstack rehearse`: the field layout on one machine (DESIGN 1.1, 5.6).
+pub fn rehearse(args: &crate::cli::RehearseArgs) -> anyhow::Result<()> {
+    if args.netns {
+        return Err(missions::BadInput(
+            "--netns is not available yet: rehearsals run every vehicle's bus on loopback".into(),
+        )
+        .into());
+    }
+    let mission = missions::load(args.mission.as_deref())?;
+    let modem = args
+        .modem
+        .unwrap_or_else(|| navstack::processes::mission_modem(&mission));
+    let modem_endpoint = match &args.modem_endpoint {
+        None => None,
+        Some(text) => {
+            let bad = || {
+                missions::BadInput(format!(
+                    "--modem-endpoint `{text}`: expected tcp:HOST:BASE (node n's modem on port BASE + n + 1)"
+                ))
+            };
+            let rest = text.strip_prefix("tcp:").ok_or_else(bad)?;
+            let (host, base) = rest.rsplit_once(':').ok_or_else(bad)?;
+            let base: u16 = base.parse().map_err(|_| bad())?;
+            if host.is_empty() {
+                return Err(bad().into());
+            }
+            Some((host.to_owned(), base))
+        }
+    };
+    let run_args = RunArgs {
+        mission: args.mission.clone(),
+        out: Some(args.out.clone().unwrap_or_else(|| {
+            PathBuf::from("runs").join(format!("{}-rehearsal-{}", mission.name, timestamp()))
+        })),
+        seed: args.seed,
+        json: args.json,
+        reverse_start: false,
+        clock: Clock::Wall,
+        time_scale: args.time_scale,
+        listen: Vec::new(),
+        partition_grace_s: 60.0,
+        in_process: false,
+    };
+    run_layout(
+        &run_args,
+        Some(&Rehearsal {
+            modem,
+            modem_endpoint,
+        }),
+    )
 }
 
 /// `navstack router`: a Zenoh router until Ctrl-C or SIGTERM.
@@ -289,37 +424,173 @@ fn common_args(
     common
 }
 
+/// The keys a rehearsal relays between the water's bus (world-sim, modem-sim, the evaluator) and
+/// `node`'s bus: (onto the vehicle's bus, off it). Onto it, the vehicle's own sensors (world-sim stands
+/// for them); off it, what the evaluator scores and counts (a topside station's view). Nothing of one
+/// vehicle reaches another's bus: only modem frames cross between vehicles.
+fn relayed_keys(mission: &str, node: &str) -> (Vec<String>, Vec<String>) {
+    let off = |mut extra: Vec<String>| {
+        extra.extend([
+            wire::keys::acoustic_tx(mission, node),
+            wire::keys::acoustic_rx(mission, node),
+            wire::keys::modem_link(mission, node),
+        ]);
+        extra
+    };
+    if node == wire::table::BEACON {
+        (
+            vec![wire::keys::beacon_nav(mission)],
+            off(vec![
+                wire::keys::beacon_command(mission),
+                wire::keys::planner_state(mission),
+                wire::keys::planned_path(mission),
+            ]),
+        )
+    } else {
+        (
+            vec![wire::keys::dead_reckoning(mission, node)],
+            off(vec![wire::keys::estimate(mission, node)]),
+        )
+    }
+}
+
+/// A free base port for `count` modems (ports BASE + 1 ..= BASE + count free on loopback now).
+fn free_modem_base(count: u16) -> anyhow::Result<u16> {
+    for _ in 0..50 {
+        let probe = std::net::TcpListener::bind("127.0.0.1:0")?;
+        let base = probe.local_addr()?.port();
+        drop(probe);
+        if base.checked_add(count + 1).is_none() {
+            continue;
+        }
+        let free =
+            (1..=count).all(|a| std::net::TcpListener::bind(("127.0.0.1", base + a)).is_ok());
+        if free {
+            return Ok(base);
+        }
+    }
+    bail!("no {count} free loopback ports in a row for the simulated modems")
+}
+
 async fn launch(
     mission: &Mission,
     mission_file: &Path,
     out: &Path,
     args: &RunArgs,
+    rehearsal: Option<&Rehearsal>,
 ) -> anyhow::Result<Launched> {
     let shutdown = Shutdown::on_signals();
-    let (router, endpoint) =
-        bus::session::open_loopback_router(&args.listen, args.clock == Clock::Lockstep).await?;
+    let (router, endpoint) = bus::session::open_loopback_router(
+        &args.listen,
+        args.clock == Clock::Lockstep && rehearsal.is_none(),
+    )
+    .await?;
     let wall = args.clock == Clock::Wall;
     // On the wall clock every process shares an epoch a little ahead, so that all have started by then.
     let epoch = wall.then(|| WallClock::next_whole_second() + Duration::from_secs(1));
-    let mut specs: Vec<(String, &'static str, Vec<String>)> = vec![
-        (
-            members::WORLD_SIM.into(),
-            "world-sim",
-            if wall {
-                vec![]
-            } else {
-                vec!["--member".into(), members::EVALUATOR.into()]
-            },
-        ),
-        (members::BEACON_PLANNER.into(), "beacon-planner", vec![]),
-        (members::CHANNEL.into(), "acoustic-channel-emulator", vec![]),
-    ];
-    for auv in &mission.auvs {
-        specs.push((
-            members::localizer(&auv.id),
-            "survey-auv-localizer",
-            vec!["--auv".into(), auv.id.clone()],
-        ));
+    // (member, subcommand, its own flags, the endpoint of its bus)
+    let mut specs: Vec<(String, &'static str, Vec<String>, String)> = vec![(
+        members::WORLD_SIM.into(),
+        "world-sim",
+        if wall {
+            vec![]
+        } else {
+            vec!["--member".into(), members::EVALUATOR.into()]
+        },
+        endpoint.clone(),
+    )];
+    // A rehearsal's vehicle buses and the relays between them and the water's.
+    let mut vehicle_routers = Vec::new();
+    let mut relays = Vec::new();
+    match rehearsal {
+        None => {
+            specs.push((
+                members::BEACON_PLANNER.into(),
+                "beacon-planner",
+                vec![],
+                endpoint.clone(),
+            ));
+            specs.push((
+                members::CHANNEL.into(),
+                "acoustic-channel-emulator",
+                vec![],
+                endpoint.clone(),
+            ));
+            for auv in &mission.auvs {
+                specs.push((
+                    members::localizer(&auv.id),
+                    "survey-auv-localizer",
+                    vec!["--auv".into(), auv.id.clone()],
+                    endpoint.clone(),
+                ));
+            }
+        }
+        Some(r) => {
+            let table = wire::table::NodeTable::new(mission.auvs.iter().map(|a| a.id.as_str()))?;
+            let nodes = table.nodes().len() as u16;
+            let (host, base) = match &r.modem_endpoint {
+                Some((host, base)) => (host.clone(), *base),
+                None => {
+                    let base = free_modem_base(nodes)?;
+                    specs.push((
+                        "modem-sim".into(),
+                        "modem-sim",
+                        vec![
+                            "--modem".into(),
+                            r.modem.name().into(),
+                            "--listen".into(),
+                            format!("tcp:127.0.0.1:{base}"),
+                            "--links-file".into(),
+                            out.join("status")
+                                .join("modem-links.json")
+                                .display()
+                                .to_string(),
+                        ],
+                        endpoint.clone(),
+                    ));
+                    ("127.0.0.1".to_owned(), base)
+                }
+            };
+            for (n, node) in table.nodes().iter().enumerate() {
+                let (bus, bus_endpoint) = bus::session::open_loopback_router(&[], false).await?;
+                let (onto, off) = relayed_keys(&mission.name, node);
+                for key in onto {
+                    relays.push(bus::session::relay(&router, &bus, &key).await?);
+                }
+                for key in off {
+                    relays.push(bus::session::relay(&bus, &router, &key).await?);
+                }
+                if n == 0 {
+                    specs.push((
+                        members::BEACON_PLANNER.into(),
+                        "beacon-planner",
+                        vec![],
+                        bus_endpoint.clone(),
+                    ));
+                } else {
+                    specs.push((
+                        members::localizer(node),
+                        "survey-auv-localizer",
+                        vec!["--auv".into(), node.clone()],
+                        bus_endpoint.clone(),
+                    ));
+                }
+                specs.push((
+                    members::gateway(node),
+                    "acoustic-modem-gateway",
+                    vec![
+                        "--node".into(),
+                        node.clone(),
+                        "--modem".into(),
+                        r.modem.name().into(),
+                        "--device".into(),
+                        format!("tcp:{host}:{}", base + n as u16 + 1),
+                    ],
+                    bus_endpoint.clone(),
+                ));
+                vehicle_routers.push(bus);
+            }
+        }
     }
     if args.reverse_start {
         specs.reverse();
@@ -327,13 +598,18 @@ async fn launch(
     // Each process is this same executable running one of its process subcommands, so that the stack
     // needs nothing but `navstack` (the standalone binaries are the same code, for the field).
     let exe = std::env::current_exe().context("locating the navstack executable")?;
-    let common = common_args(mission, mission_file, &endpoint, args, epoch);
     let mut processes = Vec::new();
-    for (name, subcommand, own) in specs {
+    for (name, subcommand, own, bus_endpoint) in specs {
         let log = out.join("logs").join(format!("{name}.log"));
         let status_file = out.join("status").join(format!("{name}.json"));
         let mut process_args = own;
-        process_args.extend(common.iter().cloned());
+        process_args.extend(common_args(
+            mission,
+            mission_file,
+            &bus_endpoint,
+            args,
+            epoch,
+        ));
         process_args.extend([
             "--status-file".to_owned(),
             status_file.display().to_string(),
@@ -495,6 +771,8 @@ async fn launch(
             );
         }
     }
+    drop(relays);
+    drop(vehicle_routers);
     drop(router);
     Ok(Launched {
         obs: evaluator.observations(finished.stop),

@@ -242,3 +242,29 @@ pub trait ModemDriver: Send {
     /// Counters since the driver was made.
     fn stats(&self) -> DriverStats;
 }
+
+impl std::str::FromStr for ModemKind {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<Self, String> {
+        match text {
+            "micromodem" => Ok(ModemKind::MicroModem),
+            "evologics" => Ok(ModemKind::EvoLogics),
+            other => Err(format!(
+                "unknown modem `{other}`: expected micromodem or evologics"
+            )),
+        }
+    }
+}
+
+/// The driver of a `kind` modem with `config`: the Micro-Modem's, or the S2C's in data mode (the mode
+/// the S2C starts in).
+pub fn driver(kind: ModemKind, config: DriverConfig) -> Box<dyn ModemDriver> {
+    match kind {
+        ModemKind::MicroModem => Box::new(crate::micromodem::MicroModemDriver::new(config)),
+        ModemKind::EvoLogics => Box::new(crate::evologics::EvoLogicsDriver::new(
+            config,
+            crate::evologics::EvoMode::Data,
+        )),
+    }
+}

@@ -167,22 +167,6 @@ impl BeaconPlanner {
         }
         self.last_step = Some(k);
         let position = Vec2::new(nav.position_m[0], nav.position_m[1]);
-        let ping = Transmit {
-            header: Header {
-                t_ns: nav.header.t_ns,
-                seq: k as u64,
-            },
-            from: BEACON_ADDRESS,
-            frame: encode(&AcousticFrame::Ping(BeaconPing {
-                beacon: BEACON_ADDRESS,
-                seq: k as u16,
-                tx_time_us: nav.header.t_ns / 1000,
-                position_cm: [
-                    acoustic::cm_from_m(position.x),
-                    acoustic::cm_from_m(position.y),
-                ],
-            })),
-        };
         let (model, decision) = match &self.offline {
             Some(plan) => {
                 let model = plan.ellipses_at(k).to_vec();
@@ -196,6 +180,7 @@ impl BeaconPlanner {
                 (model, decision)
             }
         };
+        let ping = self.ping(k, nav, position, decision.map_or(0.0, |d| d.turn_rad));
         let header = Header {
             t_ns: nav.header.t_ns,
             seq: k as u64,
@@ -229,6 +214,29 @@ impl BeaconPlanner {
             command,
             state,
         })
+    }
+
+    /// The ping of step `k`, decided at the fix `nav` (the beacon at `position`) with the turn
+    /// `turn_rad`: it leaves `[ranging] ping_delay_s` after the fix, from where the beacon is then (it
+    /// holds its new heading for the period; the delay is shorter than the period), and says so.
+    fn ping(&self, k: usize, nav: &NavFix, position: Vec2, turn_rad: f64) -> Transmit {
+        let delay_s = self.mission.ranging.ping_delay_s;
+        let heading = navcore::geometry::unit(nav.heading_rad + turn_rad);
+        let at = position + heading * (self.speed_mps * delay_s);
+        let t_ns = nav.header.t_ns + wire::ns_from_s(delay_s);
+        Transmit {
+            header: Header {
+                t_ns,
+                seq: k as u64,
+            },
+            from: BEACON_ADDRESS,
+            frame: encode(&AcousticFrame::Ping(BeaconPing {
+                beacon: BEACON_ADDRESS,
+                seq: k as u16,
+                tx_time_us: t_ns / 1000,
+                position_cm: [acoustic::cm_from_m(at.x), acoustic::cm_from_m(at.y)],
+            })),
+        }
     }
 
     /// The whole planned path, in offline mode (none online).
@@ -509,5 +517,30 @@ mod tests {
             heading_rad: 0.0,
         };
         assert!(matches!(p.on_nav(&off), Err(PlannerError::NotAStep { .. })));
+    }
+
+    #[test]
+    fn a_delayed_ping_leaves_later_from_where_the_turn_takes_the_beacon() {
+        let text = include_str!("../../../config/paper-1auv.toml").to_owned()
+            + "\n[ranging]\nping_delay_s = 1.0\n";
+        let m = Mission::parse(&text, "t").expect("valid");
+        let mut p = BeaconPlanner::new(&m);
+        let heading = 0.3;
+        let out = p.on_nav(&nav(3, Vec2::new(100.0, 50.0), heading)).unwrap();
+        let turn = out.command.expect("a turn").turn_rad;
+        assert_eq!(out.ping.header.t_ns, 31_000_000_000);
+        let AcousticFrame::Ping(ping) = decode::<AcousticFrame>(&out.ping.frame).unwrap() else {
+            panic!("a ping");
+        };
+        assert_eq!(ping.tx_time_us, 31_000_000);
+        // One second along the new heading at the beacon's speed (what world-sim's truth says).
+        let speed = m.beacon.speed_mps;
+        let expected = [
+            100.0 + speed * (heading + turn).cos(),
+            50.0 + speed * (heading + turn).sin(),
+        ];
+        for (cm, m) in ping.position_cm.iter().zip(expected) {
+            assert_eq!(*cm, acoustic::cm_from_m(m));
+        }
     }
 }

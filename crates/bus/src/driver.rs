@@ -264,7 +264,39 @@ pub async fn drive<N: Node>(
             drive_lockstep(node, session, config, timing, rejections, shutdown).await
         }
         ClockMode::Wall(wall) => {
-            drive_wall(node, session, config, wall, rejections, shutdown).await
+            drive_wall(node, session, config, wall, rejections, shutdown, None).await
+        }
+    }
+}
+
+/// Runs `node` on the wall clock, as [`drive`] does, with inputs from the process itself besides the
+/// bus's: each input from `local` (a device's bytes, its link coming and going) is a step of its own
+/// at the time it arrives, not counted among the bus's payloads. For nodes with hardware beside the
+/// bus (the modem gateway); on the lockstep clock such a node cannot run, which is an error.
+pub async fn drive_with_local<N: Node>(
+    node: &mut N,
+    session: &Session,
+    config: &DriverConfig,
+    rejections: Rejections,
+    shutdown: Shutdown,
+    local: mpsc::UnboundedReceiver<N::Input>,
+) -> Result<Finished, ProcessError> {
+    match config.clock {
+        ClockMode::Lockstep(_) => Err(ProcessError::BadInput(format!(
+            "{} talks to hardware on the wall clock: run it with --clock wall",
+            node.name()
+        ))),
+        ClockMode::Wall(wall) => {
+            drive_wall(
+                node,
+                session,
+                config,
+                wall,
+                rejections,
+                shutdown,
+                Some(local),
+            )
+            .await
         }
     }
 }
@@ -395,6 +427,7 @@ async fn drive_wall<N: Node>(
     wall: WallClock,
     rejections: Rejections,
     mut shutdown: Shutdown,
+    mut local: Option<mpsc::UnboundedReceiver<N::Input>>,
 ) -> Result<Finished, ProcessError> {
     let name = node.name().to_owned();
     let mission = config.mission.clone();
@@ -482,6 +515,16 @@ async fn drive_wall<N: Node>(
                 rejections.accept();
                 (vec![input], 0)
             }
+            input = async {
+                match local.as_mut() {
+                    Some(local) => local.recv().await,
+                    None => std::future::pending().await,
+                }
+            } => match input {
+                Some(input) => (vec![input], 0),
+                // Whoever fed it is gone: nothing more will come that way.
+                None => { local = None; continue; }
+            },
             // Woken for an event. tokio's timer rounds a sleep up to its next millisecond: sleep until
             // just before the event and yield the last stretch, so that events (world-sim's sensors,
             // the emulator's deliveries) happen on time to a few tens of microseconds.

@@ -218,3 +218,45 @@ pub async fn open_loopback_router(
         source,
     })
 }
+
+/// Forwards every sample on `key` (a key expression) from the session `from` to the session `to`, with
+/// its attachment (the publisher's origin), so that subscribers on the other side check it as if it
+/// came directly. For the simulation-only links of a rehearsal (world-sim's sensors onto a vehicle's
+/// bus, its estimates to the evaluator): forward a key one way only, or samples go round for ever.
+/// Forwarding stops when the returned subscriber is dropped. Call from within a tokio runtime: the
+/// copies are put from a task of it, never from zenoh's callback thread.
+pub async fn relay(
+    from: &Session,
+    to: &Session,
+    key: &str,
+) -> Result<zenoh::pubsub::Subscriber<()>, BusError> {
+    type Copy = (
+        zenoh::key_expr::KeyExpr<'static>,
+        zenoh::bytes::ZBytes,
+        Option<zenoh::bytes::ZBytes>,
+    );
+    let (tx, mut rx) = tokio::sync::mpsc::unbounded_channel::<Copy>();
+    let to = to.clone();
+    tokio::spawn(async move {
+        while let Some((key, payload, attachment)) = rx.recv().await {
+            let mut put = to.put(key.clone(), payload);
+            if let Some(attachment) = attachment {
+                put = put.attachment(attachment);
+            }
+            // A failure (the destination closing at the end of the run) loses only this copy.
+            if let Err(e) = put.await {
+                tracing::debug!(%key, "relay: {e}");
+            }
+        }
+    });
+    from.declare_subscriber(key.to_owned())
+        .callback(move |sample| {
+            let _ = tx.send((
+                sample.key_expr().clone().into_owned(),
+                sample.payload().clone(),
+                sample.attachment().cloned(),
+            ));
+        })
+        .await
+        .map_err(BusError::zenoh(format!("relaying `{key}`")))
+}

@@ -117,6 +117,52 @@ pub struct ChannelParams {
     pub dropout: DropoutModel,
 }
 
+/// How an AUV measures its range to the beacon.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RangingMode {
+    /// One-way travel time with synchronised clocks: range = c × (arrival − the ping's transmit time).
+    Owtt,
+    /// Two-way travel time: the AUV interrogates the beacon's modem, which replies; no clock
+    /// synchronisation needed.
+    Twtt,
+}
+
+/// The `[ranging]` table: how ranges are measured.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct RangingParams {
+    /// One-way or two-way travel time.
+    pub mode: RangingMode,
+    /// How long after its decision at t_k the beacon's ping leaves (s): the ping carries that
+    /// transmit time and the beacon's position then. 0 in simulation; a modem that transmits
+    /// synchronously on its PPS edge needs the command ahead of the edge (the Micro-Modem: at least
+    /// half a second), so the field and rehearsal use 1 s.
+    pub ping_delay_s: f64,
+}
+
+/// Which acoustic modem a vehicle's gateway drives.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, serde::Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ModemKindParam {
+    /// WHOI Micro-Modem 1 or 2 (NMEA).
+    Micromodem,
+    /// EvoLogics S2C (AT commands).
+    Evologics,
+}
+
+/// The `[modem]` table: what the gateways need to know about the modems.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ModemParams {
+    /// The modem kind (the gateway's `--modem` overrides it).
+    pub kind: ModemKindParam,
+    /// Micro-Modem packet rate for frames longer than one rate-0 frame (1 to 6).
+    pub rate: u8,
+    /// Micro-Modem 2 rather than Micro-Modem 1 (how the clock is set).
+    pub micromodem2: bool,
+    /// How long a modem may take to answer a command (s).
+    pub command_timeout_s: f64,
+}
+
 /// One survey AUV.
 #[derive(Clone, Debug, PartialEq)]
 pub struct AuvSpec {
@@ -141,6 +187,10 @@ pub struct Mission {
     pub planner: PlannerParams,
     /// The acoustic channel.
     pub channel: ChannelParams,
+    /// How ranges are measured.
+    pub ranging: RangingParams,
+    /// The modems of the field and of rehearsals.
+    pub modem: ModemParams,
     /// The survey AUVs, at least one.
     pub auvs: Vec<AuvSpec>,
 }
@@ -221,7 +271,47 @@ struct RawMission {
     #[serde(default)]
     channel: RawChannel,
     #[serde(default)]
+    ranging: RawRanging,
+    #[serde(default)]
+    modem: RawModem,
+    #[serde(default)]
     auv: Vec<RawAuv>,
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RawRanging {
+    mode: RangingMode,
+    ping_delay_s: f64,
+}
+
+impl Default for RawRanging {
+    fn default() -> Self {
+        Self {
+            mode: RangingMode::Owtt,
+            ping_delay_s: 0.0,
+        }
+    }
+}
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields, default)]
+struct RawModem {
+    kind: ModemKindParam,
+    rate: i64,
+    micromodem2: bool,
+    command_timeout_s: f64,
+}
+
+impl Default for RawModem {
+    fn default() -> Self {
+        Self {
+            kind: ModemKindParam::Micromodem,
+            rate: 1,
+            micromodem2: true,
+            command_timeout_s: 5.0,
+        }
+    }
 }
 
 #[derive(Deserialize)]
@@ -546,6 +636,44 @@ impl RawMission {
             max_range_m,
             dropout,
         };
+        let ping_delay_s =
+            non_negative("ranging.ping_delay_s", self.ranging.ping_delay_s, "seconds")?;
+        if ping_delay_s >= model.tau_s {
+            return Err(invalid(
+                "ranging.ping_delay_s",
+                format!(
+                    "expected less than model.tau_s ({} s), got {ping_delay_s}",
+                    model.tau_s
+                ),
+            ));
+        }
+        if self.ranging.mode == RangingMode::Twtt {
+            return Err(invalid(
+                "ranging.mode",
+                "\"twtt\" (two-way travel time) is not built yet: use \"owtt\"",
+            ));
+        }
+        let ranging = RangingParams {
+            mode: self.ranging.mode,
+            ping_delay_s,
+        };
+        let rate = self.modem.rate;
+        if !(1..=6).contains(&rate) {
+            return Err(invalid(
+                "modem.rate",
+                format!("expected a Micro-Modem packet rate from 1 to 6, got {rate}"),
+            ));
+        }
+        let modem = ModemParams {
+            kind: self.modem.kind,
+            rate: rate as u8,
+            micromodem2: self.modem.micromodem2,
+            command_timeout_s: positive(
+                "modem.command_timeout_s",
+                self.modem.command_timeout_s,
+                "seconds",
+            )?,
+        };
         if self.auv.is_empty() {
             return Err(invalid("auv", "expected at least one [[auv]] table"));
         }
@@ -619,6 +747,8 @@ impl RawMission {
             beacon,
             planner,
             channel,
+            ranging,
+            modem,
             auvs,
         })
     }

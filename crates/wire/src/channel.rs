@@ -62,3 +62,82 @@ impl Message for Reception {
         Ok(())
     }
 }
+
+/// The state of a gateway's link to its modem.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub enum LinkState {
+    /// No connection to the modem (never made, or lost): the gateway is retrying.
+    Down,
+    /// Connected; the driver is configuring the modem.
+    Configuring,
+    /// Configured: the modem takes transmissions.
+    Ready,
+}
+
+impl LinkState {
+    /// Its name in logs and JSON: `down`, `configuring`, `ready`.
+    pub fn name(self) -> &'static str {
+        match self {
+            LinkState::Down => "down",
+            LinkState::Configuring => "configuring",
+            LinkState::Ready => "ready",
+        }
+    }
+}
+
+/// What a gateway has counted since it started (never reset).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct ModemCounters {
+    /// Connections to the modem made.
+    pub connects: u64,
+    /// Connections lost.
+    pub disconnects: u64,
+    /// Frames received from the modem and published.
+    pub received: u64,
+    /// Transmissions the modem confirmed.
+    pub sent: u64,
+    /// Transmissions the gateway could not send: refused before sending (link down, modem not ready,
+    /// queue full, too long), failed by the modem, or dropped when the link went down.
+    pub unsent: u64,
+    /// Lines or records from the modem that were not its protocol's (garbage, bad checksums).
+    pub garbage: u64,
+    /// Frames the modem heard but could not decode.
+    pub bad_frames: u64,
+    /// Errors the modem reported.
+    pub modem_errors: u64,
+    /// Modem reboots seen.
+    pub reboots: u64,
+    /// Pings heard without a time of arrival (no range can be taken from them): not published.
+    pub pings_without_arrival: u64,
+}
+
+/// A gateway's report on its modem link, on [`crate::keys::modem_link`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct ModemLink {
+    /// Report time and sequence number.
+    pub header: Header,
+    /// The modem kind (`micromodem`, `evologics`).
+    pub modem: String,
+    /// The device, as given to the gateway (`tcp:HOST:PORT`, `serial:/dev/PATH:BAUD`).
+    pub device: String,
+    /// The link's state now.
+    pub state: LinkState,
+    /// When it entered that state (ns, mission time).
+    pub since_ns: u64,
+    /// Counters since the gateway started.
+    pub counters: ModemCounters,
+}
+
+impl Message for ModemLink {
+    const NAME: &'static str = "ModemLink";
+
+    fn check(&self) -> Result<(), String> {
+        if self.since_ns > self.header.t_ns {
+            return Err(format!(
+                "state since {} ns, after the report at {} ns",
+                self.since_ns, self.header.t_ns
+            ));
+        }
+        Ok(())
+    }
+}

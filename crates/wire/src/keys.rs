@@ -30,6 +30,13 @@ pub fn acoustic_rx(mission: &str, node: &str) -> String {
     format!("navstack/{mission}/acoustic/rx/{node}")
 }
 
+/// `navstack/<mission>/modem/<node>/link`: [`crate::channel::ModemLink`].
+/// Published by the node's acoustic-modem-gateway (when the link to its modem changes state, and every
+/// few seconds); subscribed by anyone watching a vehicle (the launcher's report, a topside station).
+pub fn modem_link(mission: &str, node: &str) -> String {
+    format!("navstack/{mission}/modem/{node}/link")
+}
+
 /// `navstack/<mission>/vehicle/<auv>/dr`: [`crate::vehicle::DeadReckoning`].
 /// Published by world-sim (the vehicle's DVL and compass in the field); subscribed by that AUV's
 /// survey-auv-localizer.
@@ -130,6 +137,8 @@ pub enum Key<'a> {
     AcousticTx(&'a str),
     /// [`acoustic_rx`] of a node.
     AcousticRx(&'a str),
+    /// [`modem_link`] of a node.
+    ModemLink(&'a str),
     /// [`dead_reckoning`] of an AUV.
     DeadReckoning(&'a str),
     /// [`beacon_nav`].
@@ -172,6 +181,7 @@ pub fn parse<'a>(mission: &str, key: &'a str) -> Option<Key<'a>> {
     Some(match chunks.as_slice() {
         ["acoustic", "tx", node] => Key::AcousticTx(node),
         ["acoustic", "rx", node] => Key::AcousticRx(node),
+        ["modem", node, "link"] => Key::ModemLink(node),
         ["vehicle", "beacon", "nav"] => Key::BeaconNav,
         ["vehicle", "beacon", "command"] => Key::BeaconCommand,
         ["vehicle", auv, "dr"] => Key::DeadReckoning(auv),

@@ -144,6 +144,7 @@ pub fn publisher_allowed(key: &Key<'_>, sender: &str) -> bool {
         Key::AcousticTx(node) if node == BEACON => sender == members::BEACON_PLANNER,
         Key::AcousticTx(node) => sender == members::localizer(node),
         Key::AcousticRx(node) => sender == members::CHANNEL || sender == members::gateway(node),
+        Key::ModemLink(node) => sender == members::gateway(node),
         Key::DeadReckoning(auv) => vehicle(auv),
         Key::BeaconNav => vehicle(BEACON),
         Key::BeaconCommand | Key::PlannerState | Key::PlannedPath => {
@@ -209,6 +210,11 @@ mod tests {
                 keys::acoustic_rx(m, "auv1"),
                 "acoustic-modem-gateway-auv1",
                 "acoustic-modem-gateway-auv2",
+            ),
+            (
+                keys::modem_link(m, "beacon"),
+                "acoustic-modem-gateway-beacon",
+                "acoustic-modem-gateway-auv1",
             ),
             (
                 keys::dead_reckoning(m, "auv1"),

@@ -1,0 +1,341 @@
+//! The link to the modem: a TCP socket (an S2C's Ethernet port, a serial-to-Ethernet server,
+//! modem-sim) or a serial port, kept open as long as the gateway runs.
+//!
+//! [`run`] connects, hands what the modem sends to the node as [`DeviceEvent`]s and writes what the node
+//! asks ([`DeviceCommand`]). When the link fails to open, closes, errors, or a write does not complete
+//! within [`WRITE_TIMEOUT`], it tells the node ([`DeviceEvent::Disconnected`], once per outage) and
+//! tries again after a backoff that doubles from [`BACKOFF_MIN`] to [`BACKOFF_MAX`], so a modem that comes
+//! back is in use again within [`BACKOFF_MAX`] plus the time to connect. Bytes the node writes while the
+//! link is down are dropped: the driver was told, and fails or repeats what they were for.
+
+use std::fmt;
+use std::path::PathBuf;
+use std::str::FromStr;
+use std::time::Duration;
+
+use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
+use tokio::sync::mpsc;
+
+use crate::node::{DeviceCommand, DeviceEvent, GatewayInput};
+
+/// The first wait before connecting again.
+pub const BACKOFF_MIN: Duration = Duration::from_millis(100);
+/// The longest wait before connecting again.
+pub const BACKOFF_MAX: Duration = Duration::from_secs(2);
+/// How long opening a TCP link may take.
+pub const CONNECT_TIMEOUT: Duration = Duration::from_secs(2);
+/// How long one write may take before the link is taken for dead.
+pub const WRITE_TIMEOUT: Duration = Duration::from_secs(2);
+/// The Micro-Modem's default serial speed.
+pub const DEFAULT_BAUD: u32 = 19_200;
+
+/// Where the modem is.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum Device {
+    /// `tcp:HOST:PORT`.
+    Tcp {
+        /// Host name or address.
+        host: String,
+        /// TCP port.
+        port: u16,
+    },
+    /// `serial:/dev/PATH[:BAUD]` (8N1, raw, no flow control).
+    Serial {
+        /// The device file.
+        path: PathBuf,
+        /// Bits per second.
+        baud: u32,
+    },
+}
+
+impl FromStr for Device {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<Self, String> {
+        let expected = "expected tcp:HOST:PORT or serial:/dev/PATH[:BAUD]";
+        if let Some(rest) = text.strip_prefix("tcp:") {
+            let (host, port) = rest
+                .rsplit_once(':')
+                .ok_or_else(|| format!("`{text}`: no port; {expected}"))?;
+            let port: u16 = port
+                .parse()
+                .map_err(|_| format!("`{text}`: port `{port}` is not a number from 1 to 65535"))?;
+            if host.is_empty() || port == 0 {
+                return Err(format!("`{text}`: {expected}"));
+            }
+            let host = host.trim_start_matches('[').trim_end_matches(']');
+            return Ok(Device::Tcp {
+                host: host.to_owned(),
+                port,
+            });
+        }
+        if let Some(rest) = text.strip_prefix("serial:") {
+            let (path, baud) = match rest.rsplit_once(':') {
+                Some((path, baud)) if !baud.contains('/') => {
+                    let baud: u32 = baud
+                        .parse()
+                        .map_err(|_| format!("`{text}`: baud rate `{baud}` is not a number"))?;
+                    (path, baud)
+                }
+                _ => (rest, DEFAULT_BAUD),
+            };
+            if !path.starts_with('/') {
+                return Err(format!(
+                    "`{text}`: the device must be an absolute path; {expected}"
+                ));
+            }
+            return Ok(Device::Serial {
+                path: PathBuf::from(path),
+                baud,
+            });
+        }
+        Err(format!("`{text}`: {expected}"))
+    }
+}
+
+impl fmt::Display for Device {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Device::Tcp { host, port } if host.contains(':') => write!(f, "tcp:[{host}]:{port}"),
+            Device::Tcp { host, port } => write!(f, "tcp:{host}:{port}"),
+            Device::Serial { path, baud } => write!(f, "serial:{}:{baud}", path.display()),
+        }
+    }
+}
+
+type Reader = Box<dyn AsyncRead + Send + Unpin>;
+type Writer = Box<dyn AsyncWrite + Send + Unpin>;
+
+async fn open(device: &Device) -> Result<(Reader, Writer), String> {
+    match device {
+        Device::Tcp { host, port } => {
+            let stream = tokio::time::timeout(
+                CONNECT_TIMEOUT,
+                tokio::net::TcpStream::connect((host.as_str(), *port)),
+            )
+            .await
+            .map_err(|_| format!("connecting took longer than {CONNECT_TIMEOUT:?}"))?
+            .map_err(|e| format!("cannot connect: {e}"))?;
+            // Lines are short and their timing matters (a ping's command before the PPS edge).
+            let _ = stream.set_nodelay(true);
+            let (r, w) = stream.into_split();
+            Ok((Box::new(r), Box::new(w)))
+        }
+        Device::Serial { path, baud } => {
+            let (r, w) = serial::open(path, *baud)?;
+            Ok((Box::new(r), Box::new(w)))
+        }
+    }
+}
+
+/// Keeps the link to `device` open until `events` closes (the node is gone) or `commands` does,
+/// passing bytes both ways (see the module documentation).
+pub async fn run(
+    device: Device,
+    events: mpsc::UnboundedSender<GatewayInput>,
+    mut commands: mpsc::UnboundedReceiver<DeviceCommand>,
+) {
+    let send = |event: DeviceEvent| events.send(GatewayInput::Device(event)).is_ok();
+    let mut backoff = BACKOFF_MIN;
+    // Whether the node was told the link is down since it was last up.
+    let mut told_down = false;
+    loop {
+        match open(&device).await {
+            Ok((mut reader, mut writer)) => {
+                tracing::info!(%device, "modem link open");
+                backoff = BACKOFF_MIN;
+                if !send(DeviceEvent::Connected) {
+                    return;
+                }
+                let mut buf = vec![0u8; 4096];
+                let why = loop {
+                    tokio::select! {
+                        read = reader.read(&mut buf) => match read {
+                            Ok(0) => break Some("the modem closed the link".to_owned()),
+                            Ok(n) => if !send(DeviceEvent::Bytes(buf[..n].to_vec())) { return },
+                            Err(e) => break Some(format!("read: {e}")),
+                        },
+                        command = commands.recv() => match command {
+                            None => return,
+                            Some(DeviceCommand::Write(bytes)) => {
+                                match tokio::time::timeout(WRITE_TIMEOUT, writer.write_all(&bytes)).await {
+                                    Ok(Ok(())) => {}
+                                    Ok(Err(e)) => break Some(format!("write: {e}")),
+                                    Err(_) => break Some(format!("a write took longer than {WRITE_TIMEOUT:?}")),
+                                }
+                            }
+                            // The node already counts the link down.
+                            Some(DeviceCommand::Reconnect(why)) => {
+                                tracing::warn!(%device, "reconnecting: {why}");
+                                break None;
+                            }
+                        },
+                    }
+                };
+                if let Some(why) = why {
+                    tracing::warn!(%device, "modem link lost: {why}");
+                    if !send(DeviceEvent::Disconnected(why)) {
+                        return;
+                    }
+                }
+                // Told now, or (a reconnection the node asked for) already knew.
+                told_down = true;
+            }
+            Err(why) => {
+                if !told_down {
+                    tracing::warn!(%device, "modem link down: {why}");
+                    if !send(DeviceEvent::Disconnected(why)) {
+                        return;
+                    }
+                    told_down = true;
+                }
+            }
+        }
+        // What the node wrote for the lost link is of no use to the next one.
+        let wait = tokio::time::sleep(backoff);
+        tokio::pin!(wait);
+        loop {
+            tokio::select! {
+                () = &mut wait => break,
+                command = commands.recv() => if command.is_none() { return },
+            }
+        }
+        backoff = (backoff * 2).min(BACKOFF_MAX);
+    }
+}
+
+mod serial {
+    //! A serial port in raw mode (8N1, no flow control, no echo), read and written through two
+    //! handles so that a pending read never holds up a write.
+
+    use std::os::unix::fs::OpenOptionsExt;
+    use std::path::Path;
+
+    use rustix::termios::{self, ControlModes, OptionalActions, SpecialCodeIndex};
+
+    pub(super) fn open(
+        path: &Path,
+        baud: u32,
+    ) -> Result<(tokio::fs::File, tokio::fs::File), String> {
+        let name = path.display();
+        let file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .custom_flags(rustix::fs::OFlags::NOCTTY.bits() as i32)
+            .open(path)
+            .map_err(|e| format!("cannot open {name}: {e}"))?;
+        let mut t =
+            termios::tcgetattr(&file).map_err(|e| format!("{name} is not a serial port: {e}"))?;
+        t.make_raw();
+        t.control_modes |= ControlModes::CLOCAL | ControlModes::CREAD;
+        t.control_modes &= !(ControlModes::CSTOPB | ControlModes::PARENB);
+        // Reads return as soon as a byte is there.
+        t.special_codes[SpecialCodeIndex::VMIN] = 1;
+        t.special_codes[SpecialCodeIndex::VTIME] = 0;
+        t.set_speed(baud)
+            .map_err(|e| format!("{name}: {baud} baud is not a speed it supports: {e}"))?;
+        termios::tcsetattr(&file, OptionalActions::Now, &t)
+            .map_err(|e| format!("{name}: cannot set {baud} baud, raw: {e}"))?;
+        let writer = file
+            .try_clone()
+            .map_err(|e| format!("{name}: cannot open it twice: {e}"))?;
+        Ok((
+            tokio::fs::File::from_std(file),
+            tokio::fs::File::from_std(writer),
+        ))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn devices_parse_and_print_back_and_bad_ones_name_the_format() {
+        for text in [
+            "tcp:127.0.0.1:4001",
+            "tcp:[::1]:9200",
+            "serial:/dev/ttyUSB0:19200",
+        ] {
+            assert_eq!(text.parse::<Device>().unwrap().to_string(), text);
+        }
+        assert_eq!(
+            "serial:/dev/ttyS1".parse::<Device>().unwrap(),
+            Device::Serial {
+                path: "/dev/ttyS1".into(),
+                baud: DEFAULT_BAUD
+            }
+        );
+        for bad in [
+            "tcp:host",
+            "tcp::80",
+            "tcp:h:0",
+            "tcp:h:99999",
+            "serial:ttyS1",
+            "serial:/dev/x:fast",
+            "udp:h:1",
+        ] {
+            let e = bad.parse::<Device>().unwrap_err();
+            assert!(e.contains(bad), "{e}");
+        }
+    }
+
+    async fn next(rx: &mut mpsc::UnboundedReceiver<GatewayInput>) -> DeviceEvent {
+        match tokio::time::timeout(Duration::from_secs(10), rx.recv()).await {
+            Ok(Some(GatewayInput::Device(e))) => e,
+            other => panic!("no device event: {other:?}"),
+        }
+    }
+
+    #[tokio::test]
+    async fn the_link_comes_back_when_the_modem_does_and_bytes_flow_both_ways() {
+        let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+        let port = listener.local_addr().unwrap().port();
+        let (events, mut rx) = mpsc::unbounded_channel();
+        let (commands, commands_rx) = mpsc::unbounded_channel();
+        let device = Device::Tcp {
+            host: "127.0.0.1".into(),
+            port,
+        };
+        let task = tokio::spawn(run(device, events, commands_rx));
+
+        let (mut modem, _) = listener.accept().await.unwrap();
+        assert_eq!(next(&mut rx).await, DeviceEvent::Connected);
+        modem.write_all(b"$CAREV").await.unwrap();
+        assert_eq!(next(&mut rx).await, DeviceEvent::Bytes(b"$CAREV".to_vec()));
+        commands
+            .send(DeviceCommand::Write(b"$CCCFG".to_vec()))
+            .unwrap();
+        let mut buf = [0u8; 6];
+        modem.read_exact(&mut buf).await.unwrap();
+        assert_eq!(&buf, b"$CCCFG");
+
+        // The modem goes away, and its port with it: the node is told once, however many retries.
+        drop(modem);
+        drop(listener);
+        assert!(matches!(next(&mut rx).await, DeviceEvent::Disconnected(_)));
+        tokio::time::sleep(BACKOFF_MAX * 2).await;
+        assert!(rx.try_recv().is_err(), "one Disconnected per outage");
+        // Back on the same port: connected again within the longest backoff (and a connect).
+        let listener = tokio::net::TcpListener::bind(("127.0.0.1", port))
+            .await
+            .unwrap();
+        let back = std::time::Instant::now();
+        let (_modem, _) = listener.accept().await.unwrap();
+        assert_eq!(next(&mut rx).await, DeviceEvent::Connected);
+        assert!(back.elapsed() <= BACKOFF_MAX + Duration::from_secs(1));
+
+        // Asked to reconnect (a hung modem): it drops the link and connects again, unprompted.
+        commands
+            .send(DeviceCommand::Reconnect("silent".into()))
+            .unwrap();
+        let (_again, _) = listener.accept().await.unwrap();
+        assert_eq!(next(&mut rx).await, DeviceEvent::Connected);
+
+        drop(commands);
+        tokio::time::timeout(Duration::from_secs(10), task)
+            .await
+            .expect("the link task ends with the node")
+            .unwrap();
+    }
+}

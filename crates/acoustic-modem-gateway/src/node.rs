@@ -1,0 +1,670 @@
+//! The gateway as a node of the driver in `bus` (DESIGN 1.2, 5.6): a vehicle's bus on one side, its
+//! modem's protocol driver on the other.
+//!
+//! - From the bus, `acoustic/tx/<node>` ([`Transmit`]): the beacon's pings go to every modem
+//!   ([`BROADCAST`]) at their transmit time ([`TxTiming::At`]: synchronous one-way travel-time
+//!   ranging, so the ping must reach the gateway before it, `[ranging] ping_delay_s`); an AUV's error
+//!   reports go to the beacon as soon as the modem can.
+//! - To the bus, `acoustic/rx/<node>` ([`Reception`]): every frame the modem hears, stamped with its
+//!   time of arrival where the modem measured one. A ping without one carries no range and is counted,
+//!   not published (the localizer would take the report time for the arrival).
+//! - `modem/<node>/link` ([`ModemLink`]): the link's state (down, configuring, ready) whenever it
+//!   changes and every [`LINK_REPORT_EVERY_NS`], with the counters.
+//!
+//! The modem's bytes and its link coming and going are inputs like the bus's ([`DeviceEvent`], fed by
+//! [`crate::device`] through the bus driver's `drive_with_local`); what the driver writes goes to the
+//! device through a channel. So the node is tested without a socket, and nothing in it blocks: a modem
+//! that hangs makes requests time out in the driver, a link that drops fails what was pending, and
+//! neither stops the gateway.
+
+use tokio::sync::mpsc;
+
+use wire::acoustic::AcousticFrame;
+use wire::channel::{LinkState, ModemCounters, ModemLink, Reception, Transmit};
+use wire::node::{decode_checked, Digest, Node, NodeError, Outbox, Refusal};
+use wire::table::{members, NodeTable, BEACON_ADDRESS};
+use wire::{keys, Header};
+
+use crate::driver::{DriverStats, ModemDriver, ModemEvent, Transmission, TxTiming, BROADCAST};
+
+/// How often the link is reported when nothing changes (mission ns).
+pub const LINK_REPORT_EVERY_NS: u64 = 5_000_000_000;
+
+/// What the node asks of the device side.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum DeviceCommand {
+    /// Write these bytes to the modem.
+    Write(Vec<u8>),
+    /// Drop the link and open it again: the modem stopped answering.
+    Reconnect(String),
+}
+
+/// What the device side tells the node.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum DeviceEvent {
+    /// The link to the modem is open (first time, or again).
+    Connected,
+    /// Bytes from the modem, in whatever chunks the link gives.
+    Bytes(Vec<u8>),
+    /// The link is lost, and why.
+    Disconnected(String),
+}
+
+/// An input of the gateway node.
+#[derive(Clone, Debug, PartialEq)]
+pub enum GatewayInput {
+    /// A frame the node's process hands to its modem.
+    Transmit(Transmit),
+    /// Something from the device.
+    Device(DeviceEvent),
+}
+
+/// A vehicle's modem gateway: see the module documentation.
+pub struct GatewayNode {
+    member: String,
+    address: u8,
+    tx_key: String,
+    rx_key: String,
+    link_key: String,
+    device: String,
+    driver: Box<dyn ModemDriver>,
+    to_device: mpsc::UnboundedSender<DeviceCommand>,
+    /// When the modem last sent anything (ns); a request failing after longer than `hang_ns` of
+    /// silence means a hung modem or a dead link that still looks open.
+    last_heard_ns: u64,
+    hang_ns: u64,
+    state: LinkState,
+    since_ns: u64,
+    counters: ModemCounters,
+    /// The driver's counters at the last report (they are folded into `counters` as they grow).
+    driver_stats: DriverStats,
+    receptions: u64,
+    link_seq: u64,
+    /// When the link is next reported; 0: at the first step.
+    next_report_ns: u64,
+    report_now: bool,
+}
+
+impl GatewayNode {
+    /// The gateway of `node` (`beacon` or an AUV's id in `table`) for `mission`, driving its modem with
+    /// `driver` (configured with the node's address) and writing to the device through `to_device`.
+    /// `device` names the device in reports. A request that fails after `hang_ns` without a byte from
+    /// the modem makes the gateway reconnect.
+    pub fn new(
+        mission: &str,
+        table: &NodeTable,
+        node: &str,
+        device: &str,
+        driver: Box<dyn ModemDriver>,
+        to_device: mpsc::UnboundedSender<DeviceCommand>,
+        hang_ns: u64,
+    ) -> Result<Self, String> {
+        let address = table.address(node).ok_or_else(|| {
+            format!(
+                "node `{node}` is not one of the mission's (the beacon, or one of its AUVs: {})",
+                table.auvs().join(", ")
+            )
+        })?;
+        Ok(Self {
+            member: members::gateway(node),
+            address,
+            tx_key: keys::acoustic_tx(mission, node),
+            rx_key: keys::acoustic_rx(mission, node),
+            link_key: keys::modem_link(mission, node),
+            device: device.to_owned(),
+            driver,
+            to_device,
+            last_heard_ns: 0,
+            hang_ns,
+            state: LinkState::Down,
+            since_ns: 0,
+            counters: ModemCounters::default(),
+            driver_stats: DriverStats::default(),
+            receptions: 0,
+            link_seq: 0,
+            next_report_ns: 0,
+            report_now: true,
+        })
+    }
+
+    /// The link's state.
+    pub fn state(&self) -> LinkState {
+        self.state
+    }
+
+    /// The counters so far.
+    pub fn counters(&self) -> ModemCounters {
+        self.counters
+    }
+
+    fn set_state(&mut self, now_ns: u64, state: LinkState) {
+        if self.state != state {
+            tracing::info!(member = %self.member, from = self.state.name(), to = state.name(), "modem link");
+            self.state = state;
+            self.since_ns = now_ns;
+            self.report_now = true;
+        }
+    }
+
+    fn on_device(&mut self, now_ns: u64, event: DeviceEvent) {
+        match event {
+            DeviceEvent::Connected => {
+                self.counters.connects += 1;
+                self.last_heard_ns = now_ns;
+                self.driver.connected(now_ns);
+                self.set_state(now_ns, LinkState::Configuring);
+            }
+            DeviceEvent::Bytes(bytes) => {
+                self.last_heard_ns = now_ns;
+                self.driver.receive_bytes(now_ns, &bytes);
+            }
+            DeviceEvent::Disconnected(why) => {
+                if self.state != LinkState::Down {
+                    tracing::warn!(member = %self.member, device = %self.device, "modem link lost: {why}");
+                    self.counters.disconnects += 1;
+                }
+                self.driver.disconnected(now_ns);
+                self.set_state(now_ns, LinkState::Down);
+            }
+        }
+    }
+
+    /// The request for a frame from this node's process, or why there is none.
+    fn transmission(&self, tx: &Transmit) -> Result<Transmission, String> {
+        if tx.from != self.address {
+            return Err(format!(
+                "sender address {} on the key of node address {}",
+                tx.from, self.address
+            ));
+        }
+        if self.address == BEACON_ADDRESS {
+            // The ping leaves at its transmit time, so that its travel time is the arrival minus it.
+            Ok(Transmission {
+                dest: BROADCAST,
+                payload: tx.frame.clone(),
+                timing: TxTiming::At(tx.header.t_ns),
+                ack: false,
+            })
+        } else {
+            Ok(Transmission {
+                dest: BEACON_ADDRESS,
+                payload: tx.frame.clone(),
+                timing: TxTiming::Now,
+                ack: false,
+            })
+        }
+    }
+
+    fn on_transmit(&mut self, now_ns: u64, tx: &Transmit, out: &mut Outbox) {
+        let result = self
+            .transmission(tx)
+            .and_then(|t| self.driver.transmit(now_ns, t).map_err(|e| e.to_string()));
+        if let Err(why) = result {
+            self.counters.unsent += 1;
+            tracing::warn!(member = %self.member, t_s = wire::s_from_ns(tx.header.t_ns), "frame not sent: {why}");
+            out.reject(self.tx_key.clone(), format!("not sent: {why}"));
+        }
+    }
+
+    fn on_event(&mut self, now_ns: u64, event: ModemEvent, out: &mut Outbox) {
+        match event {
+            ModemEvent::Ready => self.set_state(now_ns, LinkState::Ready),
+            ModemEvent::Rebooted => {
+                tracing::warn!(member = %self.member, "the modem rebooted: configuring it again");
+                self.set_state(now_ns, LinkState::Configuring);
+            }
+            ModemEvent::Received(r) => {
+                let is_ping = matches!(
+                    wire::decode::<AcousticFrame>(&r.payload),
+                    Ok(AcousticFrame::Ping(_))
+                );
+                let arrival_ns = match r.arrival_ns {
+                    Some(t) => t,
+                    None if is_ping => {
+                        self.counters.pings_without_arrival += 1;
+                        tracing::warn!(member = %self.member, "a ping without a time of arrival: no range, not published");
+                        return;
+                    }
+                    None => r.reported_ns,
+                };
+                let reception = Reception {
+                    header: Header {
+                        t_ns: r.reported_ns.max(arrival_ns),
+                        seq: self.receptions,
+                    },
+                    from: r.src,
+                    arrival_ns,
+                    frame: r.payload,
+                };
+                self.receptions += 1;
+                self.counters.received += 1;
+                out.publish(self.rx_key.clone(), &reception);
+            }
+            ModemEvent::Sent { .. } | ModemEvent::Delivered { .. } | ModemEvent::Range { .. } => {}
+            ModemEvent::Failed { dest, reason } => {
+                tracing::warn!(member = %self.member, dest, "transmission failed: {reason}");
+                self.check_hung(now_ns);
+            }
+            ModemEvent::ModemError(e) => {
+                tracing::warn!(member = %self.member, "modem error: {e}");
+                self.check_hung(now_ns);
+            }
+        }
+    }
+
+    /// A request failed: if the modem has said nothing for `hang_ns`, the link is dead or the modem
+    /// hung, and only a new connection (or the modem's reboot) can tell.
+    fn check_hung(&mut self, now_ns: u64) {
+        let silent_ns = now_ns.saturating_sub(self.last_heard_ns);
+        if self.state != LinkState::Down && silent_ns >= self.hang_ns {
+            let why = format!(
+                "the modem has said nothing for {:.1} s",
+                wire::s_from_ns(silent_ns)
+            );
+            tracing::warn!(member = %self.member, "{why}: reconnecting");
+            let _ = self.to_device.send(DeviceCommand::Reconnect(why));
+            // Down until the device side connects again.
+            self.on_device(now_ns, DeviceEvent::Disconnected("no answer".into()));
+        }
+    }
+
+    /// Folds the driver's counters into the gateway's.
+    fn fold_stats(&mut self) {
+        let now = self.driver.stats();
+        let before = self.driver_stats;
+        let c = &mut self.counters;
+        c.sent += now.sent - before.sent;
+        c.unsent += (now.send_failures - before.send_failures)
+            + (now.dropped_on_disconnect - before.dropped_on_disconnect);
+        c.garbage += (now.garbage - before.garbage) + (now.bad_checksums - before.bad_checksums);
+        c.bad_frames += now.bad_frames - before.bad_frames;
+        c.modem_errors += now.modem_errors - before.modem_errors;
+        c.reboots += now.reboots - before.reboots;
+        self.driver_stats = now;
+    }
+
+    fn report(&mut self, now_ns: u64, out: &mut Outbox) {
+        let link = ModemLink {
+            header: Header {
+                t_ns: now_ns,
+                seq: self.link_seq,
+            },
+            modem: self.driver.kind().name().to_owned(),
+            device: self.device.clone(),
+            state: self.state,
+            since_ns: self.since_ns.min(now_ns),
+            counters: self.counters,
+        };
+        self.link_seq += 1;
+        out.publish(self.link_key.clone(), &link);
+        self.report_now = false;
+        self.next_report_ns = now_ns + LINK_REPORT_EVERY_NS;
+    }
+}
+
+impl Node for GatewayNode {
+    type Input = GatewayInput;
+
+    fn name(&self) -> &str {
+        &self.member
+    }
+
+    fn subscriptions(&self) -> Vec<String> {
+        vec![self.tx_key.clone()]
+    }
+
+    fn outputs(&self) -> Vec<String> {
+        vec![self.rx_key.clone(), self.link_key.clone()]
+    }
+
+    fn decode(&self, key: &str, payload: &[u8]) -> Result<GatewayInput, Refusal> {
+        if key != self.tx_key {
+            return Err(Refusal::Unexpected(format!(
+                "the gateway reads `{}` only",
+                self.tx_key
+            )));
+        }
+        decode_checked::<Transmit>(payload).map(GatewayInput::Transmit)
+    }
+
+    fn step(
+        &mut self,
+        now_ns: u64,
+        inputs: Vec<GatewayInput>,
+        out: &mut Outbox,
+    ) -> Result<(), NodeError> {
+        for input in inputs {
+            match input {
+                GatewayInput::Device(event) => self.on_device(now_ns, event),
+                GatewayInput::Transmit(tx) => self.on_transmit(now_ns, &tx, out),
+            }
+        }
+        self.driver.tick(now_ns);
+        while let Some(bytes) = self.driver.poll_output() {
+            // The device task is gone only when the process is stopping.
+            let _ = self.to_device.send(DeviceCommand::Write(bytes));
+        }
+        while let Some(event) = self.driver.poll_event() {
+            self.on_event(now_ns, event, out);
+        }
+        self.fold_stats();
+        if self.report_now || now_ns >= self.next_report_ns {
+            self.report(now_ns, out);
+        }
+        Ok(())
+    }
+
+    fn next_event_ns(&self) -> Option<u64> {
+        let report = if self.report_now {
+            0
+        } else {
+            self.next_report_ns
+        };
+        Some(
+            self.driver
+                .next_deadline_ns()
+                .map_or(report, |d| d.min(report)),
+        )
+    }
+
+    fn digest(&self) -> u64 {
+        Digest::new()
+            .u64(self.receptions)
+            .u64(self.counters.sent)
+            .u64(self.counters.unsent)
+            .value()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::driver::{ModemKind, Received, Refused};
+    use std::sync::{Arc, Mutex};
+    use wire::acoustic::{BeaconPing, ErrorReport};
+
+    /// What the scripted driver was asked, and what it is to report.
+    #[derive(Default)]
+    struct Script {
+        requests: Vec<Transmission>,
+        connected: u32,
+        disconnected: u32,
+        bytes: Vec<u8>,
+        events: Vec<ModemEvent>,
+        output: Vec<Vec<u8>>,
+        refuse: Option<Refused>,
+        stats: DriverStats,
+    }
+
+    struct Scripted(Arc<Mutex<Script>>);
+
+    impl ModemDriver for Scripted {
+        fn kind(&self) -> ModemKind {
+            ModemKind::MicroModem
+        }
+        fn max_payload(&self) -> usize {
+            64
+        }
+        fn connected(&mut self, _: u64) {
+            self.0.lock().unwrap().connected += 1;
+        }
+        fn disconnected(&mut self, _: u64) {
+            self.0.lock().unwrap().disconnected += 1;
+        }
+        fn receive_bytes(&mut self, _: u64, bytes: &[u8]) {
+            self.0.lock().unwrap().bytes.extend_from_slice(bytes);
+        }
+        fn transmit(&mut self, _: u64, tx: Transmission) -> Result<(), Refused> {
+            let mut s = self.0.lock().unwrap();
+            if let Some(r) = s.refuse.clone() {
+                return Err(r);
+            }
+            s.requests.push(tx);
+            Ok(())
+        }
+        fn range(&mut self, _: u64, _: u8) -> Result<(), Refused> {
+            Err(Refused::NotReady)
+        }
+        fn tick(&mut self, _: u64) {}
+        fn next_deadline_ns(&self) -> Option<u64> {
+            None
+        }
+        fn poll_output(&mut self) -> Option<Vec<u8>> {
+            let mut s = self.0.lock().unwrap();
+            (!s.output.is_empty()).then(|| s.output.remove(0))
+        }
+        fn poll_event(&mut self) -> Option<ModemEvent> {
+            let mut s = self.0.lock().unwrap();
+            (!s.events.is_empty()).then(|| s.events.remove(0))
+        }
+        fn stats(&self) -> DriverStats {
+            self.0.lock().unwrap().stats
+        }
+    }
+
+    struct Rig {
+        node: GatewayNode,
+        script: Arc<Mutex<Script>>,
+        device: mpsc::UnboundedReceiver<DeviceCommand>,
+    }
+
+    fn rig(node: &str) -> Rig {
+        let table = NodeTable::new(["auv1", "auv2"]).unwrap();
+        let script = Arc::new(Mutex::new(Script::default()));
+        let (tx, device) = mpsc::unbounded_channel();
+        let node = GatewayNode::new(
+            "m",
+            &table,
+            node,
+            "tcp:127.0.0.1:9",
+            Box::new(Scripted(script.clone())),
+            tx,
+            10_000_000_000,
+        )
+        .unwrap();
+        Rig {
+            node,
+            script,
+            device,
+        }
+    }
+
+    fn step(rig: &mut Rig, now_ns: u64, inputs: Vec<GatewayInput>) -> Outbox {
+        let mut out = Outbox::default();
+        rig.node.step(now_ns, inputs, &mut out).unwrap();
+        out
+    }
+
+    fn ping_frame(t_us: u64) -> Vec<u8> {
+        wire::encode(&AcousticFrame::Ping(BeaconPing {
+            beacon: 0,
+            seq: 3,
+            tx_time_us: t_us,
+            position_cm: [100, 200],
+        }))
+    }
+
+    fn links(out: &Outbox) -> Vec<ModemLink> {
+        out.publications
+            .iter()
+            .filter(|p| p.key.ends_with("/link"))
+            .map(|p| wire::decode::<ModemLink>(&p.payload).unwrap())
+            .collect()
+    }
+
+    #[test]
+    fn pings_go_to_everyone_at_their_time_and_reports_to_the_beacon_at_once() {
+        let mut beacon = rig("beacon");
+        let tx = Transmit {
+            header: Header {
+                t_ns: 31_000_000_000,
+                seq: 3,
+            },
+            from: 0,
+            frame: ping_frame(31_000_000),
+        };
+        step(
+            &mut beacon,
+            30_002_000_000,
+            vec![GatewayInput::Transmit(tx.clone())],
+        );
+        let requests = beacon.script.lock().unwrap().requests.clone();
+        assert_eq!(
+            requests,
+            [Transmission {
+                dest: BROADCAST,
+                payload: tx.frame.clone(),
+                timing: TxTiming::At(31_000_000_000),
+                ack: false,
+            }]
+        );
+
+        let mut auv = rig("auv2");
+        let report = wire::encode(&AcousticFrame::Report(ErrorReport {
+            auv: 2,
+            seq: 0,
+            time_us: 1,
+            position_cm: [0, 0],
+            minor_sigma_cm: 1,
+            major_sigma_cm: 2,
+            minor_axis_angle: 0,
+        }));
+        let tx = Transmit {
+            header: Header { t_ns: 5, seq: 0 },
+            from: 2,
+            frame: report.clone(),
+        };
+        step(&mut auv, 10, vec![GatewayInput::Transmit(tx.clone())]);
+        // A frame claiming another sender is refused, counted, and not sent.
+        let out = step(
+            &mut auv,
+            11,
+            vec![GatewayInput::Transmit(Transmit { from: 1, ..tx })],
+        );
+        let requests = auv.script.lock().unwrap().requests.clone();
+        assert_eq!(requests.len(), 1);
+        assert_eq!(requests[0].dest, BEACON_ADDRESS);
+        assert_eq!(requests[0].timing, TxTiming::Now);
+        assert_eq!(out.rejections.len(), 1);
+        assert_eq!(auv.node.counters().unsent, 1);
+    }
+
+    #[test]
+    fn heard_frames_are_published_with_their_arrival_and_pings_without_one_are_counted() {
+        let mut auv = rig("auv1");
+        let heard = |arrival_ns, payload: Vec<u8>| {
+            ModemEvent::Received(Received {
+                src: 0,
+                dest: BROADCAST,
+                payload,
+                arrival_ns,
+                reported_ns: 31_500_000_000,
+            })
+        };
+        auv.script.lock().unwrap().events = vec![
+            heard(Some(31_200_000_000), ping_frame(31_000_000)),
+            heard(None, ping_frame(41_000_000)),
+        ];
+        let out = step(&mut auv, 31_500_000_000, vec![]);
+        let receptions: Vec<Reception> = out
+            .publications
+            .iter()
+            .filter(|p| p.key == "navstack/m/acoustic/rx/auv1")
+            .map(|p| wire::decode(&p.payload).unwrap())
+            .collect();
+        assert_eq!(receptions.len(), 1);
+        assert_eq!(receptions[0].arrival_ns, 31_200_000_000);
+        assert_eq!(receptions[0].header.t_ns, 31_500_000_000);
+        assert_eq!(receptions[0].from, 0);
+        assert_eq!(receptions[0].frame, ping_frame(31_000_000));
+        assert_eq!(auv.node.counters().received, 1);
+        assert_eq!(auv.node.counters().pings_without_arrival, 1);
+    }
+
+    #[test]
+    fn the_link_is_reported_as_it_changes_and_bytes_flow_both_ways() {
+        let mut b = rig("beacon");
+        let out = step(&mut b, 0, vec![]);
+        assert_eq!(links(&out)[0].state, LinkState::Down);
+        b.script.lock().unwrap().output = vec![b"$CCCFG,SRC,1\r\n".to_vec()];
+        let out = step(
+            &mut b,
+            1_000,
+            vec![GatewayInput::Device(DeviceEvent::Connected)],
+        );
+        assert_eq!(links(&out)[0].state, LinkState::Configuring);
+        assert_eq!(
+            b.device.try_recv().unwrap(),
+            DeviceCommand::Write(b"$CCCFG,SRC,1\r\n".to_vec())
+        );
+        b.script.lock().unwrap().events = vec![ModemEvent::Ready];
+        let out = step(
+            &mut b,
+            2_000,
+            vec![GatewayInput::Device(DeviceEvent::Bytes(b"$CACFG".to_vec()))],
+        );
+        let link = &links(&out)[0];
+        assert_eq!((link.state, link.since_ns), (LinkState::Ready, 2_000));
+        assert_eq!(b.script.lock().unwrap().bytes, b"$CACFG");
+        // Nothing changes: the next report comes LINK_REPORT_EVERY_NS later.
+        assert!(links(&step(&mut b, 3_000, vec![])).is_empty());
+        assert_eq!(b.node.next_event_ns(), Some(2_000 + LINK_REPORT_EVERY_NS));
+        let out = step(
+            &mut b,
+            4_000,
+            vec![GatewayInput::Device(DeviceEvent::Disconnected(
+                "reset".into(),
+            ))],
+        );
+        let link = &links(&out)[0];
+        assert_eq!(link.state, LinkState::Down);
+        assert_eq!((link.counters.connects, link.counters.disconnects), (1, 1));
+        assert_eq!(b.script.lock().unwrap().disconnected, 1);
+    }
+
+    #[test]
+    fn a_request_failing_after_a_long_silence_makes_the_gateway_reconnect() {
+        let mut b = rig("beacon");
+        step(
+            &mut b,
+            0,
+            vec![GatewayInput::Device(DeviceEvent::Connected)],
+        );
+        let failed = || ModemEvent::Failed {
+            dest: BROADCAST,
+            reason: "no $CADRQ".into(),
+        };
+        // A failure soon after the modem spoke: the link is kept.
+        b.script.lock().unwrap().events = vec![failed()];
+        step(&mut b, 5_000_000_000, vec![]);
+        assert!(b.device.try_recv().is_err());
+        assert_ne!(b.node.state(), LinkState::Down);
+        // 10 s of silence, then a failure: reconnect.
+        b.script.lock().unwrap().events = vec![failed()];
+        step(&mut b, 10_000_000_000, vec![]);
+        assert!(matches!(
+            b.device.try_recv(),
+            Ok(DeviceCommand::Reconnect(_))
+        ));
+        assert_eq!(b.node.state(), LinkState::Down);
+    }
+
+    #[test]
+    fn driver_counters_fold_into_the_gateways() {
+        let mut b = rig("beacon");
+        b.script.lock().unwrap().stats = DriverStats {
+            garbage: 2,
+            bad_checksums: 1,
+            send_failures: 1,
+            dropped_on_disconnect: 2,
+            sent: 4,
+            reboots: 1,
+            ..DriverStats::default()
+        };
+        step(&mut b, 0, vec![]);
+        b.script.lock().unwrap().stats.sent = 6;
+        step(&mut b, 1, vec![]);
+        let c = b.node.counters();
+        assert_eq!((c.garbage, c.unsent, c.sent, c.reboots), (3, 3, 6, 1));
+    }
+}
