@@ -5,8 +5,8 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::Duration;
 
+use crate::device::Device;
 use acoustic_channel_emulator::ChannelNode;
-use acoustic_modem_gateway::device::Device;
 use acoustic_modem_gateway::driver::{DriverConfig, ModemKind};
 use acoustic_modem_gateway::node::GatewayNode;
 use beacon_planner::PlannerNode;
@@ -287,14 +287,15 @@ pub fn acoustic_modem_gateway(args: GatewayArgs) -> ExitCode {
                 &node_name,
                 &device.to_string(),
                 acoustic_modem_gateway::driver::driver(kind, config),
-                to_device,
+                Box::new(move |command| {
+                    // The link task is gone only when the process is stopping.
+                    let _ = to_device.send(command);
+                }),
                 hang_ns,
             )
             .map_err(ProcessError::BadInput)?;
             tracing::info!(node = %node_name, modem = %kind, %device, "gateway starting");
-            let link = tokio::spawn(acoustic_modem_gateway::device::run(
-                device, events, commands,
-            ));
+            let link = tokio::spawn(crate::device::run(device, events, commands));
             let outcome = drive_with_local(
                 &mut node,
                 &ctx.session,

@@ -13,15 +13,14 @@
 //! - [`evologics`]: EvoLogics S2C, AT commands in command or data mode (`AT*SENDIMS`, `RECVIMS`,
 //!   `DELIVEREDIM`, `AT?T`, …).
 //!
-//! Around them: [`node`], the gateway as a node of the bus's driver (frames between the bus and the
-//! driver, the link's state and counters on the bus), and [`device`], the TCP or serial link to the
-//! modem, reconnecting with backoff.
+//! Around them, [`node`]: the gateway as a node of the bus's driver (frames between the bus and the
+//! driver, the link's state and counters on the bus), still sans-IO. The process (navstack's
+//! `processes` and `device` modules) adds the TCP or serial link to the modem and the bus.
 //!
 //! The gateway speaks node addresses, the node table's ([`wire::table`]): 0 for the beacon, j + 1 for
 //! the j-th AUV. Both modems reserve address 0 (the Micro-Modem's broadcast, an address the S2C
 //! refuses), so on the wire node n is modem address n + 1.
 
-pub mod device;
 pub mod driver;
 pub mod evologics;
 pub mod micromodem;

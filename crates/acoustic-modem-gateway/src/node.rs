@@ -12,12 +12,10 @@
 //!   changes and every [`LINK_REPORT_EVERY_NS`], with the counters.
 //!
 //! The modem's bytes and its link coming and going are inputs like the bus's ([`DeviceEvent`], fed by
-//! [`crate::device`] through the bus driver's `drive_with_local`); what the driver writes goes to the
-//! device through a channel. So the node is tested without a socket, and nothing in it blocks: a modem
+//! the process's device link through the bus driver's `drive_with_local`); what the driver writes
+//! goes to the device through a [`ToDevice`] callback. So the node is tested without a socket, and nothing in it blocks: a modem
 //! that hangs makes requests time out in the driver, a link that drops fails what was pending, and
 //! neither stops the gateway.
-
-use tokio::sync::mpsc;
 
 use wire::acoustic::AcousticFrame;
 use wire::channel::{LinkState, ModemCounters, ModemLink, Reception, Transmit};
@@ -38,6 +36,9 @@ pub enum DeviceCommand {
     /// Drop the link and open it again: the modem stopped answering.
     Reconnect(String),
 }
+
+/// Where the node's [`DeviceCommand`]s go: the process's device link (a channel to its task).
+pub type ToDevice = Box<dyn FnMut(DeviceCommand) + Send>;
 
 /// What the device side tells the node.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -68,7 +69,7 @@ pub struct GatewayNode {
     link_key: String,
     device: String,
     driver: Box<dyn ModemDriver>,
-    to_device: mpsc::UnboundedSender<DeviceCommand>,
+    to_device: ToDevice,
     /// When the modem last sent anything (ns); a request failing after longer than `hang_ns` of
     /// silence means a hung modem or a dead link that still looks open.
     last_heard_ns: u64,
@@ -96,7 +97,7 @@ impl GatewayNode {
         node: &str,
         device: &str,
         driver: Box<dyn ModemDriver>,
-        to_device: mpsc::UnboundedSender<DeviceCommand>,
+        to_device: ToDevice,
         hang_ns: u64,
     ) -> Result<Self, String> {
         let address = table.address(node).ok_or_else(|| {
@@ -262,7 +263,7 @@ impl GatewayNode {
                 wire::s_from_ns(silent_ns)
             );
             tracing::warn!(member = %self.member, "{why}: reconnecting");
-            let _ = self.to_device.send(DeviceCommand::Reconnect(why));
+            (self.to_device)(DeviceCommand::Reconnect(why));
             // Down until the device side connects again.
             self.on_device(now_ns, DeviceEvent::Disconnected("no answer".into()));
         }
@@ -341,8 +342,7 @@ impl Node for GatewayNode {
         }
         self.driver.tick(now_ns);
         while let Some(bytes) = self.driver.poll_output() {
-            // The device task is gone only when the process is stopping.
-            let _ = self.to_device.send(DeviceCommand::Write(bytes));
+            (self.to_device)(DeviceCommand::Write(bytes));
         }
         while let Some(event) = self.driver.poll_event() {
             self.on_event(now_ns, event, out);
@@ -442,23 +442,39 @@ mod tests {
         }
     }
 
+    /// What the node sent to the device.
+    #[derive(Clone, Default)]
+    struct Device(Arc<Mutex<Vec<DeviceCommand>>>);
+
+    impl Device {
+        fn try_recv(&self) -> Result<DeviceCommand, ()> {
+            let mut sent = self.0.lock().unwrap();
+            if sent.is_empty() {
+                Err(())
+            } else {
+                Ok(sent.remove(0))
+            }
+        }
+    }
+
     struct Rig {
         node: GatewayNode,
         script: Arc<Mutex<Script>>,
-        device: mpsc::UnboundedReceiver<DeviceCommand>,
+        device: Device,
     }
 
     fn rig(node: &str) -> Rig {
         let table = NodeTable::new(["auv1", "auv2"]).unwrap();
         let script = Arc::new(Mutex::new(Script::default()));
-        let (tx, device) = mpsc::unbounded_channel();
+        let device = Device::default();
+        let sink = device.clone();
         let node = GatewayNode::new(
             "m",
             &table,
             node,
             "tcp:127.0.0.1:9",
             Box::new(Scripted(script.clone())),
-            tx,
+            Box::new(move |c| sink.0.lock().unwrap().push(c)),
             10_000_000_000,
         )
         .unwrap();

@@ -1,4 +1,4 @@
-//! The link to the modem: a TCP socket (an S2C's Ethernet port, a serial-to-Ethernet server,
+//! The gateway's link to its modem: a TCP socket (an S2C's Ethernet port, a serial-to-Ethernet server,
 //! modem-sim) or a serial port, kept open as long as the gateway runs.
 //!
 //! [`run`] connects, hands what the modem sends to the node as [`DeviceEvent`]s and writes what the node
@@ -16,7 +16,7 @@ use std::time::Duration;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio::sync::mpsc;
 
-use crate::node::{DeviceCommand, DeviceEvent, GatewayInput};
+use acoustic_modem_gateway::node::{DeviceCommand, DeviceEvent, GatewayInput};
 
 /// The first wait before connecting again.
 pub const BACKOFF_MIN: Duration = Duration::from_millis(100);
