@@ -39,6 +39,9 @@ pub enum Command {
     /// The acoustic-modem-gateway process (the same as the `acoustic-modem-gateway` binary).
     #[command(name = "acoustic-modem-gateway")]
     AcousticModemGateway(navstack::processes::GatewayArgs),
+    /// The modem-sim process (the same as the `modem-sim` binary).
+    #[command(name = "modem-sim")]
+    ModemSim(navstack::modem_sim::ModemSimArgs),
     /// Plan the beacon's path offline with the error model alone, and report the errors it predicts.
     Plan(PlanArgs),
     /// Run a mission for many seeds and mission values, in-process and in parallel, and tabulate the

@@ -7,4 +7,5 @@
 pub mod device;
 pub mod evaluator;
 pub mod in_process;
+pub mod modem_sim;
 pub mod processes;

@@ -39,6 +39,7 @@ fn main() -> ExitCode {
         }
         cli::Command::SurveyAuvLocalizer(args) => return processes::survey_auv_localizer(args),
         cli::Command::AcousticModemGateway(args) => return processes::acoustic_modem_gateway(args),
+        cli::Command::ModemSim(args) => return navstack::modem_sim::main(args),
         cli::Command::Run(args) => run_cmd::run(&args),
         cli::Command::Rehearse(args) => run_cmd::rehearse(&args),
         cli::Command::Router(args) => run_cmd::router(&args),

@@ -276,6 +276,9 @@ pub fn acoustic_modem_gateway(args: GatewayArgs) -> ExitCode {
             config.sound_speed_mps = mission.channel.sound_speed_mps;
             config.long_rate = mission.modem.rate;
             config.micromodem2 = mission.modem.micromodem2;
+            // The beacon's pings at rate 0 (robust, and one frame); an AUV's reports at [modem] rate,
+            // so that a ping and a report fit one period.
+            config.short_at_rate0 = address == wire::table::BEACON_ADDRESS;
             config.command_timeout_ns = wire::ns_from_s(mission.modem.command_timeout_s);
             let kind = kind.unwrap_or_else(|| mission_modem(mission));
             let hang_ns = 2 * config.command_timeout_ns;

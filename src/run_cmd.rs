@@ -486,8 +486,10 @@ async fn launch(
     )
     .await?;
     let wall = args.clock == Clock::Wall;
-    // On the wall clock every process shares an epoch a little ahead, so that all have started by then.
-    let epoch = wall.then(|| WallClock::next_whole_second() + Duration::from_secs(1));
+    // On the wall clock every process shares an epoch a little ahead, so that all have started by then
+    // (in a rehearsal, and the modems configured: a few seconds of dialogue at 19200 baud).
+    let lead = Duration::from_secs(if rehearsal.is_some() { 3 } else { 1 });
+    let epoch = wall.then(|| WallClock::next_whole_second() + lead);
     // (member, subcommand, its own flags, the endpoint of its bus)
     let mut specs: Vec<(String, &'static str, Vec<String>, String)> = vec![(
         members::WORLD_SIM.into(),
@@ -502,6 +504,7 @@ async fn launch(
     // A rehearsal's vehicle buses and the relays between them and the water's.
     let mut vehicle_routers = Vec::new();
     let mut relays = Vec::new();
+    let mut buses = BTreeMap::from([("water".to_owned(), endpoint.clone())]);
     match rehearsal {
         None => {
             specs.push((
@@ -589,7 +592,13 @@ async fn launch(
                     bus_endpoint.clone(),
                 ));
                 vehicle_routers.push(bus);
+                buses.insert(node.clone(), bus_endpoint);
             }
+            // Where each bus is, for tools that watch a vehicle (and the tests that check that no
+            // message crosses between vehicles).
+            let path = out.join("buses.json");
+            std::fs::write(&path, serde_json::to_string_pretty(&buses)? + "\n")
+                .with_context(|| format!("writing `{}`", path.display()))?;
         }
     }
     if args.reverse_start {

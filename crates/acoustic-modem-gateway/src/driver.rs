@@ -56,6 +56,11 @@ pub struct DriverConfig {
     /// Micro-Modem packet rate for payloads longer than one rate-0 frame (1 or 2: 3 × 64 bytes, or
     /// 3/4: 2 × 256). Ignored by other modems.
     pub long_rate: u8,
+    /// Micro-Modem: a payload that fits one rate-0 frame goes at rate 0 (FSK: the most robust, and
+    /// the slowest: a 5 s cycle). Off, every payload goes at `long_rate`: an AUV's error reports, so
+    /// that a rate-0 ping and a report fit one ping period (1 + 5 s for the ping and its PPS edge, 1 +
+    /// 3 s for a report at rate 1, within 10 s). Ignored by other modems.
+    pub short_at_rate0: bool,
     /// Micro-Modem 2 (`$CCTMS` clock set, CACST version 6) rather than Micro-Modem 1 (`$CCCLK`).
     pub micromodem2: bool,
     /// How long to wait for the modem to answer a command or finish a cycle before giving up on it (ns).
@@ -63,14 +68,15 @@ pub struct DriverConfig {
 }
 
 impl DriverConfig {
-    /// A configuration with the defaults of the protocols' guides: sound speed 1500 m/s, rate 1 for
-    /// long payloads, Micro-Modem 2, a 5 s command timeout.
+    /// A configuration with the defaults of the protocols' guides: sound speed 1500 m/s, rate 0 for
+    /// what fits a rate-0 frame and rate 1 for longer payloads, Micro-Modem 2, a 5 s command timeout.
     pub fn new(address: u8, epoch_unix_ns: i64) -> Self {
         DriverConfig {
             address,
             epoch_unix_ns,
             sound_speed_mps: 1500.0,
             long_rate: 1,
+            short_at_rate0: true,
             micromodem2: true,
             command_timeout_ns: 5_000_000_000,
         }

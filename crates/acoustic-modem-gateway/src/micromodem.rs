@@ -285,6 +285,7 @@ pub struct MicroModemDriver {
     config: DriverConfig,
     own: Option<u8>,
     long_rate: u8,
+    short_at_rate0: bool,
     link: Link,
     reader: LineReader,
     output: VecDeque<Vec<u8>>,
@@ -312,6 +313,7 @@ impl MicroModemDriver {
         };
         MicroModemDriver {
             own: modem_address(config.address).filter(|&a| a != MODEM_BROADCAST),
+            short_at_rate0: config.short_at_rate0,
             config,
             long_rate,
             link: Link::Down,
@@ -616,7 +618,7 @@ impl MicroModemDriver {
 
     fn start_tx(&mut self, now: u64, tx: Transmission) {
         let modem_dest = modem_address(tx.dest).unwrap_or(MODEM_BROADCAST);
-        let (rate, frame_bytes) = if tx.payload.len() <= RATE0_BYTES {
+        let (rate, frame_bytes) = if self.short_at_rate0 && tx.payload.len() <= RATE0_BYTES {
             (0, RATE0_BYTES)
         } else {
             (

@@ -17,6 +17,7 @@
 //! clock reads `epoch_unix_ns + t`.
 
 pub mod evologics;
+pub mod hub;
 pub mod micromodem;
 pub mod water;
 
