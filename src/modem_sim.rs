@@ -824,11 +824,9 @@ mod tests {
 
     #[test]
     fn check_refuses_the_lockstep_clock_and_ports_past_65535() {
-        let mission = navcore::mission::Mission::parse(
-            include_str!("../../../config/default.toml"),
-            "default",
-        )
-        .unwrap();
+        let mission =
+            navcore::mission::Mission::parse(include_str!("../config/default.toml"), "default")
+                .unwrap();
         let listen: Listen = "tcp:127.0.0.1:4000".parse().unwrap();
         assert!(check(&mission, Clock::Wall, &listen).is_ok());
         match check(&mission, Clock::Lockstep, &listen) {

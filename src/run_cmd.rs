@@ -328,6 +328,13 @@ pub fn rehearse(args: &crate::cli::RehearseArgs) -> anyhow::Result<()> {
             if host.is_empty() {
                 return Err(bad().into());
             }
+            let last = u32::from(base) + mission.auvs.len() as u32 + 1;
+            if last > u32::from(u16::MAX) {
+                return Err(missions::BadInput(format!(
+                    "--modem-endpoint `{text}`: the last node's modem would be on port {last}, past 65535"
+                ))
+                .into());
+            }
             Some((host.to_owned(), base))
         }
     };
@@ -594,10 +601,16 @@ async fn launch(
                 vehicle_routers.push(bus);
                 buses.insert(node.clone(), bus_endpoint);
             }
-            // Where each bus is, for tools that watch a vehicle (and the tests that check that no
-            // message crosses between vehicles).
+            // Where each bus is and the mission's epoch, for tools that watch a vehicle or bring their
+            // own modems (and the tests that check that no message crosses between vehicles).
             let path = out.join("buses.json");
-            std::fs::write(&path, serde_json::to_string_pretty(&buses)? + "\n")
+            let layout = serde_json::json!({
+                "buses": buses,
+                "epoch": epoch.map(bus::process::format_epoch),
+                "modem_base": base,
+                "modem_host": host,
+            });
+            std::fs::write(&path, serde_json::to_string_pretty(&layout)? + "\n")
                 .with_context(|| format!("writing `{}`", path.display()))?;
         }
     }

@@ -461,3 +461,84 @@ fn sweep_refuses_a_bad_value_before_running_naming_it() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("dropout"));
 }
+
+#[test]
+fn field_processes_and_rehearse_refuse_bad_arguments_before_the_network() {
+    let mission = "config/default.toml";
+    let no_router = "tcp/127.0.0.1:1";
+    let started = std::time::Instant::now();
+    let gateway = |extra: &[&str]| {
+        let mut args = vec![
+            "acoustic-modem-gateway",
+            "--mission",
+            mission,
+            "--connect",
+            no_router,
+        ];
+        args.extend_from_slice(extra);
+        navstack(&args)
+    };
+    assert_bad_input(
+        &gateway(&["--node", "auv1", "--device", "tcp:127.0.0.1:9"]),
+        &["--clock wall"],
+    );
+    assert_bad_input(
+        &gateway(&[
+            "--clock",
+            "wall",
+            "--node",
+            "auv7",
+            "--device",
+            "tcp:127.0.0.1:9",
+        ]),
+        &["--node", "auv7", "beacon, auv1"],
+    );
+    assert_bad_input(
+        &gateway(&["--clock", "wall", "--node", "auv1", "--device", "usb:0"]),
+        &["--device", "tcp:HOST:PORT", "serial:/dev/PATH"],
+    );
+    assert_bad_input(
+        &gateway(&[
+            "--clock",
+            "wall",
+            "--node",
+            "auv1",
+            "--device",
+            "tcp:h:1",
+            "--modem",
+            "telegraph",
+        ]),
+        &["telegraph", "micromodem or evologics"],
+    );
+    assert_bad_input(
+        &navstack(&[
+            "modem-sim",
+            "--mission",
+            mission,
+            "--connect",
+            no_router,
+            "--clock",
+            "lockstep",
+            "--listen",
+            "tcp:127.0.0.1:4000",
+        ]),
+        &["wall clock"],
+    );
+    assert_bad_input(&navstack(&["rehearse", "--netns"]), &["--netns"]);
+    assert_bad_input(
+        &navstack(&["rehearse", "--modem-endpoint", "tcp:127.0.0.1:65535"]),
+        &["--modem-endpoint", "65535"],
+    );
+    assert_bad_input(
+        &navstack(&["rehearse", "--modem-endpoint", "127.0.0.1:4000"]),
+        &["--modem-endpoint", "tcp:HOST:BASE"],
+    );
+    assert_bad_input(
+        &navstack(&["rehearse", &case("invalid-ranging-twtt.toml")]),
+        &["ranging.mode", "twtt"],
+    );
+    assert!(
+        started.elapsed() < std::time::Duration::from_secs(10),
+        "no waiting for a router or a modem"
+    );
+}

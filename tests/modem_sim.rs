@@ -14,9 +14,9 @@ use modem_sim::hub::{Hub, ModemKind};
 use modem_sim::micromodem::{
     Generation, MicroModemConfig, PacketDurations, RateTiming, SimMicroModem,
 };
-use navstack::modem_sim::{bind, run, serve, Listen, RawTruth, Serve, Served};
 use modem_sim::SimModem;
 use navcore::mission::Mission;
+use navstack::modem_sim::{bind, run, serve, Listen, RawTruth, Serve, Served};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::{TcpListener, TcpStream};
 use tokio::sync::{mpsc, watch};
@@ -28,7 +28,7 @@ const MS: u64 = 1_000_000;
 const S: u64 = 1_000_000_000;
 /// Every wait on a fact gives up after this.
 const PATIENCE: Duration = Duration::from_secs(30);
-const DEFAULT: &str = include_str!("../../../config/default.toml");
+const DEFAULT: &str = include_str!("../config/default.toml");
 /// The AUV 1500 m from the beacon: 1 s of travel at 1500 m/s.
 const AUV_M: [f64; 2] = [900.0, 1200.0];
 

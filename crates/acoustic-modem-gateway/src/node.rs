@@ -5,6 +5,9 @@
 //!   ([`BROADCAST`]) at their transmit time ([`TxTiming::At`]: synchronous one-way travel-time
 //!   ranging, so the ping must reach the gateway before it, `[ranging] ping_delay_s`); an AUV's error
 //!   reports go to the beacon as soon as the modem can.
+//!   With several AUVs, one replies to each ping, in turn (ping k: the AUV with index k mod N), and
+//!   the others' reports to that ping are not sent (counted): replies sent together collide at the
+//!   beacon, and a rate-0 ping and one report fill a 10 s period.
 //! - To the bus, `acoustic/rx/<node>` ([`Reception`]): every frame the modem hears, stamped with its
 //!   time of arrival where the modem measured one. A ping without one carries no range and is counted,
 //!   not published (the localizer would take the report time for the arrival).
@@ -81,6 +84,10 @@ pub struct GatewayNode {
     driver_stats: DriverStats,
     receptions: u64,
     link_seq: u64,
+    /// An AUV's turn to reply: (its index, the number of AUVs); None for the beacon.
+    turn: Option<(u16, u16)>,
+    /// The sequence number of the last ping heard.
+    last_ping: Option<u16>,
     /// When the link is next reported; 0: at the first step.
     next_report_ns: u64,
     report_now: bool,
@@ -122,6 +129,10 @@ impl GatewayNode {
             counters: ModemCounters::default(),
             driver_stats: DriverStats::default(),
             receptions: 0,
+            turn: table
+                .auv_index(address)
+                .map(|j| (j as u16, table.auvs().len() as u16)),
+            last_ping: None,
             link_seq: 0,
             next_report_ns: 0,
             report_now: true,
@@ -197,6 +208,12 @@ impl GatewayNode {
     }
 
     fn on_transmit(&mut self, now_ns: u64, tx: &Transmit, out: &mut Outbox) {
+        if let (Some((index, count)), Some(ping)) = (self.turn, self.last_ping) {
+            if count > 1 && ping % count != index {
+                self.counters.reports_not_our_turn += 1;
+                return;
+            }
+        }
         let result = self
             .transmission(tx)
             .and_then(|t| self.driver.transmit(now_ns, t).map_err(|e| e.to_string()));
@@ -215,10 +232,14 @@ impl GatewayNode {
                 self.set_state(now_ns, LinkState::Configuring);
             }
             ModemEvent::Received(r) => {
-                let is_ping = matches!(
-                    wire::decode::<AcousticFrame>(&r.payload),
-                    Ok(AcousticFrame::Ping(_))
-                );
+                let ping = match wire::decode::<AcousticFrame>(&r.payload) {
+                    Ok(AcousticFrame::Ping(p)) => Some(p.seq),
+                    _ => None,
+                };
+                let is_ping = ping.is_some();
+                if ping.is_some() {
+                    self.last_ping = ping;
+                }
                 let arrival_ns = match r.arrival_ns {
                     Some(t) => t,
                     None if is_ping => {
@@ -682,5 +703,40 @@ mod tests {
         step(&mut b, 1, vec![]);
         let c = b.node.counters();
         assert_eq!((c.garbage, c.unsent, c.sent, c.reboots), (3, 3, 6, 1));
+    }
+
+    #[test]
+    fn with_several_auvs_one_replies_to_each_ping_in_turn() {
+        let mut auv2 = rig("auv2");
+        let heard = |seq: u16| {
+            let mut frame = ping_frame(1);
+            if let Ok(AcousticFrame::Ping(mut p)) = wire::decode::<AcousticFrame>(&frame) {
+                p.seq = seq;
+                frame = wire::encode(&AcousticFrame::Ping(p));
+            }
+            ModemEvent::Received(Received {
+                src: 0,
+                dest: BROADCAST,
+                payload: frame,
+                arrival_ns: Some(1),
+                reported_ns: 2,
+            })
+        };
+        let report = Transmit {
+            header: Header { t_ns: 5, seq: 0 },
+            from: 2,
+            frame: vec![1, 2, 3],
+        };
+        // auv2 is the second of two AUVs: it answers odd pings.
+        for (seq, sends) in [(3, true), (4, false), (5, true)] {
+            auv2.script.lock().unwrap().events = vec![heard(seq)];
+            step(&mut auv2, 10, vec![]);
+            let before = auv2.script.lock().unwrap().requests.len();
+            let out = step(&mut auv2, 11, vec![GatewayInput::Transmit(report.clone())]);
+            let after = auv2.script.lock().unwrap().requests.len();
+            assert_eq!(after - before, usize::from(sends), "ping {seq}");
+            assert!(out.rejections.is_empty());
+        }
+        assert_eq!(auv2.node.counters().reports_not_our_turn, 1);
     }
 }

@@ -109,6 +109,9 @@ pub struct ModemCounters {
     pub reboots: u64,
     /// Pings heard without a time of arrival (no range can be taken from them): not published.
     pub pings_without_arrival: u64,
+    /// An AUV's reports not sent because the ping they answer was another AUV's turn to reply (one
+    /// reply per ping, round robin: replies would collide at the beacon).
+    pub reports_not_our_turn: u64,
 }
 
 /// A gateway's report on its modem link, on [`crate::keys::modem_link`].

@@ -1,0 +1,433 @@
+//! System tests of `navstack rehearse` (DESIGN 1.1, 5.6): the field layout on one machine, a bus per
+//! vehicle, real gateways speaking each modem's protocol to modem-sim over TCP, every process on the
+//! wall clock at 10x (the S2C at 5x).
+//!
+//! - With each modem kind, the mission completes and the AUVs stay localised (their error within
+//!   twice the lockstep run's of the same mission, plus a metre), with the pings delivered that the
+//!   channel's loss allows.
+//! - Nothing crosses between the vehicles' buses: an observer on each vehicle's router sees only that
+//!   vehicle's keys (and sees them: the check is not vacuous).
+//! - The modems gone for 30 s mid-mission (modem-sim, started by the test for `--modem-endpoint`,
+//!   killed and started again): every gateway is back within 5 s of the modems, and the mission
+//!   completes.
+//!
+//! Slow (40 s to 2 min of wall time each): run with `--features slow-tests`, as `.ci/run` does. Every
+//! wait is on a fact (a file, a message on a bus, a process's exit) under a deadline; processes are
+//! killed when a test fails.
+
+use std::collections::BTreeSet;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use serde_json::Value;
+use wire::channel::{LinkState, ModemLink};
+
+const NAVSTACK: &str = env!("CARGO_BIN_EXE_navstack");
+const TWO_AUVS: &str = "tests/missions/rehearse-2auv.toml";
+const OUTAGE: &str = "tests/missions/rehearse-outage.toml";
+const SCALE: &str = "10";
+/// The S2C's clock is a counter read over the socket (`AT?CLOCK`): the host's latency in that reading,
+/// times the time scale, is a range bias. At 5x it stays well inside the test's bound on a loaded
+/// machine (README, "Rehearsal").
+const SCALE_S2C: &str = "5";
+
+fn mission(rel: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(rel)
+}
+
+/// A child process killed when dropped (a failing test leaves nothing running).
+struct Running(Child);
+
+impl Drop for Running {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn spawn(args: &[&str], stdout: &Path, stderr: &Path) -> Running {
+    let child = Command::new(NAVSTACK)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(std::fs::File::create(stdout).expect("stdout file"))
+        .stderr(std::fs::File::create(stderr).expect("stderr file"))
+        .spawn()
+        .expect("navstack starts");
+    Running(child)
+}
+
+/// Waits for `what` to be true, polling every 20 ms, up to `deadline`.
+fn wait_for<T>(what: &str, deadline: Duration, mut f: impl FnMut() -> Option<T>) -> T {
+    let start = Instant::now();
+    loop {
+        if let Some(v) = f() {
+            return v;
+        }
+        assert!(start.elapsed() < deadline, "waited {deadline:?} for {what}");
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+fn json_file(path: &Path) -> Option<Value> {
+    serde_json::from_str(&std::fs::read_to_string(path).ok()?).ok()
+}
+
+/// Waits for the rehearsal to exit successfully and returns its report.
+fn report_of(mut run: Running, stdout: &Path, stderr: &Path, deadline: Duration) -> Value {
+    let status = wait_for("the rehearsal to end", deadline, || {
+        run.0.try_wait().expect("try_wait")
+    });
+    let err = std::fs::read_to_string(stderr).unwrap_or_default();
+    assert!(status.success(), "rehearse exited with {status}: {err}");
+    serde_json::from_str(&std::fs::read_to_string(stdout).expect("stdout")).expect("a JSON report")
+}
+
+/// The lockstep run's true RMS error per AUV, for the same mission.
+fn lockstep_rms(mission: &Path, out: &Path) -> Vec<f64> {
+    let output = Command::new(NAVSTACK)
+        .args(["run", "--in-process", "--json", "--out"])
+        .arg(out)
+        .arg(mission)
+        .output()
+        .expect("navstack run");
+    assert!(output.status.success());
+    let report: Value = serde_json::from_slice(&output.stdout).expect("JSON");
+    rms(&report)
+}
+
+fn rms(report: &Value) -> Vec<f64> {
+    report["auvs"]
+        .as_array()
+        .expect("auvs")
+        .iter()
+        .map(|a| a["true_error_m"]["rms"].as_f64().expect("rms"))
+        .collect()
+}
+
+/// Every key published on a bus, and what its gateway reported of its link (when seen, the state).
+#[derive(Default)]
+struct Seen {
+    keys: BTreeSet<String>,
+    links: Vec<(Instant, LinkState)>,
+}
+
+/// A Zenoh client on one vehicle's router, recording what goes by on it.
+struct Observer {
+    seen: Arc<Mutex<Seen>>,
+    _session: zenoh::Session,
+    _subscriber: zenoh::pubsub::Subscriber<()>,
+}
+
+async fn observe(endpoint: &str, mission: &str) -> Observer {
+    let mut config = zenoh::Config::default();
+    for (key, value) in [
+        ("mode", r#""client""#.to_owned()),
+        ("connect/endpoints", format!(r#"["{endpoint}"]"#)),
+        ("scouting/multicast/enabled", "false".into()),
+    ] {
+        config.insert_json5(key, &value).expect(key);
+    }
+    let session = tokio::time::timeout(Duration::from_secs(10), zenoh::open(config))
+        .await
+        .expect("opening an observer in time")
+        .expect("an observer session");
+    let seen = Arc::new(Mutex::new(Seen::default()));
+    let sink = seen.clone();
+    let subscriber = tokio::time::timeout(
+        Duration::from_secs(10),
+        session
+            .declare_subscriber(format!("navstack/{mission}/**"))
+            .callback(move |sample| {
+                let key = sample.key_expr().to_string();
+                let mut seen = sink.lock().unwrap();
+                if key.ends_with("/link") {
+                    if let Ok(link) = wire::decode::<ModemLink>(&sample.payload().to_bytes()) {
+                        seen.links.push((Instant::now(), link.state));
+                    }
+                }
+                seen.keys.insert(key);
+            }),
+    )
+    .await
+    .expect("subscribing in time")
+    .expect("a subscription");
+    Observer {
+        seen,
+        _session: session,
+        _subscriber: subscriber,
+    }
+}
+
+fn runtime() -> tokio::runtime::Runtime {
+    tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .expect("a runtime")
+}
+
+/// The keys a vehicle's bus may carry: its own sensors, frames, link, estimate or plan, and its
+/// processes' statuses. Anything else (another vehicle's, the simulation's truth, the clock) crossed.
+fn allowed_on(mission: &str, node: &str, key: &str) -> bool {
+    let own = |rest: &str| key == format!("navstack/{mission}/{rest}");
+    let common = own(&format!("acoustic/tx/{node}"))
+        || own(&format!("acoustic/rx/{node}"))
+        || own(&format!("modem/{node}/link"))
+        || own(&format!("status/acoustic-modem-gateway-{node}"));
+    if node == "beacon" {
+        common
+            || own("vehicle/beacon/nav")
+            || own("vehicle/beacon/command")
+            || own("beacon/state")
+            || own("beacon/plan")
+            || own("status/beacon-planner")
+    } else {
+        common
+            || own(&format!("vehicle/{node}/dr"))
+            || own(&format!("auv/{node}/estimate"))
+            || own(&format!("status/localizer-{node}"))
+    }
+}
+
+fn checks_two_auvs(modem: &str, scale: &str) {
+    let dir = tempfile_dir(&format!("rehearse-{modem}"));
+    let out = dir.join("run");
+    let (stdout, stderr) = (dir.join("stdout.json"), dir.join("stderr.log"));
+    let m = mission(TWO_AUVS);
+    let run = spawn(
+        &[
+            "rehearse",
+            m.to_str().unwrap(),
+            "--modem",
+            modem,
+            "--time-scale",
+            scale,
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &stdout,
+        &stderr,
+    );
+    let layout = wait_for("buses.json", Duration::from_secs(30), || {
+        json_file(&out.join("buses.json"))
+    });
+    let rt = runtime();
+    let observers: Vec<(String, Observer)> = ["beacon", "auv1", "auv2"]
+        .iter()
+        .map(|node| {
+            let endpoint = layout["buses"][node].as_str().expect("a bus per vehicle");
+            (
+                node.to_string(),
+                rt.block_on(observe(endpoint, "rehearse-2auv")),
+            )
+        })
+        .collect();
+    let report = report_of(run, &stdout, &stderr, Duration::from_secs(180));
+    assert_eq!(report["completed"], true);
+    assert_eq!(report["clock"], "wall");
+
+    // The AUVs stay localised: within twice the lockstep run's error, plus a metre.
+    let lockstep = lockstep_rms(&m, &dir.join("lockstep"));
+    let rehearsed = rms(&report);
+    eprintln!("rehearse {modem}: true RMS {rehearsed:?} m, lockstep {lockstep:?} m");
+    for (r, l) in rehearsed.iter().zip(&lockstep) {
+        assert!(*r < 2.0 * l + 1.0, "rehearsed {r} m against lockstep {l} m");
+    }
+    // Pings reach the AUVs as the channel's 10 % loss allows; each AUV replies to every other ping
+    // (one reply per ping, in turn), and its replies reach the beacon as the loss allows.
+    let auvs = rehearsed.len() as f64;
+    for link in report["links"].as_array().expect("links") {
+        let (sent, delivered) = (
+            link["sent"].as_u64().unwrap() as f64,
+            link["delivered"].as_u64().unwrap() as f64,
+        );
+        eprintln!("{link}");
+        assert!(sent >= 30.0, "{link}");
+        let share = if link["from"] == "beacon" {
+            1.0
+        } else {
+            1.0 / auvs
+        };
+        assert!(delivered >= 0.7 * share * sent, "{link}");
+    }
+
+    // Nothing crossed between the vehicles' buses, and each saw its own traffic.
+    for (node, observer) in &observers {
+        let seen = observer.seen.lock().unwrap();
+        let crossed: Vec<&String> = seen
+            .keys
+            .iter()
+            .filter(|k| !allowed_on("rehearse-2auv", node, k))
+            .collect();
+        assert!(crossed.is_empty(), "on {node}'s bus: {crossed:?}");
+        for own in [
+            format!("navstack/rehearse-2auv/acoustic/rx/{node}"),
+            format!("navstack/rehearse-2auv/acoustic/tx/{node}"),
+            format!("navstack/rehearse-2auv/modem/{node}/link"),
+        ] {
+            assert!(seen.keys.contains(&own), "{node}'s bus lacks {own}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn tempfile_dir(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("navstack-{tag}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("a scratch directory");
+    dir
+}
+
+#[test]
+#[cfg_attr(
+    not(feature = "slow-tests"),
+    ignore = "slow: a 40 s rehearsal; run with --features slow-tests"
+)]
+fn a_micromodem_rehearsal_stays_localised_and_nothing_crosses_between_vehicles() {
+    checks_two_auvs("micromodem", SCALE);
+}
+
+#[test]
+#[cfg_attr(
+    not(feature = "slow-tests"),
+    ignore = "slow: an 80 s rehearsal; run with --features slow-tests"
+)]
+fn an_evologics_rehearsal_stays_localised_and_nothing_crosses_between_vehicles() {
+    checks_two_auvs("evologics", SCALE_S2C);
+}
+
+#[test]
+#[cfg_attr(
+    not(feature = "slow-tests"),
+    ignore = "slow: a 2 min rehearsal with a 30 s outage; run with --features slow-tests"
+)]
+fn the_gateways_are_back_within_5_s_of_modems_gone_for_30_s() {
+    let dir = tempfile_dir("rehearse-outage");
+    let out = dir.join("run");
+    let (stdout, stderr) = (dir.join("stdout.json"), dir.join("stderr.log"));
+    let m = mission(OUTAGE);
+    // Four free ports in a row for the modems: BASE + 1 (beacon) and BASE + 2 (auv1).
+    let base = wait_for("free modem ports", Duration::from_secs(5), || {
+        let probe = std::net::TcpListener::bind("127.0.0.1:0").ok()?;
+        let base = probe.local_addr().ok()?.port();
+        drop(probe);
+        (1..=2)
+            .all(|a| std::net::TcpListener::bind(("127.0.0.1", base + a)).is_ok())
+            .then_some(base)
+    });
+    let endpoint = format!("tcp:127.0.0.1:{base}");
+    let run = spawn(
+        &[
+            "rehearse",
+            m.to_str().unwrap(),
+            "--modem-endpoint",
+            &endpoint,
+            "--time-scale",
+            SCALE,
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &stdout,
+        &stderr,
+    );
+    let layout = wait_for("buses.json", Duration::from_secs(30), || {
+        json_file(&out.join("buses.json"))
+    });
+    let epoch = layout["epoch"].as_str().expect("the epoch").to_owned();
+    let water = layout["buses"]["water"]
+        .as_str()
+        .expect("the water's bus")
+        .to_owned();
+    let mission_file = out.join("mission.toml");
+    let modem_sim = |n: u32| {
+        let links = dir.join(format!("links-{n}.json"));
+        let run = spawn(
+            &[
+                "modem-sim",
+                "--mission",
+                mission_file.to_str().unwrap(),
+                "--listen",
+                &endpoint,
+                "--connect",
+                &water,
+                "--epoch",
+                &epoch,
+                "--time-scale",
+                SCALE,
+                "--links-file",
+                links.to_str().unwrap(),
+            ],
+            &dir.join(format!("modem-sim-{n}.out")),
+            &dir.join(format!("modem-sim-{n}.log")),
+        );
+        (run, links)
+    };
+    let heard = |links: &Path| {
+        json_file(links).map_or(0, |j| {
+            j["links"].as_array().map_or(0, |l| {
+                l.iter().map(|x| x["heard"].as_u64().unwrap_or(0)).sum()
+            })
+        })
+    };
+    let rt = runtime();
+    let beacon = rt.block_on(observe(
+        layout["buses"]["beacon"].as_str().unwrap(),
+        "rehearse-outage",
+    ));
+    let auv = rt.block_on(observe(
+        layout["buses"]["auv1"].as_str().unwrap(),
+        "rehearse-outage",
+    ));
+
+    let (first, links) = modem_sim(1);
+    // Ten frames across (about 50 s of mission), then the modems go.
+    wait_for("ten frames heard", Duration::from_secs(60), || {
+        (heard(&links) >= 10).then_some(())
+    });
+    drop(first);
+    let gone = Instant::now();
+    for observer in [&beacon, &auv] {
+        wait_for(
+            "the gateway to report its link down",
+            Duration::from_secs(10),
+            || {
+                let seen = observer.seen.lock().unwrap();
+                seen.links
+                    .iter()
+                    .any(|(at, s)| *at >= gone && *s == LinkState::Down)
+                    .then_some(())
+            },
+        );
+    }
+    // The outage itself: 30 s without modems.
+    std::thread::sleep(Duration::from_secs(30).saturating_sub(gone.elapsed()));
+    let (second, links) = modem_sim(2);
+    let back = Instant::now();
+    for (name, observer) in [("beacon", &beacon), ("auv1", &auv)] {
+        let ready = wait_for("the gateway ready again", Duration::from_secs(10), || {
+            let seen = observer.seen.lock().unwrap();
+            seen.links
+                .iter()
+                .find(|(at, s)| *at >= back && *s == LinkState::Ready)
+                .map(|(at, _)| *at)
+        });
+        let took = ready - back;
+        eprintln!("outage: {name}'s gateway ready {took:?} after the modems came back");
+        assert!(took <= Duration::from_secs(5), "{name}: {took:?}");
+    }
+    let report = report_of(run, &stdout, &stderr, Duration::from_secs(180));
+    drop(second);
+    assert_eq!(report["completed"], true);
+    // Frames crossed the new modems: the mission went on after the outage.
+    assert!(heard(&links) >= 10, "after the outage: {}", heard(&links));
+    let rehearsed = rms(&report);
+    let lockstep = lockstep_rms(&m, &dir.join("lockstep"));
+    eprintln!("outage: true RMS {rehearsed:?} m, lockstep {lockstep:?} m");
+    // 30 s of wall time is 300 s of dead reckoning at 10x: the error grows, and comes back down.
+    assert!(rehearsed[0] < 2.0 * lockstep[0] + 3.0);
+    let _ = std::fs::remove_dir_all(&dir);
+}
