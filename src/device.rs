@@ -338,4 +338,61 @@ mod tests {
             .expect("the link task ends with the node")
             .unwrap();
     }
+
+    #[tokio::test]
+    async fn a_serial_port_is_opened_raw_and_bytes_flow_both_ways() {
+        use rustix::pty::{grantpt, openpt, ptsname, unlockpt, OpenptFlags};
+        // A pseudo-terminal stands in for the modem's serial line: the gateway opens its far end.
+        let master = openpt(OpenptFlags::RDWR | OpenptFlags::NOCTTY).expect("a pty");
+        grantpt(&master).expect("grantpt");
+        unlockpt(&master).expect("unlockpt");
+        let path = ptsname(&master, Vec::new()).expect("ptsname");
+        let path = PathBuf::from(path.to_str().expect("a UTF-8 path"));
+        let mut modem = tokio::fs::File::from_std(std::fs::File::from(master));
+        let (events, mut rx) = mpsc::unbounded_channel();
+        let (commands, commands_rx) = mpsc::unbounded_channel();
+        let device = Device::Serial {
+            path: path.clone(),
+            baud: 19_200,
+        };
+        let task = tokio::spawn(run(device, events, commands_rx));
+        assert_eq!(next(&mut rx).await, DeviceEvent::Connected);
+        // Raw mode: a line ending is not translated and nothing is echoed back to the modem.
+        modem.write_all(b"$CAREV,INIT\r\n").await.unwrap();
+        modem.flush().await.unwrap();
+        let mut got = Vec::new();
+        while got.len() < 13 {
+            match next(&mut rx).await {
+                DeviceEvent::Bytes(b) => got.extend(b),
+                other => panic!("{other:?}"),
+            }
+        }
+        assert_eq!(got, b"$CAREV,INIT\r\n");
+        commands
+            .send(DeviceCommand::Write(b"$CCCFG,SRC,2\r\n".to_vec()))
+            .unwrap();
+        let mut buf = [0u8; 14];
+        tokio::time::timeout(Duration::from_secs(10), modem.read_exact(&mut buf))
+            .await
+            .expect("the write reaches the modem")
+            .unwrap();
+        assert_eq!(&buf, b"$CCCFG,SRC,2\r\n");
+        drop(commands);
+        tokio::time::timeout(Duration::from_secs(10), task)
+            .await
+            .expect("the link task ends with the node")
+            .unwrap();
+        // Not a serial port at all: the error names the device.
+        let file = std::env::temp_dir().join(format!("navstack-not-a-tty-{}", std::process::id()));
+        std::fs::write(&file, b"").unwrap();
+        let e = open(&Device::Serial {
+            path: file.clone(),
+            baud: 9600,
+        })
+        .await
+        .err()
+        .expect("an error");
+        assert!(e.contains("not a serial port"), "{e}");
+        let _ = std::fs::remove_file(&file);
+    }
 }

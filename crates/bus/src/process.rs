@@ -269,7 +269,7 @@ where
             .enable_all()
             .build()
             .map_err(|e| ProcessError::Failed(format!("starting the async runtime: {e}")))?;
-        runtime.block_on(async {
+        let outcome = runtime.block_on(async {
             let shutdown = Shutdown::on_signals();
             let mut interrupt = shutdown.clone();
             let session = tokio::select! {
@@ -291,7 +291,11 @@ where
             let outcome = body(context).await;
             let _ = session.close().await;
             outcome
-        })
+        });
+        // A blocking read still waiting in tokio's pool (a serial port's, which returns only when
+        // the modem sends something) must not keep the process from exiting.
+        runtime.shutdown_timeout(Duration::from_millis(500));
+        outcome
     })();
     match result {
         Ok(()) | Err(ProcessError::Interrupted) => ExitCode::SUCCESS,
