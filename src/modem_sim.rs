@@ -122,7 +122,7 @@ pub struct ModemSimArgs {
     #[command(flatten)]
     pub process: ProcessArgs,
     /// The modems to simulate (default: the mission's `[modem] kind`).
-    #[arg(long, value_enum)]
+    #[arg(long, value_name = "KIND")]
     pub modem: Option<ModemKind>,
     /// Where the modems listen: modem n (node n − 1: 1 the beacon, j + 2 the j-th AUV) on TCP port
     /// BASE + n.
@@ -147,7 +147,7 @@ pub fn main(args: ModemSimArgs) -> ExitCode {
         args.process,
         move |mission| check(mission, clock, &check_listen),
         move |ctx| async move {
-            let kind = modem.unwrap_or_else(|| ModemKind::of_mission(&ctx.mission));
+            let kind = modem.unwrap_or(ctx.mission.modem.kind);
             run(ctx, kind, listen, links_file).await
         },
     )

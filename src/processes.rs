@@ -227,14 +227,6 @@ pub struct GatewayArgs {
     pub device: Device,
 }
 
-/// The modem kind a mission's `[modem] kind` names.
-pub fn mission_modem(mission: &navcore::mission::Mission) -> ModemKind {
-    match mission.modem.kind {
-        navcore::mission::ModemKindParam::Micromodem => ModemKind::MicroModem,
-        navcore::mission::ModemKindParam::Evologics => ModemKind::EvoLogics,
-    }
-}
-
 /// acoustic-modem-gateway: a vehicle's bus to its modem, on the wall clock.
 pub fn acoustic_modem_gateway(args: GatewayArgs) -> ExitCode {
     let node_name = args.node;
@@ -280,7 +272,7 @@ pub fn acoustic_modem_gateway(args: GatewayArgs) -> ExitCode {
             // so that a ping and a report fit one period.
             config.short_at_rate0 = address == wire::table::BEACON_ADDRESS;
             config.command_timeout_ns = wire::ns_from_s(mission.modem.command_timeout_s);
-            let kind = kind.unwrap_or_else(|| mission_modem(mission));
+            let kind = kind.unwrap_or(mission.modem.kind);
             let hang_ns = 2 * config.command_timeout_ns;
             let (to_device, commands) = tokio::sync::mpsc::unbounded_channel();
             let (events, local) = tokio::sync::mpsc::unbounded_channel();

@@ -311,9 +311,7 @@ pub fn rehearse(args: &crate::cli::RehearseArgs) -> anyhow::Result<()> {
         .into());
     }
     let mission = missions::load(args.mission.as_deref())?;
-    let modem = args
-        .modem
-        .unwrap_or_else(|| navstack::processes::mission_modem(&mission));
+    let modem = args.modem.unwrap_or(mission.modem.kind);
     let modem_endpoint = match &args.modem_endpoint {
         None => None,
         Some(text) => {

@@ -11,32 +11,8 @@
 //! given in [`DriverConfig::epoch_unix_ns`]. A modem's own clock (UTC on the Micro-Modem, a microsecond
 //! counter on the EvoLogics) is converted at the driver's edge, so events carry mission times only.
 
-use std::fmt;
-
-/// Which protocol a driver speaks.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
-pub enum ModemKind {
-    /// WHOI Micro-Modem 1 or 2 (NMEA 0183 sentences).
-    MicroModem,
-    /// EvoLogics S2C (AT commands).
-    EvoLogics,
-}
-
-impl ModemKind {
-    /// The name used on the command line and in the mission file.
-    pub fn name(self) -> &'static str {
-        match self {
-            ModemKind::MicroModem => "micromodem",
-            ModemKind::EvoLogics => "evologics",
-        }
-    }
-}
-
-impl fmt::Display for ModemKind {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
+/// Which protocol a driver speaks: the mission file's `[modem] kind`.
+pub use navcore::mission::ModemKind;
 
 /// The broadcast address: every modem that hears the frame takes it.
 pub const BROADCAST: u8 = 255;
@@ -247,20 +223,6 @@ pub trait ModemDriver: Send {
 
     /// Counters since the driver was made.
     fn stats(&self) -> DriverStats;
-}
-
-impl std::str::FromStr for ModemKind {
-    type Err = String;
-
-    fn from_str(text: &str) -> Result<Self, String> {
-        match text {
-            "micromodem" => Ok(ModemKind::MicroModem),
-            "evologics" => Ok(ModemKind::EvoLogics),
-            other => Err(format!(
-                "unknown modem `{other}`: expected micromodem or evologics"
-            )),
-        }
-    }
 }
 
 /// The driver of a `kind` modem with `config`: the Micro-Modem's, or the S2C's in data mode (the mode

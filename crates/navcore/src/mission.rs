@@ -140,21 +140,52 @@ pub struct RangingParams {
     pub ping_delay_s: f64,
 }
 
-/// Which acoustic modem a vehicle's gateway drives.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize, serde::Serialize)]
-#[serde(rename_all = "lowercase")]
-pub enum ModemKindParam {
-    /// WHOI Micro-Modem 1 or 2 (NMEA).
-    Micromodem,
+/// Which acoustic modem a vehicle's gateway drives (and modem-sim simulates).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Deserialize, serde::Serialize)]
+pub enum ModemKind {
+    /// WHOI Micro-Modem 1 or 2 (NMEA 0183 sentences).
+    #[serde(rename = "micromodem")]
+    MicroModem,
     /// EvoLogics S2C (AT commands).
-    Evologics,
+    #[serde(rename = "evologics")]
+    EvoLogics,
+}
+
+impl ModemKind {
+    /// The name used on the command line and in the mission file.
+    pub fn name(self) -> &'static str {
+        match self {
+            ModemKind::MicroModem => "micromodem",
+            ModemKind::EvoLogics => "evologics",
+        }
+    }
+}
+
+impl std::fmt::Display for ModemKind {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for ModemKind {
+    type Err = String;
+
+    fn from_str(text: &str) -> Result<Self, String> {
+        match text {
+            "micromodem" => Ok(ModemKind::MicroModem),
+            "evologics" => Ok(ModemKind::EvoLogics),
+            other => Err(format!(
+                "unknown modem `{other}`: expected micromodem or evologics"
+            )),
+        }
+    }
 }
 
 /// The `[modem]` table: what the gateways need to know about the modems.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ModemParams {
     /// The modem kind (the gateway's `--modem` overrides it).
-    pub kind: ModemKindParam,
+    pub kind: ModemKind,
     /// Micro-Modem packet rate for frames longer than one rate-0 frame (1 to 6).
     pub rate: u8,
     /// Micro-Modem 2 rather than Micro-Modem 1 (how the clock is set).
@@ -297,7 +328,7 @@ impl Default for RawRanging {
 #[derive(Deserialize)]
 #[serde(deny_unknown_fields, default)]
 struct RawModem {
-    kind: ModemKindParam,
+    kind: ModemKind,
     rate: i64,
     micromodem2: bool,
     command_timeout_s: f64,
@@ -306,7 +337,7 @@ struct RawModem {
 impl Default for RawModem {
     fn default() -> Self {
         Self {
-            kind: ModemKindParam::Micromodem,
+            kind: ModemKind::MicroModem,
             rate: 1,
             micromodem2: true,
             command_timeout_s: 5.0,

@@ -46,7 +46,7 @@
 use std::collections::VecDeque;
 use std::fmt;
 
-use navcore::mission::{Mission, ModemKindParam};
+use navcore::mission::Mission;
 use wire::vehicle::Truth;
 
 use crate::evologics::{EvoConfig, SimEvoModem};
@@ -65,40 +65,8 @@ const MAX_ROUNDS: usize = 100_000;
 /// The S2C's valid highest addresses (`AT!AM`).
 const EVO_HIGHEST: [u8; 7] = [2, 6, 14, 30, 62, 126, 254];
 
-/// Which modems the hub simulates.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, clap::ValueEnum)]
-pub enum ModemKind {
-    /// WHOI Micro-Modems ([`SimMicroModem`]): NMEA over the TCP port, as a serial line.
-    #[value(name = "micromodem")]
-    MicroModem,
-    /// EvoLogics S2C modems ([`SimEvoModem`]): AT commands in data mode, `\n` line ends (TCP).
-    #[value(name = "evologics")]
-    EvoLogics,
-}
-
-impl ModemKind {
-    /// The name used on the command line and in the mission file.
-    pub fn name(self) -> &'static str {
-        match self {
-            ModemKind::MicroModem => "micromodem",
-            ModemKind::EvoLogics => "evologics",
-        }
-    }
-
-    /// The mission's `[modem] kind`.
-    pub fn of_mission(mission: &Mission) -> Self {
-        match mission.modem.kind {
-            ModemKindParam::Micromodem => ModemKind::MicroModem,
-            ModemKindParam::Evologics => ModemKind::EvoLogics,
-        }
-    }
-}
-
-impl fmt::Display for ModemKind {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
+/// Which modems the hub simulates: the mission file's `[modem] kind`.
+pub use navcore::mission::ModemKind;
 
 /// Why a hub cannot be built.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -613,7 +581,7 @@ mod tests {
 
         fn micromodem(micromodem2: bool) -> Self {
             let m = mission("micromodem", micromodem2);
-            let hub = Hub::new(&m, ModemKind::of_mission(&m), EPOCH, 0).unwrap();
+            let hub = Hub::new(&m, m.modem.kind, EPOCH, 0).unwrap();
             let drivers = (0..2u8)
                 .map(|node| {
                     let mut c = DriverConfig::new(node, EPOCH);
@@ -626,7 +594,7 @@ mod tests {
 
         fn evologics() -> Self {
             let m = mission("evologics", true);
-            let hub = Hub::new(&m, ModemKind::of_mission(&m), EPOCH, 0).unwrap();
+            let hub = Hub::new(&m, m.modem.kind, EPOCH, 0).unwrap();
             let drivers = (0..2u8)
                 .map(|node| {
                     Box::new(EvoLogicsDriver::new(
