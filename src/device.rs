@@ -205,23 +205,80 @@ pub async fn run(
 }
 
 mod serial {
-    //! A serial port in raw mode (8N1, no flow control, no echo), read and written through two
-    //! handles so that a pending read never holds up a write.
+    //! A serial port in raw mode (8N1, no flow control, no echo), non-blocking and driven by tokio's
+    //! reactor: a read waits for the port to be readable and is dropped with the link (nothing is left
+    //! reading the old port when it is opened again), and a write that cannot complete is bounded by
+    //! [`super::WRITE_TIMEOUT`].
 
+    use std::io::{Read, Write};
     use std::os::unix::fs::OpenOptionsExt;
     use std::path::Path;
+    use std::pin::Pin;
+    use std::task::{ready, Context, Poll};
 
     use rustix::termios::{self, ControlModes, OptionalActions, SpecialCodeIndex};
+    use tokio::io::unix::AsyncFd;
+    use tokio::io::{AsyncRead, AsyncWrite, ReadBuf, ReadHalf, WriteHalf};
+
+    /// An open port.
+    pub(super) struct Port(AsyncFd<std::fs::File>);
+
+    impl AsyncRead for Port {
+        fn poll_read(
+            self: Pin<&mut Self>,
+            cx: &mut Context<'_>,
+            buf: &mut ReadBuf<'_>,
+        ) -> Poll<std::io::Result<()>> {
+            loop {
+                let mut guard = ready!(self.0.poll_read_ready(cx))?;
+                let unfilled = buf.initialize_unfilled();
+                match guard.try_io(|fd| fd.get_ref().read(unfilled)) {
+                    Ok(Ok(n)) => {
+                        buf.advance(n);
+                        return Poll::Ready(Ok(()));
+                    }
+                    Ok(Err(e)) => return Poll::Ready(Err(e)),
+                    Err(_would_block) => continue,
+                }
+            }
+        }
+    }
+
+    impl AsyncWrite for Port {
+        fn poll_write(
+            self: Pin<&mut Self>,
+            cx: &mut Context<'_>,
+            buf: &[u8],
+        ) -> Poll<std::io::Result<usize>> {
+            loop {
+                let mut guard = ready!(self.0.poll_write_ready(cx))?;
+                match guard.try_io(|fd| fd.get_ref().write(buf)) {
+                    Ok(result) => return Poll::Ready(result),
+                    Err(_would_block) => continue,
+                }
+            }
+        }
+
+        fn poll_flush(self: Pin<&mut Self>, _: &mut Context<'_>) -> Poll<std::io::Result<()>> {
+            Poll::Ready(Ok(()))
+        }
+
+        fn poll_shutdown(self: Pin<&mut Self>, _: &mut Context<'_>) -> Poll<std::io::Result<()>> {
+            Poll::Ready(Ok(()))
+        }
+    }
 
     pub(super) fn open(
         path: &Path,
         baud: u32,
-    ) -> Result<(tokio::fs::File, tokio::fs::File), String> {
+    ) -> Result<(ReadHalf<Port>, WriteHalf<Port>), String> {
         let name = path.display();
+        // Non-blocking from the start: opening does not wait for a carrier.
+        let flags = rustix::fs::OFlags::NOCTTY | rustix::fs::OFlags::NONBLOCK;
         let file = std::fs::OpenOptions::new()
             .read(true)
             .write(true)
-            .custom_flags(rustix::fs::OFlags::NOCTTY.bits() as i32)
+            .custom_flags(flags.bits() as i32)
             .open(path)
             .map_err(|e| format!("cannot open {name}: {e}"))?;
         let mut t =
@@ -229,20 +286,18 @@ mod serial {
         t.make_raw();
         t.control_modes |= ControlModes::CLOCAL | ControlModes::CREAD;
         t.control_modes &= !(ControlModes::CSTOPB | ControlModes::PARENB);
-        // Reads return as soon as a byte is there.
         t.special_codes[SpecialCodeIndex::VMIN] = 1;
         t.special_codes[SpecialCodeIndex::VTIME] = 0;
         t.set_speed(baud)
             .map_err(|e| format!("{name}: {baud} baud is not a speed it supports: {e}"))?;
         termios::tcsetattr(&file, OptionalActions::Now, &t)
             .map_err(|e| format!("{name}: cannot set {baud} baud, raw: {e}"))?;
-        let writer = file
-            .try_clone()
-            .map_err(|e| format!("{name}: cannot open it twice: {e}"))?;
-        Ok((
-            tokio::fs::File::from_std(file),
-            tokio::fs::File::from_std(writer),
-        ))
+        // SAFETY: `file` owns its descriptor, which the AsyncFd owns with it and which stays open
+        // and the same until the AsyncFd (and so the File) is dropped; `File::as_raw_fd` always
+        // returns it.
+        let port = unsafe { AsyncFd::register(file) }
+            .map_err(|e| format!("{name}: cannot poll it: {e}"))?;
+        Ok(tokio::io::split(Port(port)))
     }
 }
 

@@ -227,6 +227,24 @@ pub struct GatewayArgs {
     pub device: Device,
 }
 
+/// The Micro-Modem transmits synchronously on a PPS edge, a whole UTC second: every ping's transmit
+/// time (epoch + kτ + ping delay) must be one, or every ping would be refused.
+pub fn whole_second_pings(
+    mission: &navcore::mission::Mission,
+    epoch_unix_ns: i64,
+) -> Result<(), ProcessError> {
+    let whole = |s: f64| (s - s.round()).abs() < 1e-9;
+    let (tau, delay) = (mission.model.tau_s, mission.ranging.ping_delay_s);
+    if !whole(tau) || !whole(delay) || epoch_unix_ns.rem_euclid(1_000_000_000) != 0 {
+        return Err(ProcessError::BadInput(format!(
+            "the Micro-Modem pings on whole UTC seconds: model.tau_s ({tau}), ranging.ping_delay_s \
+             ({delay}) and the epoch's fraction of a second ({} ns) must be whole seconds",
+            epoch_unix_ns.rem_euclid(1_000_000_000)
+        )));
+    }
+    Ok(())
+}
+
 /// acoustic-modem-gateway: a vehicle's bus to its modem, on the wall clock.
 pub fn acoustic_modem_gateway(args: GatewayArgs) -> ExitCode {
     let node_name = args.node;
@@ -273,7 +291,10 @@ pub fn acoustic_modem_gateway(args: GatewayArgs) -> ExitCode {
             config.short_at_rate0 = address == wire::table::BEACON_ADDRESS;
             config.command_timeout_ns = wire::ns_from_s(mission.modem.command_timeout_s);
             let kind = kind.unwrap_or(mission.modem.kind);
-            let hang_ns = 2 * config.command_timeout_ns;
+            if kind == ModemKind::MicroModem && address == wire::table::BEACON_ADDRESS {
+                whole_second_pings(mission, epoch_unix_ns)?;
+            }
+            let hang_ns = config.command_timeout_ns.saturating_mul(2);
             let (to_device, commands) = tokio::sync::mpsc::unbounded_channel();
             let (events, local) = tokio::sync::mpsc::unbounded_channel();
             let mut node = GatewayNode::new(

@@ -213,9 +213,24 @@ pub(crate) fn run_layout(args: &RunArgs, rehearsal: Option<&Rehearsal>) -> anyho
                     mission.ranging.ping_delay_s
                 );
             }
+            if r.modem == acoustic_modem_gateway::driver::ModemKind::MicroModem {
+                navstack::processes::whole_second_pings(&mission, 0)
+                    .map_err(|e| missions::BadInput(e.to_string()))?;
+            }
             Some(text)
         }
     };
+    // Pings are stamped with their transmit time, ahead of when they are published: within what a
+    // wall-clock receiver accepts (2 s of wall time ahead of its clock).
+    if args.clock == Clock::Wall && mission.ranging.ping_delay_s >= 1.8 * args.time_scale {
+        return Err(missions::BadInput(format!(
+            "--time-scale {}: pings stamped {} s ahead ([ranging] ping_delay_s) would be more than 2 s of wall time early for their receivers; use a time scale of at least {}",
+            args.time_scale,
+            mission.ranging.ping_delay_s,
+            (mission.ranging.ping_delay_s / 1.8 * 100.0).ceil() / 100.0
+        ))
+        .into());
+    }
     if let Some(seed) = args.seed {
         mission.seed = seed;
     }
@@ -459,15 +474,24 @@ fn relayed_keys(mission: &str, node: &str) -> (Vec<String>, Vec<String>) {
     }
 }
 
-/// A free base port for `count` modems (ports BASE + 1 ..= BASE + count free on loopback now).
+/// A free base port for `count` modems (ports BASE + 1 ..= BASE + count free on loopback now), below
+/// the kernel's ephemeral range, so that no connection the run's processes open in the meantime takes
+/// one of them before modem-sim binds it.
 fn free_modem_base(count: u16) -> anyhow::Result<u16> {
-    for _ in 0..50 {
-        let probe = std::net::TcpListener::bind("127.0.0.1:0")?;
-        let base = probe.local_addr()?.port();
-        drop(probe);
-        if base.checked_add(count + 1).is_none() {
-            continue;
-        }
+    let ephemeral_low: u16 = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
+        .ok()
+        .and_then(|t| t.split_whitespace().next().and_then(|p| p.parse().ok()))
+        .unwrap_or(32768);
+    let (low, high) = (10_000u16, ephemeral_low.saturating_sub(count + 1));
+    if high <= low {
+        bail!("no room below the ephemeral ports ({ephemeral_low}) for {count} simulated modems");
+    }
+    // Start somewhere that depends on this process, so that rehearsals side by side do not all
+    // probe the same ports first.
+    let span = u32::from(high - low);
+    let start = (std::process::id() * 97) % span;
+    for k in 0..span.min(2000) {
+        let base = low + ((start + k * 37) % span) as u16;
         let free =
             (1..=count).all(|a| std::net::TcpListener::bind(("127.0.0.1", base + a)).is_ok());
         if free {

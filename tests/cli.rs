@@ -525,6 +525,26 @@ fn field_processes_and_rehearse_refuse_bad_arguments_before_the_network() {
         &["wall clock"],
     );
     assert_bad_input(&navstack(&["rehearse", "--netns"]), &["--netns"]);
+    // Pings stamped 1 s ahead would be more than 2 s of wall time early at 0.3x.
+    assert_bad_input(
+        &navstack(&["rehearse", "--time-scale", "0.3"]),
+        &["--time-scale 0.3", "ping_delay_s"],
+    );
+    // The Micro-Modem pings on whole seconds: a 7.5 s period cannot be rehearsed with it.
+    let dir = temp_dir("rehearse-bad");
+    let half = dir.join("half-second.toml");
+    std::fs::write(
+        &half,
+        std::fs::read_to_string("config/default.toml")
+            .unwrap()
+            .replace("tau_s = 10.0 ", "tau_s = 7.5  "),
+    )
+    .unwrap();
+    assert_bad_input(
+        &navstack(&["rehearse", half.to_str().unwrap()]),
+        &["whole UTC seconds", "model.tau_s (7.5)"],
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
     assert_bad_input(
         &navstack(&["rehearse", "--modem-endpoint", "tcp:127.0.0.1:65535"]),
         &["--modem-endpoint", "65535"],

@@ -181,46 +181,49 @@ impl GatewayNode {
         }
     }
 
-    /// The request for a frame from this node's process, or why there is none.
-    fn transmission(&self, tx: &Transmit) -> Result<Transmission, String> {
-        if tx.from != self.address {
-            return Err(format!(
-                "sender address {} on the key of node address {}",
-                tx.from, self.address
-            ));
-        }
+    /// The request for a frame from this node's process.
+    fn transmission(&self, tx: &Transmit) -> Transmission {
         if self.address == BEACON_ADDRESS {
             // The ping leaves at its transmit time, so that its travel time is the arrival minus it.
-            Ok(Transmission {
+            Transmission {
                 dest: BROADCAST,
                 payload: tx.frame.clone(),
                 timing: TxTiming::At(tx.header.t_ns),
                 ack: false,
-            })
+            }
         } else {
-            Ok(Transmission {
+            Transmission {
                 dest: BEACON_ADDRESS,
                 payload: tx.frame.clone(),
                 timing: TxTiming::Now,
                 ack: false,
-            })
+            }
         }
     }
 
     fn on_transmit(&mut self, now_ns: u64, tx: &Transmit, out: &mut Outbox) {
+        if tx.from != self.address {
+            out.reject(
+                self.tx_key.clone(),
+                format!(
+                    "sender address {} on the key of node address {}",
+                    tx.from, self.address
+                ),
+            );
+            return;
+        }
         if let (Some((index, count)), Some(ping)) = (self.turn, self.last_ping) {
             if count > 1 && ping % count != index {
                 self.counters.reports_not_our_turn += 1;
                 return;
             }
         }
-        let result = self
-            .transmission(tx)
-            .and_then(|t| self.driver.transmit(now_ns, t).map_err(|e| e.to_string()));
+        let request = self.transmission(tx);
+        let result = self.driver.transmit(now_ns, request);
+        // Not a bad input: the frame was fine, the modem could not take it (counted in `unsent`).
         if let Err(why) = result {
             self.counters.unsent += 1;
             tracing::warn!(member = %self.member, t_s = wire::s_from_ns(tx.header.t_ns), "frame not sent: {why}");
-            out.reject(self.tx_key.clone(), format!("not sent: {why}"));
         }
     }
 
@@ -572,17 +575,25 @@ mod tests {
             frame: report.clone(),
         };
         step(&mut auv, 10, vec![GatewayInput::Transmit(tx.clone())]);
-        // A frame claiming another sender is refused, counted, and not sent.
+        // A frame claiming another sender is refused (a bad input), and not sent.
         let out = step(
             &mut auv,
             11,
-            vec![GatewayInput::Transmit(Transmit { from: 1, ..tx })],
+            vec![GatewayInput::Transmit(Transmit {
+                from: 1,
+                ..tx.clone()
+            })],
         );
         let requests = auv.script.lock().unwrap().requests.clone();
         assert_eq!(requests.len(), 1);
         assert_eq!(requests[0].dest, BEACON_ADDRESS);
         assert_eq!(requests[0].timing, TxTiming::Now);
         assert_eq!(out.rejections.len(), 1);
+        assert_eq!(auv.node.counters().unsent, 0);
+        // A frame the modem cannot take is counted as unsent, not as a bad input.
+        auv.script.lock().unwrap().refuse = Some(Refused::NotReady);
+        let out = step(&mut auv, 12, vec![GatewayInput::Transmit(tx)]);
+        assert!(out.rejections.is_empty());
         assert_eq!(auv.node.counters().unsent, 1);
     }
 

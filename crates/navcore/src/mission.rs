@@ -140,6 +140,10 @@ pub struct RangingParams {
     pub ping_delay_s: f64,
 }
 
+/// The longest `[ranging] ping_delay_s` (s): the ping is stamped with its transmit time, and the
+/// wall-clock driver refuses messages stamped more than 2 s of wall time ahead of its own clock.
+pub const MAX_PING_DELAY_S: f64 = 1.0;
+
 /// Which acoustic modem a vehicle's gateway drives (and modem-sim simulates).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Deserialize, serde::Serialize)]
 pub enum ModemKind {
@@ -669,6 +673,14 @@ impl RawMission {
         };
         let ping_delay_s =
             non_negative("ranging.ping_delay_s", self.ranging.ping_delay_s, "seconds")?;
+        if ping_delay_s > MAX_PING_DELAY_S {
+            return Err(invalid(
+                "ranging.ping_delay_s",
+                format!(
+                    "expected at most {MAX_PING_DELAY_S} s (a message stamped more than 2 s of wall time ahead of its receiver's clock is refused), got {ping_delay_s}"
+                ),
+            ));
+        }
         if ping_delay_s >= model.tau_s {
             return Err(invalid(
                 "ranging.ping_delay_s",
