@@ -304,7 +304,12 @@ pub(crate) fn run_layout(args: &RunArgs, rehearsal: Option<&Rehearsal>) -> anyho
         &out,
     )?;
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&report)?);
+        // The report is on disk already: a reader that stopped early (`| head`) loses only its copy.
+        let mut stdout = std::io::stdout().lock();
+        match writeln!(stdout, "{}", serde_json::to_string_pretty(&report)?) {
+            Err(e) if e.kind() != std::io::ErrorKind::BrokenPipe => return Err(e.into()),
+            _ => {}
+        }
     } else {
         print_summary(&report, &out);
     }
