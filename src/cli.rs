@@ -168,7 +168,7 @@ pub struct RehearseArgs {
     /// Use modems already listening at `tcp:HOST:BASE` (node n's on port BASE + n + 1: the beacon's
     /// on BASE + 1) instead of starting modem-sim.
     #[arg(long, value_name = "tcp:HOST:BASE")]
-    pub modem_endpoint: Option<String>,
+    pub modem_endpoint: Option<navstack::modem_sim::Listen>,
 }
 
 #[derive(Debug, Args)]

@@ -142,7 +142,7 @@ pub(crate) struct Rehearsal {
     pub modem: acoustic_modem_gateway::driver::ModemKind,
     /// Modems already listening (`HOST`, `BASE`: node n's modem on port BASE + n + 1), instead of
     /// modem-sim.
-    pub modem_endpoint: Option<(String, u16)>,
+    pub modem_endpoint: Option<navstack::modem_sim::Listen>,
 }
 
 /// The least `[ranging] ping_delay_s` over a modem: the Micro-Modem needs its cycle command half a
@@ -332,30 +332,17 @@ pub fn rehearse(args: &crate::cli::RehearseArgs) -> anyhow::Result<()> {
     }
     let mission = missions::load(args.mission.as_deref())?;
     let modem = args.modem.unwrap_or(mission.modem.kind);
-    let modem_endpoint = match &args.modem_endpoint {
-        None => None,
-        Some(text) => {
-            let bad = || {
-                missions::BadInput(format!(
-                    "--modem-endpoint `{text}`: expected tcp:HOST:BASE (node n's modem on port BASE + n + 1)"
-                ))
-            };
-            let rest = text.strip_prefix("tcp:").ok_or_else(bad)?;
-            let (host, base) = rest.rsplit_once(':').ok_or_else(bad)?;
-            let base: u16 = base.parse().map_err(|_| bad())?;
-            if host.is_empty() {
-                return Err(bad().into());
-            }
-            let last = u32::from(base) + mission.auvs.len() as u32 + 1;
-            if last > u32::from(u16::MAX) {
-                return Err(missions::BadInput(format!(
-                    "--modem-endpoint `{text}`: the last node's modem would be on port {last}, past 65535"
-                ))
-                .into());
-            }
-            Some((host.to_owned(), base))
+    if let Some(listen) = &args.modem_endpoint {
+        let last = u32::from(listen.base) + mission.auvs.len() as u32 + 1;
+        if last > u32::from(u16::MAX) {
+            return Err(missions::BadInput(format!(
+                "--modem-endpoint `tcp:{}:{}`: the last node's modem would be on port {last}, past 65535",
+                listen.host, listen.base
+            ))
+            .into());
         }
-    };
+    }
+    let modem_endpoint = args.modem_endpoint.clone();
     let run_args = RunArgs {
         mission: args.mission.clone(),
         out: Some(args.out.clone().unwrap_or_else(|| {
@@ -565,8 +552,8 @@ async fn launch(
         Some(r) => {
             let table = wire::table::NodeTable::new(mission.auvs.iter().map(|a| a.id.as_str()))?;
             let nodes = table.nodes().len() as u16;
-            let (host, base) = match &r.modem_endpoint {
-                Some((host, base)) => (host.clone(), *base),
+            let modems = match &r.modem_endpoint {
+                Some(listen) => listen.clone(),
                 None => {
                     let base = free_modem_base(nodes)?;
                     specs.push((
@@ -585,7 +572,10 @@ async fn launch(
                         ],
                         endpoint.clone(),
                     ));
-                    ("127.0.0.1".to_owned(), base)
+                    navstack::modem_sim::Listen {
+                        host: "127.0.0.1".to_owned(),
+                        base,
+                    }
                 }
             };
             for (n, node) in table.nodes().iter().enumerate() {
@@ -597,6 +587,11 @@ async fn launch(
                 for key in off {
                     relays.push(bus::session::relay(&bus, &router, &key).await?);
                 }
+                // Node n's modem is modem address n + 1.
+                let device = u8::try_from(n + 1)
+                    .ok()
+                    .and_then(|address| modems.endpoint(address))
+                    .with_context(|| format!("no modem port for node `{node}`"))?;
                 if n == 0 {
                     specs.push((
                         members::BEACON_PLANNER.into(),
@@ -621,7 +616,7 @@ async fn launch(
                         "--modem".into(),
                         r.modem.name().into(),
                         "--device".into(),
-                        format!("tcp:{host}:{}", base + n as u16 + 1),
+                        format!("tcp:{}", device),
                     ],
                     bus_endpoint.clone(),
                 ));
@@ -634,8 +629,8 @@ async fn launch(
             let layout = serde_json::json!({
                 "buses": buses,
                 "epoch": epoch.map(bus::process::format_epoch),
-                "modem_base": base,
-                "modem_host": host,
+                "modem_base": modems.base,
+                "modem_host": modems.host,
             });
             std::fs::write(&path, serde_json::to_string_pretty(&layout)? + "\n")
                 .with_context(|| format!("writing `{}`", path.display()))?;
