@@ -42,7 +42,8 @@ impl AuvSample {
     }
 }
 
-/// Frames on one link.
+/// Frames on one link. A two-way range counts on the beacon → AUV link: sent when the AUV asks for it,
+/// delivered when the AUV's modem hands it over.
 #[derive(Clone, Debug, Default, PartialEq, Serialize)]
 pub struct LinkCount {
     /// Sender node.
@@ -214,6 +215,15 @@ impl Evaluator {
                 let receivers: Vec<String> = match frame {
                     AcousticFrame::Ping(_) => self.table.auvs().to_vec(),
                     AcousticFrame::Report(_) => vec![BEACON.to_owned()],
+                    AcousticFrame::RangeRequest(_) => {
+                        self.links
+                            .entry((BEACON.to_owned(), node.clone()))
+                            .or_default()
+                            .sent += 1;
+                        Vec::new()
+                    }
+                    // Only a modem hands these over.
+                    AcousticFrame::Range(_) => Vec::new(),
                 };
                 for to in receivers {
                     self.links.entry((node.clone(), to)).or_default().sent += 1;

@@ -553,10 +553,6 @@ fn field_processes_and_rehearse_refuse_bad_arguments_before_the_network() {
         &navstack(&["rehearse", "--modem-endpoint", "127.0.0.1:4000"]),
         &["--modem-endpoint", "tcp:HOST:BASE"],
     );
-    assert_bad_input(
-        &navstack(&["rehearse", &case("invalid-ranging-twtt.toml")]),
-        &["ranging.mode", "twtt"],
-    );
     assert!(
         started.elapsed() < std::time::Duration::from_secs(10),
         "no waiting for a router or a modem"

@@ -7,6 +7,8 @@
 //!   channel's loss allows.
 //! - Nothing crosses between the vehicles' buses: an observer on each vehicle's router sees only that
 //!   vehicle's keys (and sees them: the check is not vacuous).
+//! - With two-way travel time (Micro-Modem `$CCMPC`), the AUVs take turns to range and stay localised
+//!   (the same bound, against the lockstep run of the two-way mission).
 //! - The modems gone for 30 s mid-mission (modem-sim, started by the test for `--modem-endpoint`,
 //!   killed and started again): every gateway is back within 5 s of the modems, and the mission
 //!   completes.
@@ -27,6 +29,7 @@ use wire::channel::{LinkState, ModemLink};
 const NAVSTACK: &str = env!("CARGO_BIN_EXE_navstack");
 const TWO_AUVS: &str = "tests/missions/rehearse-2auv.toml";
 const OUTAGE: &str = "tests/missions/rehearse-outage.toml";
+const TWTT: &str = "tests/missions/rehearse-twtt.toml";
 const SCALE: &str = "10";
 /// The S2C's clock is a counter read over the socket (`AT?CLOCK`): the host's latency in that reading,
 /// times the time scale, is a range bias. At 5x it stays well inside the test's bound on a loaded
@@ -288,6 +291,56 @@ fn tempfile_dir(tag: &str) -> PathBuf {
 )]
 fn a_micromodem_rehearsal_stays_localised_and_nothing_crosses_between_vehicles() {
     checks_two_auvs("micromodem", SCALE);
+}
+
+#[test]
+#[cfg_attr(
+    not(feature = "slow-tests"),
+    ignore = "slow: a 40 s rehearsal; run with --features slow-tests"
+)]
+fn a_two_way_rehearsal_ranges_in_turn_and_stays_localised() {
+    let dir = tempfile_dir("rehearse-twtt");
+    let out = dir.join("run");
+    let (stdout, stderr) = (dir.join("stdout.json"), dir.join("stderr.log"));
+    let m = mission(TWTT);
+    let run = spawn(
+        &[
+            "rehearse",
+            m.to_str().unwrap(),
+            "--modem",
+            "micromodem",
+            "--time-scale",
+            SCALE,
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ],
+        &stdout,
+        &stderr,
+    );
+    let report = report_of(run, &stdout, &stderr, Duration::from_secs(180));
+    assert_eq!(report["completed"], true);
+    let lockstep = lockstep_rms(&m, &dir.join("lockstep"));
+    let rehearsed = rms(&report);
+    eprintln!("rehearse twtt: true RMS {rehearsed:?} m, lockstep {lockstep:?} m");
+    for (r, l) in rehearsed.iter().zip(&lockstep) {
+        assert!(*r < 2.0 * l + 1.0, "rehearsed {r} m against lockstep {l} m");
+    }
+    // Each AUV has 20 or 21 of the 41 pings; an exchange needs both legs through the 10 % loss, and
+    // each range is answered with a report, which reaches the beacon as the loss allows.
+    for link in report["links"].as_array().expect("links") {
+        eprintln!("{link}");
+        if link["to"] == "beacon" {
+            let (sent, delivered) = (
+                link["sent"].as_u64().unwrap(),
+                link["delivered"].as_u64().unwrap(),
+            );
+            assert!((8..=21).contains(&sent), "reports after ranges: {link}");
+            // The report fits the period: it does not run into the next ping at the beacon.
+            assert!(delivered as f64 >= 0.7 * sent as f64, "{link}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]

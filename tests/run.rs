@@ -140,6 +140,32 @@ fn two_auvs_are_both_kept_localised() {
 }
 
 #[test]
+fn with_two_way_travel_time_the_auvs_take_turns_and_the_planner_models_it() {
+    let out = out_dir("twtt");
+    let r = run_mission(Some("tests/missions/twtt-2auv.toml"), &out, &[]);
+    let links = r["links"].as_array().unwrap();
+    for (j, auv) in r["auvs"].as_array().unwrap().iter().enumerate() {
+        let id = format!("auv{}", j + 1);
+        // The ideal channel loses nothing: every turn (pings 0..=720 alternate) gives one
+        // interrogation, one range and one report.
+        let reports = links
+            .iter()
+            .find(|l| l["from"] == id.as_str() && l["to"] == "beacon")
+            .unwrap();
+        assert_eq!(f(&reports["sent"]), [361.0, 360.0][j], "{reports}");
+        let truth = f(&auv["true_error_m"]["rms"]);
+        let model = f(&auv["model_error_m"]["rms"]);
+        assert!(truth < 8.0, "{auv}");
+        // A planner modelling a range for every AUV at every ping would predict ~25 % too little.
+        assert!(
+            (model / truth - 1.0).abs() < 0.15,
+            "model {model} vs true {truth}: {auv}"
+        );
+    }
+    std::fs::remove_dir_all(&out).unwrap();
+}
+
+#[test]
 fn with_30_percent_dropout_the_error_stays_bounded() {
     let out = out_dir("dropout");
     let r = run_mission(Some("tests/missions/dropout-30.toml"), &out, &[]);

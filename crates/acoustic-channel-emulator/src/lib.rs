@@ -6,6 +6,14 @@
 //! or because the receiver is beyond the maximum acoustic range. The arrival time carries the range noise,
 //! so that one-way travel-time ranging measures the true range plus a seeded error.
 //!
+//! An AUV's [`wire::acoustic::RangeRequest`] (two-way travel time) is not carried as data: it is the
+//! exchange a modem makes by itself. The interrogation leaves the AUV at its transmit time and reaches
+//! the beacon (the AUV → beacon link: lost, or counted delivered at once, since nothing is handed to the
+//! beacon's node); the beacon's modem answers [`TURNAROUND_S`] later, and the reply comes back (the
+//! beacon → AUV link). The AUV receives a [`wire::acoustic::TwoWayRange`] from the beacon at the reply's
+//! arrival: the mean of the two legs' travel times plus the link's range error over c, the one-way
+//! travel time a modem reports.
+//!
 //! The work is split in two so that the channel can be tested without a bus and cannot depend on how
 //! messages arrive:
 //! - [`Channel`], sans-IO: truths and transmissions in, receptions out, every random draw made at the
@@ -20,6 +28,7 @@ use navcore::channel::{arrival_time_s, range_error_m, DropoutModel, LinkState};
 use navcore::mission::{ChannelParams, Mission};
 use navcore::rng::RandomStream;
 use navcore::Vec2;
+use wire::acoustic::{AcousticFrame, RangeRequest, TwoWayRange};
 use wire::channel::{Reception, Transmit};
 use wire::node::{decode_checked, Digest, Node, NodeError, Outbox, Refusal};
 use wire::table::{members, NodeTable, TableError};
@@ -35,6 +44,10 @@ pub const STREAM_NAME: &str = "acoustic-channel";
 /// The largest range outlier (m): outliers are uniform in ±this. The mission file does not configure it;
 /// 50 m is far outside any Gaussian error the missions use, so an innovation gate must catch it.
 pub const OUTLIER_MAX_M: f64 = 50.0;
+
+/// How long the beacon's modem takes to answer an interrogation (s): the Micro-Modem's default
+/// turnaround (`TAT`, 50 ms). The modem measuring the range takes it out of the travel time.
+pub const TURNAROUND_S: f64 = 0.05;
 
 /// Why the channel cannot handle a transmission.
 #[derive(Clone, Debug, PartialEq, thiserror::Error)]
@@ -56,6 +69,19 @@ pub enum ChannelError {
         node: String,
         /// The address in the transmission.
         address: u8,
+    },
+    /// A two-way range request that is not its sender's, or not to the beacon.
+    #[error(
+        "range request on `{node}`'s key for AUV address {auv} to address {beacon}: expected the \
+         sender's own address, to the beacon (address 0)"
+    )]
+    BadRangeRequest {
+        /// The node whose key carried it.
+        node: String,
+        /// The request's AUV address.
+        auv: u8,
+        /// The address it interrogates.
+        beacon: u8,
     },
     /// The sender address belongs to another node than the one whose key carried it.
     #[error("transmission on `{node}`'s key: sender address {address} is node `{expected}`")]
@@ -218,6 +244,9 @@ impl Channel {
                 expected: expected.to_owned(),
             });
         }
+        if let Ok(AcousticFrame::RangeRequest(request)) = wire::decode::<AcousticFrame>(&tx.frame) {
+            return self.on_range_request(from_node, tx, &request);
+        }
         let receivers: Vec<u8> = if from == BEACON_ADDRESS {
             (1..=u8::MAX).take(self.table.auvs().len()).collect()
         } else {
@@ -277,6 +306,101 @@ impl Channel {
                 },
             );
         }
+        Ok(())
+    }
+
+    /// An AUV's interrogation of the beacon (module docs): one draw on each leg's link for loss and
+    /// range, a [`TwoWayRange`] scheduled for the AUV. Nothing changes on an error.
+    fn on_range_request(
+        &mut self,
+        from_node: &str,
+        tx: &Transmit,
+        request: &RangeRequest,
+    ) -> Result<(), ChannelError> {
+        let (auv, beacon) = (tx.from, request.beacon);
+        if request.auv != auv || beacon != BEACON_ADDRESS {
+            return Err(ChannelError::BadRangeRequest {
+                node: from_node.to_owned(),
+                auv: request.auv,
+                beacon,
+            });
+        }
+        let t_ns = tx.header.t_ns;
+        let c_mps = self.params.sound_speed_mps;
+        let (auv_m, auv_velocity_mps) = self.position_at(auv, from_node, t_ns)?;
+        let (beacon_m, beacon_velocity_mps) = self.position_at(beacon, from_node, t_ns)?;
+        let max_range_m = self.params.max_range_m;
+        // The interrogation, AUV → beacon.
+        let out_link = self
+            .links
+            .entry((auv, beacon))
+            .or_insert_with(|| Link::new(self.seed, auv, beacon));
+        let frame = out_link.sent;
+        out_link.sent += 1;
+        let out_range_m = (beacon_m - auv_m).norm();
+        let dropped =
+            self.dropout
+                .is_lost(&out_link.stream, frame, out_range_m, &mut out_link.state);
+        if out_range_m > max_range_m {
+            out_link.lost_out_of_range += 1;
+            return Ok(());
+        }
+        if dropped {
+            out_link.lost_dropout += 1;
+            return Ok(());
+        }
+        out_link.delivered += 1;
+        let out_s = arrival_time_s(0.0, auv_m, beacon_m, beacon_velocity_mps, c_mps);
+        // The reply, beacon → AUV, from where the beacon is when it answers.
+        let reply_s = out_s + TURNAROUND_S;
+        let beacon_then_m = beacon_m + beacon_velocity_mps * reply_s;
+        let auv_then_m = auv_m + auv_velocity_mps * reply_s;
+        let back_link = self
+            .links
+            .entry((beacon, auv))
+            .or_insert_with(|| Link::new(self.seed, beacon, auv));
+        let frame = back_link.sent;
+        back_link.sent += 1;
+        let back_range_m = (auv_then_m - beacon_then_m).norm();
+        let dropped =
+            self.dropout
+                .is_lost(&back_link.stream, frame, back_range_m, &mut back_link.state);
+        if back_range_m > max_range_m {
+            back_link.lost_out_of_range += 1;
+            return Ok(());
+        }
+        if dropped {
+            back_link.lost_dropout += 1;
+            return Ok(());
+        }
+        let back_s = arrival_time_s(0.0, beacon_then_m, auv_then_m, auv_velocity_mps, c_mps);
+        let error_m = range_error_m(
+            &back_link.stream,
+            frame,
+            self.params.range_noise_m,
+            self.params.outlier_probability,
+            OUTLIER_MAX_M,
+        );
+        // What the AUV's modem measures: half the round trip less the turnaround (a negative error
+        // larger than the range clamps the travel time to 0).
+        let travel_ns = ns_from_s(0.5 * (out_s + back_s) + error_m / c_mps);
+        let arrival_ns = t_ns
+            .saturating_add(ns_from_s(TURNAROUND_S))
+            .saturating_add(2 * travel_ns);
+        let delivery_ns = arrival_ns.saturating_add(ns_from_s(self.params.latency_s));
+        back_link.in_flight += 1;
+        self.queue.insert(
+            (delivery_ns, beacon, auv, frame),
+            InFlight {
+                arrival_ns,
+                frame: wire::encode(&AcousticFrame::Range(TwoWayRange {
+                    auv,
+                    beacon,
+                    ping_seq: request.ping_seq,
+                    travel_time_ns: travel_ns,
+                })),
+            },
+        );
         Ok(())
     }
 

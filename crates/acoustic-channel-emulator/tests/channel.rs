@@ -46,6 +46,7 @@ fn ping(t_ns: u64, k: u64) -> Transmit {
             seq: k as u16,
             tx_time_us: t_ns / 1000,
             position_cm: [0, 0],
+            velocity_cm_s: [0, 0],
         })),
     }
 }
@@ -383,4 +384,121 @@ fn the_digest_follows_the_state() {
     assert_ne!(in_flight, b.digest());
     a.due(u64::MAX);
     assert_ne!(a.digest(), in_flight);
+}
+
+fn range_request(t_ns: u64, auv: u8, beacon: u8, ping_seq: u16) -> Transmit {
+    Transmit {
+        header: Header { t_ns, seq: 0 },
+        from: auv,
+        frame: encode(&AcousticFrame::RangeRequest(wire::acoustic::RangeRequest {
+            auv,
+            beacon,
+            ping_seq,
+        })),
+    }
+}
+
+fn two_way_range(rx: &Reception) -> wire::acoustic::TwoWayRange {
+    match wire::decode::<AcousticFrame>(&rx.frame).unwrap() {
+        AcousticFrame::Range(range) => range,
+        other => panic!("expected a two-way range, got {other:?}"),
+    }
+}
+
+#[test]
+fn a_range_request_comes_back_as_a_two_way_range_after_the_round_trip() {
+    // 1500 m: one second each way, the beacon's modem answering TURNAROUND_S after the interrogation.
+    let mut m = mission(1);
+    m.channel.latency_s = 0.25;
+    let mut ch = static_channel(&m, &[[1500.0, 0.0]]);
+    ch.on_transmit("auv1", &range_request(10_000_000_000, 1, 0, 7))
+        .unwrap();
+    let turnaround_ns = ns_from_s(acoustic_channel_emulator::TURNAROUND_S);
+    let arrival_ns = 12_000_000_000 + turnaround_ns;
+    assert_eq!(ch.next_delivery_ns(), Some(arrival_ns + 250_000_000));
+    let out = ch.due(u64::MAX);
+    assert_eq!(out.len(), 1, "nothing goes to the beacon's node");
+    let (to, rx) = &out[0];
+    assert_eq!(to, "auv1");
+    assert_eq!((rx.from, rx.arrival_ns), (0, arrival_ns));
+    assert_eq!(rx.header.t_ns, arrival_ns + 250_000_000);
+    let range = two_way_range(rx);
+    assert_eq!((range.auv, range.beacon, range.ping_seq), (1, 0, 7));
+    assert_eq!(range.travel_time_ns, 1_000_000_000);
+    let out_leg = stats(&ch, "auv1", "beacon");
+    assert_eq!(
+        (out_leg.sent, out_leg.delivered, out_leg.in_flight),
+        (1, 1, 0)
+    );
+    let back = stats(&ch, "beacon", "auv1");
+    assert_eq!((back.sent, back.delivered, back.in_flight), (1, 1, 0));
+}
+
+#[test]
+fn a_two_way_range_is_the_mean_of_both_legs_with_the_vehicles_moving() {
+    // The beacon runs away along x at 10 m/s from 1500 m: the interrogation catches it later than the
+    // static case, and the reply starts from farther still. The travel time is the mean of the legs.
+    let m = mission(1);
+    let mut ch = Channel::new(&m).unwrap();
+    ch.on_truth("beacon", &truth(0, [1500.0, 0.0], [10.0, 0.0]));
+    ch.on_truth("auv1", &truth(0, [0.0, 0.0], [0.0, 0.0]));
+    ch.on_transmit("auv1", &range_request(0, 1, 0, 0)).unwrap();
+    let (_, rx) = ch.due(u64::MAX).pop().unwrap();
+    let out_s = 1500.0 / (C_MPS - 10.0);
+    let reply_s = out_s + acoustic_channel_emulator::TURNAROUND_S;
+    let back_s = (1500.0 + 10.0 * reply_s) / C_MPS;
+    let travel_s = (rx.arrival_ns as f64 / 1e9 - acoustic_channel_emulator::TURNAROUND_S) / 2.0;
+    let range = two_way_range(&rx);
+    assert!((range.travel_time_ns as f64 / 1e9 - (out_s + back_s) / 2.0).abs() < 2e-9);
+    assert!((travel_s - range.travel_time_ns as f64 / 1e9).abs() < 2e-9);
+    assert!(range.travel_time_ns > 1_000_000_000, "longer than static");
+}
+
+#[test]
+fn a_two_way_range_is_lost_with_either_leg_and_bad_requests_are_refused() {
+    let mut m = mission(1);
+    m.channel.max_range_m = 1000.0;
+    let mut ch = static_channel(&m, &[[1500.0, 0.0]]);
+    ch.on_transmit("auv1", &range_request(0, 1, 0, 0)).unwrap();
+    assert!(ch.due(u64::MAX).is_empty());
+    let s = stats(&ch, "auv1", "beacon");
+    assert_eq!((s.sent, s.lost_out_of_range), (1, 1));
+    assert_eq!(
+        stats(&ch, "beacon", "auv1").sent,
+        0,
+        "no reply to what never arrived"
+    );
+
+    let mut m = mission(2);
+    m.channel.dropout = DropoutModel::Constant { probability: 0.5 };
+    let mut ch = static_channel(&m, &[[100.0, 0.0], [0.0, 100.0]]);
+    for k in 0..200u64 {
+        ch.on_transmit("auv1", &range_request(k * 10_000_000_000, 1, 0, k as u16))
+            .unwrap();
+    }
+    let got = ch.due(u64::MAX).len() as f64;
+    // Both legs must get through: about a quarter of the exchanges.
+    assert!((30.0..70.0).contains(&got), "{got} of 200");
+    let (out_leg, back) = (stats(&ch, "auv1", "beacon"), stats(&ch, "beacon", "auv1"));
+    assert_eq!(out_leg.sent, 200);
+    assert_eq!(back.sent, out_leg.delivered);
+    assert_eq!(back.delivered as f64, got);
+
+    for (node, request, what) in [
+        (
+            "auv1",
+            Transmit {
+                from: 1,
+                ..range_request(0, 2, 0, 0)
+            },
+            "AUV address 2",
+        ),
+        ("auv1", range_request(0, 1, 2, 0), "to address 2"),
+    ] {
+        let before = ch.link_stats();
+        let err = ch.on_transmit(node, &request).unwrap_err();
+        assert!(matches!(err, ChannelError::BadRangeRequest { .. }));
+        assert!(err.to_string().contains(what), "{err}");
+        assert_eq!(ch.link_stats(), before, "nothing changes");
+    }
 }

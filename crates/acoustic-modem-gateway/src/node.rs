@@ -7,10 +7,14 @@
 //!   reports go to the beacon as soon as the modem can.
 //!   With several AUVs, one replies to each ping, in turn (ping k: the AUV with index k mod N), and
 //!   the others' reports to that ping are not sent (counted): replies sent together collide at the
-//!   beacon, and a rate-0 ping and one report fill a 10 s period.
+//!   beacon, and a rate-0 ping and one report fill a 10 s period. An AUV's
+//!   [`wire::acoustic::RangeRequest`] (two-way travel time) is not sent as data: the modem ranges to
+//!   the beacon's ([`ModemDriver::range`]: `$CCMPC`, or the S2C's acknowledged message and `AT?T`).
 //! - To the bus, `acoustic/rx/<node>` ([`Reception`]): every frame the modem hears, stamped with its
 //!   time of arrival where the modem measured one. A ping without one carries no range and is counted,
-//!   not published (the localizer would take the report time for the arrival).
+//!   not published (the localizer would take the report time for the arrival). A two-way range the
+//!   modem measured is published as a [`wire::acoustic::TwoWayRange`] from the beacon, arriving when
+//!   the modem reported it.
 //! - `modem/<node>/link` ([`ModemLink`]): the link's state (down, configuring, ready) whenever it
 //!   changes and every [`LINK_REPORT_EVERY_NS`], with the counters.
 //!
@@ -20,7 +24,7 @@
 //! that hangs makes requests time out in the driver, a link that drops fails what was pending, and
 //! neither stops the gateway.
 
-use wire::acoustic::AcousticFrame;
+use wire::acoustic::{AcousticFrame, RangeRequest, TwoWayRange};
 use wire::channel::{LinkState, ModemCounters, ModemLink, Reception, Transmit};
 use wire::node::{decode_checked, Digest, Node, NodeError, Outbox, Refusal};
 use wire::table::{members, NodeTable, BEACON_ADDRESS};
@@ -88,6 +92,8 @@ pub struct GatewayNode {
     turn: Option<(u16, u16)>,
     /// The sequence number of the last ping heard.
     last_ping: Option<u16>,
+    /// The two-way range the modem is measuring, if any.
+    ranging: Option<RangeRequest>,
     /// When the link is next reported; 0: at the first step.
     next_report_ns: u64,
     report_now: bool,
@@ -133,6 +139,7 @@ impl GatewayNode {
                 .auv_index(address)
                 .map(|j| (j as u16, table.auvs().len() as u16)),
             last_ping: None,
+            ranging: None,
             link_seq: 0,
             next_report_ns: 0,
             report_now: true,
@@ -212,6 +219,10 @@ impl GatewayNode {
             );
             return;
         }
+        if let Ok(AcousticFrame::RangeRequest(request)) = wire::decode::<AcousticFrame>(&tx.frame) {
+            self.on_range_request(now_ns, tx, request, out);
+            return;
+        }
         if let (Some((index, count)), Some(ping)) = (self.turn, self.last_ping) {
             if count > 1 && ping % count != index {
                 self.counters.reports_not_our_turn += 1;
@@ -225,6 +236,61 @@ impl GatewayNode {
             self.counters.unsent += 1;
             tracing::warn!(member = %self.member, t_s = wire::s_from_ns(tx.header.t_ns), "frame not sent: {why}");
         }
+    }
+
+    /// An AUV's request for a two-way range to the beacon: the modem measures it (one at a time; a
+    /// request while one is measured replaces it, the earlier one's answer no longer wanted).
+    fn on_range_request(
+        &mut self,
+        now_ns: u64,
+        tx: &Transmit,
+        request: RangeRequest,
+        out: &mut Outbox,
+    ) {
+        if request.auv != self.address || self.turn.is_none() {
+            out.reject(
+                self.tx_key.clone(),
+                format!(
+                    "a range request for AUV address {} to address {} on the key of node address {}",
+                    request.auv, request.beacon, self.address
+                ),
+            );
+            return;
+        }
+        match self.driver.range(now_ns, request.beacon) {
+            Ok(()) => self.ranging = Some(request),
+            Err(why) => {
+                self.counters.unsent += 1;
+                tracing::warn!(member = %self.member, t_s = wire::s_from_ns(tx.header.t_ns), "two-way range not started: {why}");
+            }
+        }
+    }
+
+    /// The modem measured a two-way range: published for the localizer as a [`TwoWayRange`] from the
+    /// address ranged to, if it answers the request waiting.
+    fn on_range(&mut self, now_ns: u64, dest: u8, one_way_s: f64, out: &mut Outbox) {
+        let Some(request) = self.ranging.take_if(|r| r.beacon == dest) else {
+            tracing::warn!(member = %self.member, dest, "a two-way range nobody asked for: not published");
+            return;
+        };
+        let range = TwoWayRange {
+            auv: request.auv,
+            beacon: request.beacon,
+            ping_seq: request.ping_seq,
+            travel_time_ns: wire::ns_from_s(one_way_s.max(0.0)),
+        };
+        let reception = Reception {
+            header: Header {
+                t_ns: now_ns,
+                seq: self.receptions,
+            },
+            from: dest,
+            arrival_ns: now_ns,
+            frame: wire::encode(&AcousticFrame::Range(range)),
+        };
+        self.receptions += 1;
+        self.counters.received += 1;
+        out.publish(self.rx_key.clone(), &reception);
     }
 
     fn on_event(&mut self, now_ns: u64, event: ModemEvent, out: &mut Outbox) {
@@ -265,8 +331,12 @@ impl GatewayNode {
                 self.counters.received += 1;
                 out.publish(self.rx_key.clone(), &reception);
             }
-            ModemEvent::Sent { .. } | ModemEvent::Delivered { .. } | ModemEvent::Range { .. } => {}
+            ModemEvent::Range { dest, one_way_s } => self.on_range(now_ns, dest, one_way_s, out),
+            ModemEvent::Sent { .. } | ModemEvent::Delivered { .. } => {}
             ModemEvent::Failed { dest, reason } => {
+                if self.ranging.is_some_and(|r| r.beacon == dest) {
+                    self.ranging = None;
+                }
                 tracing::warn!(member = %self.member, dest, "transmission failed: {reason}");
                 self.check_hung(now_ns);
             }
@@ -418,6 +488,8 @@ mod tests {
         output: Vec<Vec<u8>>,
         refuse: Option<Refused>,
         stats: DriverStats,
+        /// The addresses ranged to.
+        ranges: Vec<u8>,
     }
 
     struct Scripted(Arc<Mutex<Script>>);
@@ -446,8 +518,13 @@ mod tests {
             s.requests.push(tx);
             Ok(())
         }
-        fn range(&mut self, _: u64, _: u8) -> Result<(), Refused> {
-            Err(Refused::NotReady)
+        fn range(&mut self, _: u64, dest: u8) -> Result<(), Refused> {
+            let mut s = self.0.lock().unwrap();
+            if let Some(r) = s.refuse.clone() {
+                return Err(r);
+            }
+            s.ranges.push(dest);
+            Ok(())
         }
         fn tick(&mut self, _: u64) {}
         fn next_deadline_ns(&self) -> Option<u64> {
@@ -521,6 +598,7 @@ mod tests {
             seq: 3,
             tx_time_us: t_us,
             position_cm: [100, 200],
+            velocity_cm_s: [0, 150],
         }))
     }
 
@@ -595,6 +673,83 @@ mod tests {
         let out = step(&mut auv, 12, vec![GatewayInput::Transmit(tx)]);
         assert!(out.rejections.is_empty());
         assert_eq!(auv.node.counters().unsent, 1);
+    }
+
+    #[test]
+    fn a_range_request_makes_the_modem_range_and_its_answer_is_published_as_a_two_way_range() {
+        let mut auv = rig("auv2");
+        let request = |auv, beacon| Transmit {
+            header: Header { t_ns: 5, seq: 0 },
+            from: 2,
+            frame: wire::encode(&AcousticFrame::RangeRequest(RangeRequest {
+                auv,
+                beacon,
+                ping_seq: 3,
+            })),
+        };
+        step(&mut auv, 10, vec![GatewayInput::Transmit(request(2, 0))]);
+        assert_eq!(auv.script.lock().unwrap().ranges, [0]);
+        assert!(
+            auv.script.lock().unwrap().requests.is_empty(),
+            "not sent as data"
+        );
+        // A range nobody asked for is not published; the one asked for is, from the beacon.
+        auv.script.lock().unwrap().events = vec![
+            ModemEvent::Range {
+                dest: 1,
+                one_way_s: 0.5,
+            },
+            ModemEvent::Range {
+                dest: 0,
+                one_way_s: 0.4123,
+            },
+        ];
+        let out = step(&mut auv, 2_000_000_000, vec![]);
+        let receptions: Vec<Reception> = out
+            .publications
+            .iter()
+            .filter(|p| p.key == "navstack/m/acoustic/rx/auv2")
+            .map(|p| wire::decode(&p.payload).unwrap())
+            .collect();
+        assert_eq!(receptions.len(), 1);
+        assert_eq!(
+            (receptions[0].from, receptions[0].arrival_ns),
+            (0, 2_000_000_000)
+        );
+        assert_eq!(
+            wire::decode::<AcousticFrame>(&receptions[0].frame).unwrap(),
+            AcousticFrame::Range(TwoWayRange {
+                auv: 2,
+                beacon: 0,
+                ping_seq: 3,
+                travel_time_ns: 412_300_000,
+            })
+        );
+        // Only once: a second answer finds no request waiting.
+        auv.script.lock().unwrap().events = vec![ModemEvent::Range {
+            dest: 0,
+            one_way_s: 0.4123,
+        }];
+        assert!(step(&mut auv, 2_100_000_000, vec![])
+            .publications
+            .iter()
+            .all(|p| p.key.ends_with("/link")));
+        // Another AUV's request is a bad input; one the modem cannot start is counted as unsent.
+        let out = step(
+            &mut auv,
+            3_000_000_000,
+            vec![GatewayInput::Transmit(request(1, 0))],
+        );
+        assert_eq!(out.rejections.len(), 1);
+        auv.script.lock().unwrap().refuse = Some(Refused::NotReady);
+        let out = step(
+            &mut auv,
+            3_100_000_000,
+            vec![GatewayInput::Transmit(request(2, 0))],
+        );
+        assert!(out.rejections.is_empty());
+        assert_eq!(auv.node.counters().unsent, 1);
+        assert_eq!(auv.script.lock().unwrap().ranges, [0]);
     }
 
     #[test]

@@ -130,7 +130,8 @@ impl BeaconPlanner {
     /// The model of every AUV's error just after the ping at step `k` from `beacon_m`. At step 0 it is the
     /// initial error. Later, each AUV's latest report (or the initial error) is aged to one period before
     /// t_k (growing both axes by α per second: the AUV dead-reckons), then the ping at t_k is applied as
-    /// the paper's range update, which adds the period's ατ.
+    /// the paper's range update, which adds the period's ατ (or, when the AUVs take turns to range and
+    /// it is not this AUV's, the period's ατ alone).
     fn model_at(&self, k: usize, beacon_m: Vec2) -> Vec<ErrorEllipse> {
         let tau_s = self.mission.model.tau_s;
         let alpha = self.mission.model.alpha_m2_per_s;
@@ -139,16 +140,22 @@ impl BeaconPlanner {
         self.beliefs
             .iter()
             .zip(auvs)
-            .map(|(belief, auv)| {
+            .enumerate()
+            .map(|(j, (belief, auv))| {
                 if k == 0 {
                     return belief.ellipse;
                 }
                 let age_s = (t_s - belief.t_s - tau_s).max(0.0);
-                belief.ellipse.after_no_range(alpha * age_s).after_range(
-                    auv - beacon_m,
-                    self.scenario.sigma_sq_m2(),
-                    self.scenario.alpha_tau_m2(),
-                )
+                let aged = belief.ellipse.after_no_range(alpha * age_s);
+                if self.scenario.ranges_at(k, j) {
+                    aged.after_range(
+                        auv - beacon_m,
+                        self.scenario.sigma_sq_m2(),
+                        self.scenario.alpha_tau_m2(),
+                    )
+                } else {
+                    aged.after_no_range(self.scenario.alpha_tau_m2())
+                }
             })
             .collect()
     }
@@ -218,11 +225,13 @@ impl BeaconPlanner {
 
     /// The ping of step `k`, decided at the fix `nav` (the beacon at `position`) with the turn
     /// `turn_rad`: it leaves `[ranging] ping_delay_s` after the fix, from where the beacon is then (it
-    /// holds its new heading for the period; the delay is shorter than the period), and says so.
+    /// holds its new heading for the period; the delay is shorter than the period), and says so, with
+    /// the velocity it holds.
     fn ping(&self, k: usize, nav: &NavFix, position: Vec2, turn_rad: f64) -> Transmit {
         let delay_s = self.mission.ranging.ping_delay_s;
         let heading = navcore::geometry::unit(nav.heading_rad + turn_rad);
-        let at = position + heading * (self.speed_mps * delay_s);
+        let velocity = heading * self.speed_mps;
+        let at = position + velocity * delay_s;
         let t_ns = nav.header.t_ns + wire::ns_from_s(delay_s);
         Transmit {
             header: Header {
@@ -235,6 +244,10 @@ impl BeaconPlanner {
                 seq: k as u16,
                 tx_time_us: t_ns / 1000,
                 position_cm: [acoustic::cm_from_m(at.x), acoustic::cm_from_m(at.y)],
+                velocity_cm_s: [
+                    acoustic::cm_s_from_m_s(velocity.x),
+                    acoustic::cm_s_from_m_s(velocity.y),
+                ],
             })),
         }
     }
@@ -338,6 +351,13 @@ impl Node for PlannerNode {
                     "a ping (from modem address {}) on the beacon's receptions",
                     ping.beacon
                 ))),
+                AcousticFrame::RangeRequest(_) | AcousticFrame::Range(_) => {
+                    Err(Refusal::Unexpected(format!(
+                        "a two-way range (from modem address {}) on the beacon's receptions: it is \
+                         the AUV's modem's, not the beacon's",
+                        reception.from
+                    )))
+                }
             }
         } else if key == self.nav_key {
             decode_checked(payload).map(Input::Nav)

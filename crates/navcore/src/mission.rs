@@ -241,7 +241,17 @@ impl Mission {
     /// The planning problem of this mission.
     pub fn scenario(&self) -> Scenario {
         let paths: Vec<SurveyPath> = self.auvs.iter().map(|a| a.path.clone()).collect();
-        Scenario::new(self.scenario_params(), &paths)
+        Scenario::new(self.scenario_params(), &paths).with_range_turns(self.range_turns())
+    }
+
+    /// How many pings an AUV waits between its ranges: 1 with one-way travel time (every AUV hears
+    /// every ping), the number of AUVs with two-way travel time (one AUV interrogates the beacon per
+    /// ping, in turn: the AUV with index k mod N after ping k).
+    pub fn range_turns(&self) -> usize {
+        match self.ranging.mode {
+            RangingMode::Owtt => 1,
+            RangingMode::Twtt => self.auvs.len().max(1),
+        }
     }
 
     /// The numbers of [`Self::scenario`].
@@ -688,12 +698,6 @@ impl RawMission {
                     "expected less than model.tau_s ({} s), got {ping_delay_s}",
                     model.tau_s
                 ),
-            ));
-        }
-        if self.ranging.mode == RangingMode::Twtt {
-            return Err(invalid(
-                "ranging.mode",
-                "\"twtt\" (two-way travel time) is not built yet: use \"owtt\"",
             ));
         }
         let ranging = RangingParams {

@@ -47,6 +47,8 @@ pub struct Scenario {
     /// An upper bound on how far AUV j moves relative to the beacon from step t to t + 1:
     /// τ s_B + |x_j(t+1) − x_j(t)|, at `relative_step_m[t * n_auvs + j]`, for t in 0..T.
     relative_step_m: Vec<f64>,
+    /// AUV j receives the range of step t only when t ≡ j (mod this): 1 is every AUV at every step.
+    range_turns: usize,
 }
 
 impl Scenario {
@@ -88,7 +90,28 @@ impl Scenario {
             beacon_step_m,
             auv_positions_m: positions_m,
             relative_step_m,
+            range_turns: 1,
         }
+    }
+
+    /// The same problem where the AUVs take turns to range: at step t only AUV j with t ≡ j (mod
+    /// `turns`) receives a range, the others dead-reckon through it (two-way travel time: one AUV
+    /// interrogates the beacon per ping, or the replies would collide). `turns` = 1 (the default, the
+    /// paper's model) is every AUV at every step; 0 is taken as 1.
+    pub fn with_range_turns(mut self, turns: usize) -> Self {
+        self.range_turns = turns.max(1);
+        self
+    }
+
+    /// How many turns the AUVs take to range ([`Self::with_range_turns`]).
+    pub fn range_turns(&self) -> usize {
+        self.range_turns
+    }
+
+    /// Whether AUV `j` receives the range of step `t`.
+    #[inline]
+    pub fn ranges_at(&self, t: usize, j: usize) -> bool {
+        self.range_turns == 1 || t % self.range_turns == j % self.range_turns
     }
 
     /// The parameters this problem was built from.
@@ -134,8 +157,9 @@ impl Scenario {
     }
 
     /// The transition T(S_t, a) of the paper's dynamic program: the beacon at step `t` in `beacon` turns by
-    /// `turn` and runs one period; every AUV receives a range at t + 1, and its ellipse in `from` is
-    /// updated (eqs. 2–4) into `to`, and the squared range to it written to `range_sq_m2`. Returns the
+    /// `turn` and runs one period; every AUV receives a range at t + 1 (or, taking turns, those whose
+    /// turn it is: [`Self::ranges_at`]; the others grow by ατ), and its ellipse in `from` is updated
+    /// (eqs. 2–4) into `to`, and the squared range to it written to `range_sq_m2`. Returns the
     /// beacon's new state, the cost Σ_j (ε² + ε̄²) at t + 1 (eq. 13) and the constraint violation Σ_j of
     /// [`Self::violation_m`] (0 when eq. 8 holds).
     #[inline]
@@ -156,13 +180,19 @@ impl Scenario {
         let mut cost = 0.0;
         let mut violation = 0.0;
         let auvs = self.auv_positions_at(t + 1);
-        for (((auv, old), new), range_sq) in auvs.iter().zip(from).zip(to).zip(range_sq_m2) {
+        for (j, (((auv, old), new), range_sq)) in
+            auvs.iter().zip(from).zip(to).zip(range_sq_m2).enumerate()
+        {
             let beacon_to_auv = auv - next.position_m;
             let r_sq = beacon_to_auv.norm_squared();
             if r_sq < min_sq || r_sq > max_sq {
                 violation += self.violation_m(r_sq.sqrt());
             }
-            *new = old.after_range(beacon_to_auv, self.sigma_sq_m2, self.alpha_tau_m2);
+            *new = if self.ranges_at(t + 1, j) {
+                old.after_range(beacon_to_auv, self.sigma_sq_m2, self.alpha_tau_m2)
+            } else {
+                old.after_no_range(self.alpha_tau_m2)
+            };
             *range_sq = r_sq;
             cost += new.cost_m2();
         }
@@ -177,6 +207,12 @@ impl Scenario {
     /// 1 / ((1 − sin²γ)/ε̄² + sin²γ/ε²), increasing in ε̄² and, when ε̄ > ε, decreasing in sin²γ, so
     /// ε̄'² ≥ ε²ε̄² / (ε² + (ε̄² − ε²) S) + ατ; the range after the step is at least r − Δ. Iterating gives
     /// a lower bound on every future ε̄², and ε² is σ² after every range.
+    ///
+    /// When the AUVs take turns ([`Self::with_range_turns`]) an ellipse keeps its axis through the
+    /// steps it is not ranged, both axes growing by ατ, while the bearing goes on turning: its next
+    /// range sees the bearing turned by at most asin(D / r), D the sum of the Δ since the axis was set
+    /// and r the range then. An axis set before step `t` (the AUV not ranged at `t`) may be at any
+    /// angle, so its next range takes sin²γ ≤ 1.
     #[inline]
     pub(crate) fn future_cost_lower_bound(
         &self,
@@ -185,6 +221,9 @@ impl Scenario {
         ellipses: &[ErrorEllipse],
         range_sq_m2: &[f64],
     ) -> f64 {
+        if self.range_turns > 1 {
+            return self.future_cost_lower_bound_taking_turns(t, remaining, ellipses, range_sq_m2);
+        }
         let mut total = 0.0;
         for (j, (ellipse, &range_sq)) in ellipses.iter().zip(range_sq_m2).enumerate() {
             let mut eps_sq = ellipse.eps_sq_m2;
@@ -206,6 +245,52 @@ impl Scenario {
                 eps_sq = self.sigma_sq_m2;
                 total += eps_sq + epsbar_sq;
                 range_m = (range_m - delta_m).max(0.0);
+            }
+        }
+        total
+    }
+
+    /// [`Self::future_cost_lower_bound`] when the AUVs take turns to range.
+    fn future_cost_lower_bound_taking_turns(
+        &self,
+        t: usize,
+        remaining: usize,
+        ellipses: &[ErrorEllipse],
+        range_sq_m2: &[f64],
+    ) -> f64 {
+        let mut total = 0.0;
+        for (j, (ellipse, &range_sq)) in ellipses.iter().zip(range_sq_m2).enumerate() {
+            let mut eps_sq = ellipse.eps_sq_m2;
+            let mut epsbar_sq = ellipse.epsbar_sq_m2;
+            let mut range_m = range_sq.sqrt();
+            // The range when the axis was set (a lower bound), and how far the AUV has moved
+            // relative to the beacon since; None: the axis may be at any angle.
+            let mut axis: Option<(f64, f64)> = self.ranges_at(t, j).then_some((range_m, 0.0));
+            for k in 0..remaining {
+                let delta_m = self.relative_step_m[(t + k) * self.n_auvs + j];
+                if let Some((_, moved_m)) = axis.as_mut() {
+                    *moved_m += delta_m;
+                }
+                range_m = (range_m - delta_m).max(0.0);
+                if !self.ranges_at(t + k + 1, j) {
+                    eps_sq += self.alpha_tau_m2;
+                    epsbar_sq += self.alpha_tau_m2;
+                    total += eps_sq + epsbar_sq;
+                    continue;
+                }
+                let sin_sq_max = match axis {
+                    Some((r_m, moved_m)) if r_m > moved_m => (moved_m / r_m).powi(2),
+                    _ => 1.0,
+                };
+                let denom = if epsbar_sq > eps_sq {
+                    eps_sq + (epsbar_sq - eps_sq) * sin_sq_max
+                } else {
+                    eps_sq
+                };
+                epsbar_sq = eps_sq * epsbar_sq / denom + self.alpha_tau_m2;
+                eps_sq = self.sigma_sq_m2;
+                total += eps_sq + epsbar_sq;
+                axis = Some((range_m, 0.0));
             }
         }
         total

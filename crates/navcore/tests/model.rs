@@ -544,6 +544,53 @@ fn transition_moves_the_beacon_by_tau_times_speed_and_ranges_from_the_new_positi
 }
 
 #[test]
+fn taking_turns_only_the_auv_whose_turn_it_is_is_ranged() {
+    // Two AUVs, two turns: step 1 is AUV 1's (1 mod 2), step 2 AUV 0's. From circles ε0 = 1 with σ = 1,
+    // ατ = 1: the AUV ranged gets ε'² = 1, ε̄'² = 2; the other dead-reckons to 2 and 2.
+    let mut params = table_one(2);
+    params.actions = 1;
+    let positions = vec![
+        Vec2::new(100.0, 0.0),
+        Vec2::new(0.0, 100.0),
+        Vec2::new(100.0, 0.0),
+        Vec2::new(0.0, 100.0),
+        Vec2::new(100.0, 0.0),
+        Vec2::new(0.0, 100.0),
+    ];
+    let s = Scenario::from_positions(params, 2, positions).with_range_turns(2);
+    assert_eq!(s.range_turns(), 2);
+    let beacon = BeaconState::new(Vec2::new(0.0, 0.0), 0.0);
+    let turn = s.turns().turns()[0];
+    let from = [ErrorEllipse::circle(1.0); 2];
+    let mut ellipses = [ErrorEllipse::circle(0.0); 2];
+    let mut range_sq = [0.0; 2];
+    let (next, cost, _) = s.transition(0, &beacon, &turn, &from, &mut ellipses, &mut range_sq);
+    assert_eq!(
+        (ellipses[0].eps_sq_m2, ellipses[0].epsbar_sq_m2),
+        (2.0, 2.0)
+    );
+    assert_close(ellipses[1].eps_sq_m2, 1.0, 1e-15, "AUV 1 ranged: eps^2");
+    assert_close(
+        ellipses[1].epsbar_sq_m2,
+        2.0,
+        1e-12,
+        "AUV 1 ranged: epsbar^2",
+    );
+    assert_close(cost, 7.0, 1e-12, "cost");
+    let from = ellipses;
+    s.transition(1, &next, &turn, &from, &mut ellipses, &mut range_sq);
+    assert_close(ellipses[0].eps_sq_m2, 1.0, 1e-15, "AUV 0 ranged at step 2");
+    assert_eq!(
+        (ellipses[1].eps_sq_m2, ellipses[1].epsbar_sq_m2),
+        (from[1].eps_sq_m2 + 1.0, from[1].epsbar_sq_m2 + 1.0),
+        "AUV 1 dead-reckons through step 2"
+    );
+    // One turn is the paper's model: every AUV ranged at every step.
+    let every = Scenario::from_positions(params, 2, vec![Vec2::new(100.0, 0.0); 6]);
+    assert!((0..3).all(|t| every.ranges_at(t, 0) && every.ranges_at(t, 1)));
+}
+
+#[test]
 fn violation_sums_both_sides_over_every_auv() {
     // Dmin = 100, Dmax = 1000. One AUV at 60 m (40 short) and one at 1300 m (300 beyond): 340.
     // Beacon at the origin heading 0 with A = 1, so after one step it is at (15, 0).

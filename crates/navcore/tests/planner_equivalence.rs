@@ -210,6 +210,27 @@ proptest! {
 }
 
 proptest! {
+    #![proptest_config(ProptestConfig::with_cases(512))]
+
+    /// The AUVs taking turns to range (two-way travel time): an AUV dead-reckons through the others'
+    /// turns, its ellipse's axis left behind by the bearing, and the pruning bound must allow for it.
+    #[test]
+    fn decisions_agree_when_the_auvs_take_turns(
+        c in case(1usize..=8, actions_and_look_ahead(16807)),
+        turns in 2usize..=3,
+        t_frac in 0.0f64..1.0,
+    ) {
+        let s = c.scenario().with_range_turns(turns);
+        let t = ((t_frac * s.steps() as f64) as usize).min(s.steps() - 1);
+        let exhaustive = decide_exhaustive(&s, c.strategy(), t, &c.beacon, &c.ellipses);
+        for threads in [1, 2] {
+            let bnb = Planner::with_threads(&s, c.strategy(), threads).decide(&s, t, &c.beacon, &c.ellipses);
+            assert_same(&bnb, &exhaustive, &format!("{} A={} at t={t}, {turns} turns, {threads} threads", c.strategy(), c.params.actions))?;
+        }
+    }
+}
+
+proptest! {
     #![proptest_config(ProptestConfig::with_cases(256))]
 
     /// One planner reused for several unrelated decisions of the same scenario: whatever it carries over

@@ -1,8 +1,20 @@
 //! The survey-auv-localizer process (DESIGN.md section 1; one per survey AUV): dead reckoning from the
-//! velocity the AUV's sensors measure, fused with one-way-travel-time ranges to the beacon in
-//! [`navcore::ekf::RangeEkf`]. It publishes the estimate and its covariance for everyone, and answers each
-//! ping with a compact [`wire::acoustic::ErrorReport`] sent back to the beacon through the acoustic channel,
-//! so that an online planner can replace its model of this AUV's error.
+//! velocity the AUV's sensors measure, fused with ranges to the beacon in [`navcore::ekf::RangeEkf`]. It
+//! publishes the estimate and its covariance for everyone, and answers each range with a compact
+//! [`wire::acoustic::ErrorReport`] sent back to the beacon through the acoustic channel, so that an
+//! online planner can replace its model of this AUV's error.
+//!
+//! Ranges come one of two ways (`[ranging] mode`):
+//! - **One-way travel time** (`owtt`, synchronised clocks): every ping is a range, c × (arrival − the
+//!   ping's transmit time), to the beacon where the ping says it was.
+//! - **Two-way travel time** (`twtt`, no shared clock): after ping k the AUV whose turn it is (index
+//!   k mod N of the mission's N AUVs) asks its modem to interrogate the beacon's
+//!   ([`wire::acoustic::RangeRequest`]); the modem answers with the one-way travel time
+//!   ([`wire::acoustic::TwoWayRange`]). The beacon answered at about the reply's arrival less the
+//!   travel time, and the ping arrived at its transmit time plus about the same travel time, so the
+//!   beacon had moved on from the ping's position for (reply arrival − ping arrival), both on the
+//!   AUV's own clock: the range is fused against ping position + ping velocity × that interval, at
+//!   the reply's arrival less the travel time. No clock offset enters.
 //!
 //! The estimator is sans-IO: [`Localizer`] turns one step's inbox into the messages to publish with one
 //! pure call ([`Localizer::step`]), so tests drive it without a bus. [`LocalizerNode`] is the node the
@@ -19,9 +31,9 @@
 //! its own time (linearised about the estimate as it stood then).
 
 use navcore::ekf::{EkfError, RangeEkf, RangeOutcome};
-use navcore::mission::Mission;
+use navcore::mission::{Mission, RangingMode};
 use navcore::Vec2;
-use wire::acoustic::{self, AcousticFrame, BeaconPing, ErrorReport};
+use wire::acoustic::{self, AcousticFrame, BeaconPing, ErrorReport, RangeRequest, TwoWayRange};
 use wire::channel::{Reception, Transmit};
 use wire::nav::Estimate;
 use wire::node::{decode_checked, Digest, Node, NodeError, Outbox, Refusal};
@@ -89,6 +101,22 @@ pub enum LocalizerError {
         /// Where the previous interval ended (s; 0 before the first).
         previous_end_s: f64,
     },
+    /// A two-way range that does not answer this AUV's last interrogation (another AUV's, or for a
+    /// ping this AUV did not interrogate after, or repeated).
+    #[error(
+        "two-way range for AUV address {auv} after ping {ping_seq}: expected one for address {address} \
+         after ping {expected}"
+    )]
+    UnexpectedRange {
+        /// The range's AUV address.
+        auv: u8,
+        /// Its ping.
+        ping_seq: u16,
+        /// This AUV's address.
+        address: u8,
+        /// The ping of the interrogation waiting for its answer, if any.
+        expected: String,
+    },
     /// The filter refused an input (time going backwards, a non-finite velocity, a beacon exactly at the
     /// estimate, ...).
     #[error("{context}: {source}")]
@@ -100,20 +128,41 @@ pub enum LocalizerError {
     },
 }
 
-/// A range the localizer took from a ping, and what the filter did with it (for logs and tests).
+/// A range the localizer took, and what the filter did with it (for logs and tests).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct RangeFix {
-    /// When the ping arrived (ns since the mission start).
+    /// When the range was measured (ns since the mission start): a ping's arrival (one-way), or the
+    /// reply's arrival less the travel time (two-way).
     pub arrival_ns: u64,
-    /// The beacon's position at transmission, from the ping (m).
+    /// The beacon's position then, from the ping (m).
     pub beacon_m: Vec2,
-    /// The one-way-travel-time range, c × (arrival − transmit) (m).
+    /// The range: c × (arrival − transmit), or c × the two-way range's one-way travel time (m).
     pub range_m: f64,
     /// Fused or gated out, with the innovation.
     pub outcome: RangeOutcome,
 }
 
-/// What a ping leads to: the range, the estimate after it, and the error report to send to the beacon.
+/// What a received frame leads to.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Heard {
+    /// A range was fused (a ping with one-way travel time, a two-way range).
+    Fused(Outcome),
+    /// A ping with two-way travel time on this AUV's turn: the interrogation to hand to the modem, on
+    /// [`wire::keys::acoustic_tx`].
+    Interrogate(Transmit),
+}
+
+impl Heard {
+    /// The fused range's outcome, if that is what it was.
+    pub fn fused(self) -> Option<Outcome> {
+        match self {
+            Heard::Fused(outcome) => Some(outcome),
+            Heard::Interrogate(_) => None,
+        }
+    }
+}
+
+/// What a range leads to: the range, the estimate after it, and the error report to send to the beacon.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Outcome {
     /// The range and the filter's verdict on it.
@@ -201,6 +250,24 @@ pub struct Localizer {
     estimates: u64,
     /// Error reports produced so far (the next one's sequence number).
     reports: u64,
+    /// One-way or two-way travel time.
+    mode: RangingMode,
+    /// With two-way travel time, the AUVs take turns: this AUV interrogates after ping k when
+    /// k mod `turns` = its index.
+    turns: usize,
+    /// Interrogations handed to the modem so far (the next one's sequence number).
+    requests: u64,
+    /// With two-way travel time, the ping of the interrogation waiting for its answer, and when it
+    /// arrived (ns, this AUV's clock).
+    pending: Option<(BeaconPing, u64)>,
+}
+
+/// The beacon's position in a ping (m).
+fn ping_position(ping: &BeaconPing) -> Vec2 {
+    Vec2::new(
+        acoustic::m_from_cm(ping.position_cm[0]),
+        acoustic::m_from_cm(ping.position_cm[1]),
+    )
 }
 
 /// Nanoseconds to microseconds, rounded to the nearest.
@@ -242,6 +309,10 @@ impl Localizer {
             resumed: false,
             estimates: 0,
             reports: 0,
+            mode: mission.ranging.mode,
+            turns: mission.range_turns(),
+            requests: 0,
+            pending: None,
         })
     }
 
@@ -282,12 +353,16 @@ impl Localizer {
                 Input::DeadReckoning(dr) => {
                     out.push(Publication::Estimate(self.on_dead_reckoning(dr)?));
                 }
-                Input::Reception(rx) => {
-                    if let Some(outcome) = self.on_reception(rx)? {
+                Input::Reception(rx) => match self.on_reception(rx)? {
+                    Some(Heard::Fused(outcome)) => {
                         out.push(Publication::Estimate(outcome.estimate));
                         out.push(Publication::Transmit(outcome.transmit));
                     }
-                }
+                    Some(Heard::Interrogate(transmit)) => {
+                        out.push(Publication::Transmit(transmit));
+                    }
+                    None => {}
+                },
             }
         }
         Ok(out)
@@ -397,19 +472,21 @@ impl Localizer {
         Ok(())
     }
 
-    /// A received frame; for a ping: the range fix, the estimate after it, and the ErrorReport (already
-    /// encoded through [`wire::encode`] in the returned Transmit) to send back to the beacon.
+    /// A received frame: a range to fuse (a ping with one-way travel time, a two-way range), giving the
+    /// fix, the estimate after it and the ErrorReport (already encoded through [`wire::encode`] in the
+    /// returned Transmit) to send back to the beacon; or, for a ping with two-way travel time on this
+    /// AUV's turn, the interrogation to hand to the modem.
     ///
-    /// Reports (other AUVs' frames) are not for us: `Ok(None)`. A frame that does not decode is an error
-    /// naming the sender.
+    /// Reports (other AUVs' frames), and pings with two-way travel time on other AUVs' turns, are not
+    /// for us: `Ok(None)`. A frame that does not decode is an error naming the sender, and so is a
+    /// two-way range that answers no interrogation of ours.
     ///
-    /// The range is c × (arrival − transmit) from the ping's transmit time; the filter predicts to the
-    /// arrival with the latest DR velocity and fuses it there (gated; a rejected range still gets a
-    /// report). A frame that arrived before the filter's time (delivered after the DR of its interval,
-    /// e.g. with a long modem latency) is fused at the filter's time against the beacon moved by the
-    /// AUV's dead-reckoned motion since the arrival, which is the same range seen from where the AUV is
-    /// now.
-    pub fn on_reception(&mut self, rx: &Reception) -> Result<Option<Outcome>, LocalizerError> {
+    /// The filter predicts to the range's time with the latest DR velocity and fuses it there (gated;
+    /// a rejected range still gets a report). A range measured before the filter's time (delivered
+    /// after the DR of its interval, e.g. with a long modem latency) is fused at the filter's time
+    /// against the beacon moved by the AUV's dead-reckoned motion since then, which is the same range
+    /// seen from where the AUV is now.
+    pub fn on_reception(&mut self, rx: &Reception) -> Result<Option<Heard>, LocalizerError> {
         let arrival_s = s_from_ns(rx.arrival_ns);
         let frame =
             wire::decode::<AcousticFrame>(&rx.frame).map_err(|source| LocalizerError::Frame {
@@ -417,58 +494,130 @@ impl Localizer {
                 arrival_s,
                 source,
             })?;
-        let ping: BeaconPing = match frame {
-            AcousticFrame::Ping(ping) => ping,
-            AcousticFrame::Report(_) => return Ok(None),
+        match (frame, self.mode) {
+            (AcousticFrame::Ping(ping), RangingMode::Owtt) => {
+                // Signed: noise or an outlier may put the arrival before the transmission; the gate
+                // judges it.
+                let travel_ns = i128::from(rx.arrival_ns) - i128::from(ping.tx_time_us) * 1000;
+                let range_m = self.sound_speed_mps * (travel_ns as f64 / NS_PER_S);
+                let context = format!(
+                    "ping {} from modem address {} arriving at t = {arrival_s} s",
+                    ping.seq, rx.from
+                );
+                let fix = self.fuse(rx, rx.arrival_ns, ping_position(&ping), range_m, &context)?;
+                Ok(Some(Heard::Fused(fix)))
+            }
+            (AcousticFrame::Ping(ping), RangingMode::Twtt) => {
+                let index = usize::from(self.address) - 1;
+                if usize::from(ping.seq) % self.turns != index % self.turns {
+                    return Ok(None);
+                }
+                self.pending = Some((ping, rx.arrival_ns));
+                let transmit = Transmit {
+                    header: Header {
+                        t_ns: rx.header.t_ns.max(rx.arrival_ns),
+                        seq: self.requests,
+                    },
+                    from: self.address,
+                    frame: wire::encode(&AcousticFrame::RangeRequest(RangeRequest {
+                        auv: self.address,
+                        beacon: ping.beacon,
+                        ping_seq: ping.seq,
+                    })),
+                };
+                self.requests += 1;
+                Ok(Some(Heard::Interrogate(transmit)))
+            }
+            (AcousticFrame::Range(range), _) => self.on_two_way_range(rx, &range).map(Some),
+            (AcousticFrame::Report(_) | AcousticFrame::RangeRequest(_), _) => Ok(None),
+        }
+    }
+
+    /// A two-way range answering the pending interrogation: fused at the reply's arrival less the
+    /// travel time, against the beacon's position then, extrapolated from the ping (module docs).
+    fn on_two_way_range(
+        &mut self,
+        rx: &Reception,
+        range: &TwoWayRange,
+    ) -> Result<Heard, LocalizerError> {
+        let (ping, ping_arrival_ns) = match self.pending {
+            Some((ping, at)) if range.auv == self.address && range.ping_seq == ping.seq => {
+                (ping, at)
+            }
+            pending => {
+                return Err(LocalizerError::UnexpectedRange {
+                    auv: range.auv,
+                    ping_seq: range.ping_seq,
+                    address: self.address,
+                    expected: pending.map_or("none (no interrogation waits)".into(), |(p, _)| {
+                        p.seq.to_string()
+                    }),
+                })
+            }
         };
-        // Signed: noise or an outlier may put the arrival before the transmission; the gate judges it.
-        let travel_ns = i128::from(rx.arrival_ns) - i128::from(ping.tx_time_us) * 1000;
-        let range_m = self.sound_speed_mps * (travel_ns as f64 / NS_PER_S);
-        let beacon_m = Vec2::new(
-            acoustic::m_from_cm(ping.position_cm[0]),
-            acoustic::m_from_cm(ping.position_cm[1]),
+        self.pending = None;
+        let moved_s = (rx.arrival_ns as f64 - ping_arrival_ns as f64) / NS_PER_S;
+        let velocity = Vec2::new(
+            acoustic::m_s_from_cm_s(ping.velocity_cm_s[0]),
+            acoustic::m_s_from_cm_s(ping.velocity_cm_s[1]),
         );
-        let context = || {
-            format!(
-                "ping {} from modem address {} arriving at t = {arrival_s} s",
-                ping.seq, rx.from
-            )
+        let beacon_m = ping_position(&ping) + velocity * moved_s;
+        let range_m = self.sound_speed_mps * (range.travel_time_ns as f64 / NS_PER_S);
+        let measured_ns = rx.arrival_ns.saturating_sub(range.travel_time_ns);
+        let context = format!(
+            "two-way range after ping {} from modem address {}, the reply arriving at t = {} s",
+            ping.seq,
+            rx.from,
+            s_from_ns(rx.arrival_ns)
+        );
+        self.fuse(rx, measured_ns, beacon_m, range_m, &context)
+            .map(Heard::Fused)
+    }
+
+    /// Fuses `range_m` to the beacon at `beacon_m`, measured at `measured_ns`, and makes the estimate
+    /// and the report that follow. `rx` is the reception that brought it (the report answers when it
+    /// was handed over).
+    fn fuse(
+        &mut self,
+        rx: &Reception,
+        measured_ns: u64,
+        beacon_m: Vec2,
+        range_m: f64,
+        context: &str,
+    ) -> Result<Outcome, LocalizerError> {
+        let measured_s = s_from_ns(measured_ns);
+        let ekf_error = |source| LocalizerError::Ekf {
+            context: context.to_owned(),
+            source,
         };
         // No dead reckoning for over two periods (a partition, a restart): carry the estimate along the
         // planned path, with the uncertainty that goes with it, before the range is weighed against it.
         // One late period is not a gap: its message may still come and be folded in.
-        if rx.arrival_ns > self.dr_end_ns.saturating_add(2 * self.tau_ns) {
-            self.bridge_gap(arrival_s)?;
+        if measured_ns > self.dr_end_ns.saturating_add(2 * self.tau_ns) {
+            self.bridge_gap(measured_s)?;
             // The interval whose message comes next began before the bridge's end.
             self.resumed = true;
         }
-        let seen_from_m = if rx.arrival_ns >= self.t_ns {
+        let seen_from_m = if measured_ns >= self.t_ns {
             self.ekf
-                .predict(arrival_s, self.velocity_mps, self.alpha_m2_per_s)
-                .map_err(|source| LocalizerError::Ekf {
-                    context: context(),
-                    source,
-                })?;
-            self.t_ns = rx.arrival_ns;
+                .predict(measured_s, self.velocity_mps, self.alpha_m2_per_s)
+                .map_err(ekf_error)?;
+            self.t_ns = measured_ns;
             beacon_m
         } else {
-            let lag_s = (self.t_ns - rx.arrival_ns) as f64 / NS_PER_S;
+            let lag_s = (self.t_ns - measured_ns) as f64 / NS_PER_S;
             beacon_m + self.velocity_mps * lag_s
         };
         let outcome = self
             .ekf
             .update_range(seen_from_m, range_m, self.range_sigma_m)
-            .map_err(|source| LocalizerError::Ekf {
-                context: context(),
-                source,
-            })?;
+            .map_err(ekf_error)?;
         if let RangeOutcome::Rejected { innovation_m, nis } = outcome {
             tracing::debug!(
                 auv = self.address,
-                ping = ping.seq,
                 innovation_m,
                 nis,
-                "range gated out"
+                "range gated out: {context}"
             );
         }
         let estimate = self.next_estimate();
@@ -485,9 +634,9 @@ impl Localizer {
         };
         debug_assert!(transmit.frame.len() <= acoustic::MAX_REPORT_BYTES);
         self.reports += 1;
-        Ok(Some(Outcome {
+        Ok(Outcome {
             fix: RangeFix {
-                arrival_ns: rx.arrival_ns,
+                arrival_ns: measured_ns,
                 beacon_m,
                 range_m,
                 outcome,
@@ -495,7 +644,7 @@ impl Localizer {
             estimate,
             report,
             transmit,
-        }))
+        })
     }
 
     /// The current estimate as published, numbered with the next estimate sequence number.
@@ -567,6 +716,9 @@ impl Localizer {
             self.velocity_mps.y.to_bits(),
             self.estimates,
             self.reports,
+            self.requests,
+            self.pending
+                .map_or(u64::MAX, |(p, at)| u64::from(p.seq) ^ at.rotate_left(16)),
         ]
         .iter()
         .fold(Digest::new(), |mut d, &word| {
@@ -660,9 +812,12 @@ impl Node for LocalizerNode {
                     Err(e) => out.reject(self.dr_key.clone(), e),
                 },
                 Input::Reception(rx) => match self.localizer.on_reception(rx) {
-                    Ok(Some(outcome)) => {
+                    Ok(Some(Heard::Fused(outcome))) => {
                         out.publish(self.estimate_key.clone(), &outcome.estimate);
                         out.publish(self.tx_key.clone(), &outcome.transmit);
+                    }
+                    Ok(Some(Heard::Interrogate(transmit))) => {
+                        out.publish(self.tx_key.clone(), &transmit);
                     }
                     Ok(None) => {}
                     Err(e) => out.reject(self.rx_key.clone(), e),

@@ -6,7 +6,7 @@ use navcore::ekf::{RangeEkf, RangeOutcome};
 use navcore::mission::Mission;
 use navcore::rng::RandomStream;
 use navcore::Vec2;
-use survey_auv_localizer::{Input, Localizer, LocalizerError, Publication, GATE_NIS};
+use survey_auv_localizer::{Heard, Input, Localizer, LocalizerError, Publication, GATE_NIS};
 use wire::acoustic::{self, AcousticFrame, BeaconPing, ErrorReport, MAX_REPORT_BYTES};
 use wire::channel::Reception;
 use wire::nav::Estimate;
@@ -70,6 +70,7 @@ fn ping(seq: u16, tx_s: f64, beacon_m: Vec2, arrival_s: f64) -> Reception {
             acoustic::cm_from_m(beacon_m.x),
             acoustic::cm_from_m(beacon_m.y),
         ],
+        velocity_cm_s: [0, 0],
     });
     let arrival_ns = ns_from_s(arrival_s);
     Reception {
@@ -164,6 +165,8 @@ fn ranges_are_fused_at_arrival_and_the_mean_ends_on_exact_dead_reckoning_plus_th
     let a = loc
         .on_reception(&ping(0, 4.0, beacon_a, 4.2))
         .unwrap()
+        .unwrap()
+        .fused()
         .unwrap();
     assert_eq!(
         a.estimate.header,
@@ -191,6 +194,8 @@ fn ranges_are_fused_at_arrival_and_the_mean_ends_on_exact_dead_reckoning_plus_th
     let b = loc
         .on_reception(&ping(1, 13.25, beacon_b, 13.5))
         .unwrap()
+        .unwrap()
+        .fused()
         .unwrap();
     assert_eq!(
         b.estimate.header,
@@ -248,7 +253,7 @@ fn the_report_fits_the_modem_and_decodes_back_to_the_estimate() {
     let mut loc = auv2();
     loc.on_dead_reckoning(&dr(1, Vec2::new(1.5, 0.0))).unwrap();
     let rx = ping(1, 10.0, Vec2::new(205.0, 261.0), 10.2);
-    let out = loc.on_reception(&rx).unwrap().unwrap();
+    let out = loc.on_reception(&rx).unwrap().unwrap().fused().unwrap();
     assert!(matches!(out.fix.outcome, RangeOutcome::Accepted { .. }));
 
     let frame = &out.transmit.frame;
@@ -429,6 +434,8 @@ fn a_range_after_a_long_gap_is_weighed_against_the_planned_path_not_gated_out() 
     let out = loc
         .on_reception(&ping(3, tx_s, beacon, arrival_s))
         .unwrap()
+        .unwrap()
+        .fused()
         .unwrap();
     assert!(
         matches!(out.fix.outcome, RangeOutcome::Accepted { .. }),
@@ -454,6 +461,8 @@ fn a_resumed_localizer_starts_from_the_estimate_and_takes_the_next_interval() {
     let out = first
         .on_reception(&ping(0, 14.9, Vec2::new(300.0, 40.0), 15.1))
         .unwrap()
+        .unwrap()
+        .fused()
         .unwrap();
     // The process dies; a new one resumes from the last published estimate (at 15.1 s).
     let mut resumed = Localizer::resume(&m, "auv2", &out.estimate).unwrap();
@@ -484,10 +493,15 @@ fn dead_reckoning_that_comes_after_a_later_range_is_folded_in_not_refused() {
     let mut in_order = auv2();
     in_order.on_dead_reckoning(&dr(1, v0)).unwrap();
     in_order.on_dead_reckoning(&dr(2, v1)).unwrap();
-    in_order.on_reception(&rx).unwrap().unwrap();
+    in_order
+        .on_reception(&rx)
+        .unwrap()
+        .unwrap()
+        .fused()
+        .unwrap();
     let mut late = auv2();
     late.on_dead_reckoning(&dr(1, v0)).unwrap();
-    late.on_reception(&rx).unwrap().unwrap();
+    late.on_reception(&rx).unwrap().unwrap().fused().unwrap();
     let folded = late
         .on_dead_reckoning(&dr(2, v1))
         .expect("a late DR is used");
@@ -517,9 +531,19 @@ fn step_sorts_its_inbox_by_time_dead_reckoning_first() {
     let publications = sorted.step(inbox).unwrap();
 
     let mut by_hand = auv2();
-    let a = by_hand.on_reception(&early).unwrap().unwrap();
+    let a = by_hand
+        .on_reception(&early)
+        .unwrap()
+        .unwrap()
+        .fused()
+        .unwrap();
     let d = by_hand.on_dead_reckoning(&dr(1, v0)).unwrap();
-    let b = by_hand.on_reception(&on_the_boundary).unwrap().unwrap();
+    let b = by_hand
+        .on_reception(&on_the_boundary)
+        .unwrap()
+        .unwrap()
+        .fused()
+        .unwrap();
     assert_eq!(
         publications,
         vec![
@@ -545,7 +569,7 @@ fn a_late_range_is_fused_from_where_the_auv_is_now() {
     loc.on_dead_reckoning(&dr(1, v0)).unwrap();
     let mut rx = ping(0, 8.8, beacon, 9.0);
     rx.header.t_ns = ns_from_s(10.0);
-    let out = loc.on_reception(&rx).unwrap().unwrap();
+    let out = loc.on_reception(&rx).unwrap().unwrap().fused().unwrap();
     assert_eq!(out.estimate.header.t_ns, ns_from_s(10.0));
     assert_eq!(out.transmit.header.t_ns, ns_from_s(10.0));
 
@@ -627,4 +651,173 @@ fn ranges_from_a_circling_beacon_keep_the_error_bounded() {
     );
     // The filter's own 1-σ is of the order of its true error (consistency, loosely).
     assert!(rms_sigma > 0.5 * rms_ranged && rms_sigma < 3.0 * rms_ranged.max(1.0));
+}
+
+/// The test mission with two-way travel time: the AUVs take turns, auv2 (index 1) after odd pings.
+fn twtt_mission() -> Mission {
+    let text = MISSION.replace("[channel]", "[ranging]\nmode = \"twtt\"\n[channel]");
+    Mission::parse(&text, "loc-test").expect("the test mission with twtt is valid")
+}
+
+fn beacon_ping(
+    seq: u16,
+    tx_s: f64,
+    beacon_m: Vec2,
+    velocity_cm_s: [i16; 2],
+    arrival_s: f64,
+) -> Reception {
+    let frame = AcousticFrame::Ping(BeaconPing {
+        beacon: 0,
+        seq,
+        tx_time_us: ns_from_s(tx_s) / 1000,
+        position_cm: [
+            acoustic::cm_from_m(beacon_m.x),
+            acoustic::cm_from_m(beacon_m.y),
+        ],
+        velocity_cm_s,
+    });
+    let arrival_ns = ns_from_s(arrival_s);
+    Reception {
+        header: Header {
+            t_ns: arrival_ns,
+            seq: u64::from(seq),
+        },
+        from: 0,
+        arrival_ns,
+        frame: wire::encode(&frame),
+    }
+}
+
+fn two_way(auv: u8, ping_seq: u16, travel_s: f64, arrival_s: f64) -> Reception {
+    let frame = AcousticFrame::Range(wire::acoustic::TwoWayRange {
+        auv,
+        beacon: 0,
+        ping_seq,
+        travel_time_ns: ns_from_s(travel_s),
+    });
+    let arrival_ns = ns_from_s(arrival_s);
+    Reception {
+        header: Header {
+            t_ns: arrival_ns + 100_000_000,
+            seq: 9,
+        },
+        from: 0,
+        arrival_ns,
+        frame: wire::encode(&frame),
+    }
+}
+
+#[test]
+fn with_two_way_travel_time_the_auv_interrogates_on_its_turn_and_fuses_where_the_beacon_was() {
+    let m = twtt_mission();
+    let mut loc = Localizer::new(&m, "auv2").unwrap();
+    // Ping 0 is auv1's turn: nothing, and no range from the ping itself (no shared clock).
+    let beacon = Vec2::new(600.0, 20.0);
+    assert_eq!(
+        loc.on_reception(&beacon_ping(0, 0.0, beacon, [150, 0], 0.4)),
+        Ok(None)
+    );
+    assert_eq!(loc.ekf().ranges_accepted(), 0);
+    // Ping 1 is auv2's: it asks its modem for a two-way range, when the modem hands the ping over.
+    let heard = loc
+        .on_reception(&beacon_ping(1, 10.0, beacon, [150, 0], 10.4))
+        .unwrap();
+    let Some(Heard::Interrogate(tx)) = heard else {
+        panic!("expected an interrogation, got {heard:?}")
+    };
+    assert_eq!(tx.from, 2);
+    assert_eq!(tx.header.t_ns, ns_from_s(10.4));
+    assert_eq!(
+        wire::decode::<AcousticFrame>(&tx.frame).unwrap(),
+        AcousticFrame::RangeRequest(wire::acoustic::RangeRequest {
+            auv: 2,
+            beacon: 0,
+            ping_seq: 1
+        })
+    );
+    // The reply arrives 1.2 s after the ping did, with a one-way travel time of 0.39 s: the beacon,
+    // at 1.5 m/s east, had moved 1.8 m on from the ping's position when it answered, and the range
+    // belongs to the reply's arrival less the travel time.
+    let tt = 591.8 / C_MPS;
+    let out = loc
+        .on_reception(&two_way(2, 1, tt, 11.6))
+        .unwrap()
+        .unwrap()
+        .fused()
+        .unwrap();
+    assert!(
+        (out.fix.beacon_m - Vec2::new(601.8, 20.0)).norm() < 1e-9,
+        "{:?}",
+        out.fix
+    );
+    assert!(close(out.fix.range_m, 591.8, 1e-6), "{:?}", out.fix);
+    assert_eq!(out.fix.arrival_ns, ns_from_s(11.6) - ns_from_s(tt));
+    assert_eq!(loc.ekf().ranges_accepted(), 1);
+    assert_eq!(out.transmit.from, 2);
+    assert!(matches!(
+        wire::decode::<AcousticFrame>(&out.transmit.frame).unwrap(),
+        AcousticFrame::Report(ErrorReport { auv: 2, .. })
+    ));
+    // A second answer to the same interrogation, or an answer for another AUV, is refused by name.
+    for (range, what) in [
+        (two_way(2, 1, tt, 11.7), "after ping 1"),
+        (two_way(1, 1, tt, 11.7), "address 1"),
+    ] {
+        let err = loc.on_reception(&range).unwrap_err();
+        assert!(
+            matches!(err, LocalizerError::UnexpectedRange { .. }),
+            "{err}"
+        );
+        assert!(err.to_string().contains(what), "{err}");
+    }
+    assert_eq!(loc.ekf().ranges_accepted(), 1);
+}
+
+#[test]
+fn with_two_way_travel_time_the_range_pulls_the_estimate_to_the_true_position() {
+    // The AUV is really 2 m north of where it thinks it starts. On its turns a beacon around it at
+    // 600 m, running east at 3 m/s, pings from one point and answers the interrogation from 3 m
+    // east of it (0.2 s + two travel times later); the range is to where it answered, so taking the
+    // ping's position would bias every range by up to 3 m. The AUV's clock is 3.7 s off the
+    // mission's: only intervals between its own receptions may enter.
+    let m = twtt_mission();
+    let mut loc = Localizer::new(&m, "auv2").unwrap();
+    let truth = START_M + Vec2::new(0.0, 2.0);
+    let tt = 600.0 / C_MPS;
+    let offset = 3.7;
+    for k in 1..=40u64 {
+        loc.on_dead_reckoning(&dr(k, Vec2::zeros())).unwrap();
+        let t_s = k as f64 * TAU_S + 0.5;
+        let angle = k as f64 * 0.4;
+        let answered_at = truth + Vec2::new(angle.cos(), angle.sin()) * 600.0;
+        let velocity = Vec2::new(3.0, 0.0);
+        let pinged_at = answered_at - velocity * (0.2 + 2.0 * tt);
+        let v_cm_s = [
+            (velocity.x * 100.0).round() as i16,
+            (velocity.y * 100.0).round() as i16,
+        ];
+        let ping_arrival_s = t_s + tt + offset;
+        let heard = loc
+            .on_reception(&beacon_ping(
+                k as u16,
+                t_s,
+                pinged_at,
+                v_cm_s,
+                ping_arrival_s,
+            ))
+            .unwrap();
+        if k % 2 == 0 {
+            assert_eq!(heard, None, "ping {k} is auv1's");
+            continue;
+        }
+        assert!(matches!(heard, Some(Heard::Interrogate(_))), "ping {k}");
+        let reply_s = ping_arrival_s + 0.2 + 2.0 * tt;
+        loc.on_reception(&two_way(2, k as u16, tt, reply_s))
+            .unwrap()
+            .unwrap()
+            .fused()
+            .unwrap();
+    }
+    let p = loc.ekf().position_m();
+    assert!((p - truth).norm() < 0.2, "estimate {p:?}, truth {truth:?}");
 }

@@ -13,8 +13,9 @@ pub const MAX_PING_BYTES: usize = 32;
 /// An EvoLogics instant message: the most an [`ErrorReport`] may take, version byte included.
 pub const MAX_REPORT_BYTES: usize = 64;
 
-/// The beacon's ping: who sent it, when (for one-way travel-time ranging with synchronised clocks) and
-/// where the beacon was at that moment.
+/// The beacon's ping: who sent it, when (for one-way travel-time ranging with synchronised clocks),
+/// where the beacon was at that moment and how it is moving (so that a two-way range taken seconds
+/// later can be placed where the beacon was then).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct BeaconPing {
     /// The beacon's modem address.
@@ -25,6 +26,8 @@ pub struct BeaconPing {
     pub tx_time_us: u64,
     /// The beacon's position at transmission, cm east and north.
     pub position_cm: [i32; 2],
+    /// The beacon's velocity over ground for the period the ping starts, cm/s east and north.
+    pub velocity_cm_s: [i16; 2],
 }
 
 /// A survey AUV's report of its own estimate and error ellipse, sent back to the beacon so that an online
@@ -47,6 +50,35 @@ pub struct ErrorReport {
     pub minor_axis_angle: u16,
 }
 
+/// A survey AUV asks its modem for a two-way travel-time range to the beacon's (`[ranging] mode =
+/// "twtt"`). The channel does not carry it as data: the AUV's modem interrogates the beacon's
+/// (Micro-Modem `$CCMPC`, S2C an acknowledged instant message), which answers by itself, and the
+/// channel hands the AUV a [`TwoWayRange`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct RangeRequest {
+    /// The AUV's modem address.
+    pub auv: u8,
+    /// The beacon's modem address (the modem interrogated).
+    pub beacon: u8,
+    /// The ping this range goes with: its position and velocity place the beacon at the reply.
+    pub ping_seq: u16,
+}
+
+/// The answer to a [`RangeRequest`]: the one-way travel time the AUV's modem measured, half the round
+/// trip less the beacon modem's turnaround. It is delivered in a [`crate::channel::Reception`] from
+/// the beacon whose `arrival_ns` is when the reply arrived; it never travels as a frame.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct TwoWayRange {
+    /// The AUV's modem address.
+    pub auv: u8,
+    /// The beacon's modem address.
+    pub beacon: u8,
+    /// The request's ping.
+    pub ping_seq: u16,
+    /// One-way travel time (ns).
+    pub travel_time_ns: u64,
+}
+
 /// Everything the acoustic channel carries.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum AcousticFrame {
@@ -54,6 +86,10 @@ pub enum AcousticFrame {
     Ping(BeaconPing),
     /// AUV → beacon.
     Report(ErrorReport),
+    /// AUV → its modem: interrogate the beacon's (two-way travel time).
+    RangeRequest(RangeRequest),
+    /// The AUV's modem → the AUV: the two-way range measured.
+    Range(TwoWayRange),
 }
 
 impl Message for AcousticFrame {
@@ -65,7 +101,9 @@ impl AcousticFrame {
     pub fn max_bytes(&self) -> usize {
         match self {
             AcousticFrame::Ping(_) => MAX_PING_BYTES,
-            AcousticFrame::Report(_) => MAX_REPORT_BYTES,
+            AcousticFrame::Report(_) | AcousticFrame::RangeRequest(_) | AcousticFrame::Range(_) => {
+                MAX_REPORT_BYTES
+            }
         }
     }
 }
@@ -73,6 +111,18 @@ impl AcousticFrame {
 /// Metres to centimetres, rounded and saturated to the i32 range (±21 000 km).
 pub fn cm_from_m(m: f64) -> i32 {
     (m * 100.0).round().clamp(i32::MIN as f64, i32::MAX as f64) as i32
+}
+
+/// Metres per second to centimetres per second, rounded and saturated to the i16 range (±327 m/s).
+pub fn cm_s_from_m_s(m_s: f64) -> i16 {
+    (m_s * 100.0)
+        .round()
+        .clamp(f64::from(i16::MIN), f64::from(i16::MAX)) as i16
+}
+
+/// Centimetres per second to metres per second.
+pub fn m_s_from_cm_s(cm_s: i16) -> f64 {
+    f64::from(cm_s) / 100.0
 }
 
 /// Centimetres to metres.

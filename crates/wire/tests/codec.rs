@@ -13,14 +13,22 @@ use wire::vehicle::DeadReckoning;
 use wire::{decode, encode, DecodeError, Header, WIRE_VERSION};
 
 fn ping() -> impl Strategy<Value = BeaconPing> {
-    (any::<u8>(), any::<u16>(), any::<u64>(), any::<[i32; 2]>()).prop_map(
-        |(beacon, seq, tx_time_us, position_cm)| BeaconPing {
-            beacon,
-            seq,
-            tx_time_us,
-            position_cm,
-        },
+    (
+        any::<u8>(),
+        any::<u16>(),
+        any::<u64>(),
+        any::<[i32; 2]>(),
+        any::<[i16; 2]>(),
     )
+        .prop_map(
+            |(beacon, seq, tx_time_us, position_cm, velocity_cm_s)| BeaconPing {
+                beacon,
+                seq,
+                tx_time_us,
+                position_cm,
+                velocity_cm_s,
+            },
+        )
 }
 
 fn report() -> impl Strategy<Value = ErrorReport> {
@@ -109,6 +117,7 @@ fn errors_name_the_message_and_what_was_expected() {
         seq: 1,
         tx_time_us: 10,
         position_cm: [1, 2],
+        velocity_cm_s: [3, -4],
     });
     let mut bytes = encode(&frame);
 
@@ -172,6 +181,7 @@ fn the_largest_values_still_fit_the_modem_frames() {
         seq: u16::MAX,
         tx_time_us: u64::MAX,
         position_cm: [i32::MIN, i32::MIN],
+        velocity_cm_s: [i16::MIN, i16::MIN],
     });
     assert!(
         encode(&ping).len() <= MAX_PING_BYTES,

@@ -1,7 +1,7 @@
 //! Golden byte vectors: one fixed value of every message type and its exact encoding. A failure here is a
 //! protocol change: bump `WIRE_VERSION` and update the vectors deliberately, never just regenerate them.
 
-use wire::acoustic::{AcousticFrame, BeaconPing, ErrorReport};
+use wire::acoustic::{AcousticFrame, BeaconPing, ErrorReport, RangeRequest, TwoWayRange};
 use wire::channel::{Reception, Transmit};
 use wire::nav::{Estimate, ModelEllipse, PlannedPath, PlannerState};
 use wire::node::NodeStatus;
@@ -33,8 +33,30 @@ fn beacon_ping() {
             seq: 719,
             tx_time_us: 7_190_000_000,
             position_cm: [12_345, -6_789],
+            velocity_cm_s: [150, -2],
         }),
         GOLDEN_PING,
+    );
+}
+
+#[test]
+fn two_way_ranging() {
+    check(
+        AcousticFrame::RangeRequest(RangeRequest {
+            auv: 2,
+            beacon: 0,
+            ping_seq: 719,
+        }),
+        GOLDEN_RANGE_REQUEST,
+    );
+    check(
+        AcousticFrame::Range(TwoWayRange {
+            auv: 2,
+            beacon: 0,
+            ping_seq: 719,
+            travel_time_ns: 412_345_678,
+        }),
+        GOLDEN_TWO_WAY_RANGE,
     );
 }
 
@@ -222,24 +244,26 @@ fn sim_messages() {
 // Read against postcard's wire format: the version byte 02 (01 before origins were attached), then e.g. for the ping: 00 (variant Ping),
 // 00 (beacon 0), cf05 (seq 719, varint), 80e3bae41a (7 190 000 000 µs, varint), f2c001 (12 345 cm,
 // zigzag varint), 896a (−6 789 cm): 15 bytes of the 32 a Micro-Modem frame holds.
-const GOLDEN_PING: &str = "030000cf0580e3bae41af2c001896a";
-const GOLDEN_REPORT: &str = "030102ac0280bcc1960b9f8d0680dc0b649c03808001";
-const GOLDEN_TRANSMIT: &str = "038080c58bc6d101cf050103010002";
-const GOLDEN_RECEPTION: &str = "038080c58bc6d101cf050080beeddbc5d10103010002";
-const GOLDEN_DR: &str = "038080c58bc6d101cf050000000000002440000000000000f83f000000000000d0bf";
-const GOLDEN_NAVFIX: &str = "038080c58bc6d101cf05000000000000594000000000000004c0000000000000e03f";
-const GOLDEN_COMMAND: &str = "038080c58bc6d101cf05cf05666666666666e6bf000000000000f83f";
+const GOLDEN_PING: &str = "040000cf0580e3bae41af2c001896aac0203";
+const GOLDEN_RANGE_REQUEST: &str = "04020200cf05";
+const GOLDEN_TWO_WAY_RANGE: &str = "04030200cf05cecacfc401";
+const GOLDEN_REPORT: &str = "040102ac0280bcc1960b9f8d0680dc0b649c03808001";
+const GOLDEN_TRANSMIT: &str = "048080c58bc6d101cf050103010002";
+const GOLDEN_RECEPTION: &str = "048080c58bc6d101cf050080beeddbc5d10103010002";
+const GOLDEN_DR: &str = "048080c58bc6d101cf050000000000002440000000000000f83f000000000000d0bf";
+const GOLDEN_NAVFIX: &str = "048080c58bc6d101cf05000000000000594000000000000004c0000000000000e03f";
+const GOLDEN_COMMAND: &str = "048080c58bc6d101cf05cf05666666666666e6bf000000000000f83f";
 const GOLDEN_TRUTH: &str =
-    "038080c58bc6d101cf05000000000000f03f00000000000000400000000000000000000000000000f8bf";
-const GOLDEN_ESTIMATE: &str = "038080c58bc6d101cf0500000000000024400000000000003440000000000000f03f000000000000e03f0000000000001040bc0503";
-const GOLDEN_PLANNER_STATE: &str = "038080c58bc6d101cf05cf05000000000000000001010461757631000000000000f03f0000000000000c40000000000000f0bf";
+    "048080c58bc6d101cf05000000000000f03f00000000000000400000000000000000000000000000f8bf";
+const GOLDEN_ESTIMATE: &str = "048080c58bc6d101cf0500000000000024400000000000003440000000000000f03f000000000000e03f0000000000001040bc0503";
+const GOLDEN_PLANNER_STATE: &str = "048080c58bc6d101cf05cf05000000000000000001010461757631000000000000f03f0000000000000c40000000000000f0bf";
 const GOLDEN_PLANNED_PATH: &str =
-    "038080c58bc6d101cf05000000000000244002000000000000594000000000000059400000000000c05c40000000000000594001666666666666e6bf";
-const GOLDEN_GRANT: &str = "030380d88ee16f011261636f75737469632f74782f626561636f6e0301";
-const GOLDEN_READY: &str = "0309776f726c642d73696d030180a0be81950100edfd030000";
+    "048080c58bc6d101cf05000000000000244002000000000000594000000000000059400000000000c05c40000000000000594001666666666666e6bf";
+const GOLDEN_GRANT: &str = "040380d88ee16f011261636f75737469632f74782f626561636f6e0301";
+const GOLDEN_READY: &str = "0409776f726c642d73696d030180a0be81950100edfd030000";
 const GOLDEN_READY_JOINED: &str =
-    "030161ffffffffffffffffff01000000011b6e6176737461636b2f6d2f61636f75737469632f72782f6175763101";
-const GOLDEN_STOP: &str = "030104646f6e65802dedfd03";
+    "040161ffffffffffffffffff01000000011b6e6176737461636b2f6d2f61636f75737469632f72782f6175763101";
+const GOLDEN_STOP: &str = "040104646f6e65802dedfd03";
 // Origin: 0e and the 14 bytes of "localizer-auv1", the incarnation as a 9-byte varint, 300 as ac02.
-const GOLDEN_ORIGIN: &str = "030e6c6f63616c697a65722d61757631ef9bafcdf8acd19101ac02";
-const GOLDEN_STATUS: &str = "038080c58bc6d101cf05016107e80701016b0301";
+const GOLDEN_ORIGIN: &str = "040e6c6f63616c697a65722d61757631ef9bafcdf8acd19101ac02";
+const GOLDEN_STATUS: &str = "048080c58bc6d101cf05016107e80701016b0301";
