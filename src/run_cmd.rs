@@ -342,6 +342,11 @@ pub fn rehearse(args: &crate::cli::RehearseArgs) -> anyhow::Result<()> {
             .into());
         }
     }
+    if mission.ranging.mode == navcore::mission::RangingMode::Twtt
+        && modem == navcore::mission::ModemKind::MicroModem
+    {
+        check_two_way_airtime(&mission)?;
+    }
     let modem_endpoint = args.modem_endpoint.clone();
     let run_args = RunArgs {
         mission: args.mission.clone(),
@@ -364,6 +369,41 @@ pub fn rehearse(args: &crate::cli::RehearseArgs) -> anyhow::Result<()> {
             modem_endpoint,
         }),
     )
+}
+
+/// Two-way ranging with Micro-Modems: the ping, the exchange and the report must share one period
+/// (modem-sim's packet durations, those of the real modem). Refused when they cannot fit even with the
+/// AUVs next to the beacon; a warning when they fit only closer than the planner's maximum range
+/// (beyond it the report runs into the next ping and is lost at the beacon, which cannot hear while it
+/// transmits).
+fn check_two_way_airtime(mission: &Mission) -> anyhow::Result<()> {
+    let cfg =
+        modem_sim::micromodem::MicroModemConfig::new(1, 0, modem_sim::micromodem::Generation::Mm2);
+    let rate = mission.modem.rate;
+    let c = mission.channel.sound_speed_mps;
+    let report = wire::acoustic::MAX_REPORT_BYTES;
+    let tau_s = mission.model.tau_s;
+    let at = |range_m: f64| wire::s_from_ns(cfg.two_way_period_ns(rate, report, range_m, c));
+    let (near_s, far_s) = (at(0.0), at(mission.planner.max_range_m));
+    let what = format!(
+        "two-way ranging with Micro-Modems: the rate-0 ping, the interrogation and its reply, and a \
+         report at `[modem] rate` {rate} take {near_s:.2} s of the {tau_s} s period, plus four travel \
+         times ({far_s:.2} s in all at the planner's maximum range of {} m)",
+        mission.planner.max_range_m
+    );
+    if near_s > tau_s {
+        return Err(missions::BadInput(format!(
+            "{what}: they cannot fit; choose a faster `[modem] rate` or a longer `model.tau_s`"
+        ))
+        .into());
+    }
+    if far_s > tau_s {
+        eprintln!(
+            "warning: {what}: past {:.0} m the reports run into the next ping and are lost at the beacon; a faster `[modem] rate` avoids it",
+            (tau_s - near_s) / 4.0 * c
+        );
+    }
+    Ok(())
 }
 
 /// `navstack router`: a Zenoh router until Ctrl-C or SIGTERM.

@@ -544,6 +544,24 @@ fn field_processes_and_rehearse_refuse_bad_arguments_before_the_network() {
         &navstack(&["rehearse", half.to_str().unwrap()]),
         &["whole UTC seconds", "model.tau_s (7.5)"],
     );
+    // Two-way ranging in 8 s: the rate-0 ping (5 s), the exchange and a rate-1 report (3 s) do not fit.
+    let short = dir.join("twtt-8s.toml");
+    std::fs::write(
+        &short,
+        std::fs::read_to_string("config/default.toml")
+            .unwrap()
+            .replace("tau_s = 10.0 ", "tau_s = 8.0  ")
+            .replace("mode = \"owtt\" ", "mode = \"twtt\" "),
+    )
+    .unwrap();
+    assert_bad_input(
+        &navstack(&["rehearse", short.to_str().unwrap()]),
+        &[
+            "two-way ranging",
+            "`[modem] rate` 1",
+            "9.10 s of the 8 s period",
+        ],
+    );
     std::fs::remove_dir_all(&dir).unwrap();
     assert_bad_input(
         &navstack(&["rehearse", "--modem-endpoint", "tcp:127.0.0.1:65535"]),

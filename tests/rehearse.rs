@@ -194,11 +194,16 @@ fn allowed_on(mission: &str, node: &str, key: &str) -> bool {
     }
 }
 
-fn checks_two_auvs(modem: &str, scale: &str) {
-    let dir = tempfile_dir(&format!("rehearse-{modem}"));
+/// A rehearsal of `m` with `modem` at `scale`, started in `dir`: the process, its out directory,
+/// stdout and stderr.
+fn start_rehearsal(
+    m: &Path,
+    modem: &str,
+    scale: &str,
+    dir: &Path,
+) -> (Running, PathBuf, PathBuf, PathBuf) {
     let out = dir.join("run");
     let (stdout, stderr) = (dir.join("stdout.json"), dir.join("stderr.log"));
-    let m = mission(TWO_AUVS);
     let run = spawn(
         &[
             "rehearse",
@@ -214,6 +219,13 @@ fn checks_two_auvs(modem: &str, scale: &str) {
         &stdout,
         &stderr,
     );
+    (run, out, stdout, stderr)
+}
+
+fn checks_two_auvs(modem: &str, scale: &str) {
+    let dir = tempfile_dir(&format!("rehearse-{modem}"));
+    let m = mission(TWO_AUVS);
+    let (run, out, stdout, stderr) = start_rehearsal(&m, modem, scale, &dir);
     let layout = wait_for("buses.json", Duration::from_secs(30), || {
         json_file(&out.join("buses.json"))
     });
@@ -300,24 +312,8 @@ fn a_micromodem_rehearsal_stays_localised_and_nothing_crosses_between_vehicles()
 )]
 fn a_two_way_rehearsal_ranges_in_turn_and_stays_localised() {
     let dir = tempfile_dir("rehearse-twtt");
-    let out = dir.join("run");
-    let (stdout, stderr) = (dir.join("stdout.json"), dir.join("stderr.log"));
     let m = mission(TWTT);
-    let run = spawn(
-        &[
-            "rehearse",
-            m.to_str().unwrap(),
-            "--modem",
-            "micromodem",
-            "--time-scale",
-            SCALE,
-            "--json",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        &stdout,
-        &stderr,
-    );
+    let (run, _, stdout, stderr) = start_rehearsal(&m, "micromodem", SCALE, &dir);
     let report = report_of(run, &stdout, &stderr, Duration::from_secs(180));
     assert_eq!(report["completed"], true);
     let lockstep = lockstep_rms(&m, &dir.join("lockstep"));

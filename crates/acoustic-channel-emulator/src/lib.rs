@@ -261,36 +261,20 @@ impl Channel {
                     .map(|(rx_m, rx_velocity_mps)| (to, rx_m, rx_velocity_mps))
             })
             .collect::<Result<Vec<_>, _>>()?;
-        let c_mps = self.params.sound_speed_mps;
-        let latency_ns = ns_from_s(self.params.latency_s);
+        let params = self.params;
+        let c_mps = params.sound_speed_mps;
+        let latency_ns = ns_from_s(params.latency_s);
         for (to, rx_m, rx_velocity_mps) in geometry {
-            let link = self
-                .links
-                .entry((from, to))
-                .or_insert_with(|| Link::new(self.seed, from, to));
-            let frame = link.sent;
-            link.sent += 1;
-            let range_m = (rx_m - tx_m).norm();
-            // The loss model draws for every frame, heard or not, so that a bursty link's chain makes
-            // exactly one transition per frame.
-            let dropped = self
-                .dropout
-                .is_lost(&link.stream, frame, range_m, &mut link.state);
-            if range_m > self.params.max_range_m {
-                link.lost_out_of_range += 1;
+            let Some((frame, link)) = self.send_on(from, to, (rx_m - tx_m).norm()) else {
                 continue;
-            }
-            if dropped {
-                link.lost_dropout += 1;
-                continue;
-            }
+            };
             // Travel time from 0 rather than from the transmit time: the offset is exact in ns.
             let travel_s = arrival_time_s(0.0, tx_m, rx_m, rx_velocity_mps, c_mps);
             let error_m = range_error_m(
                 &link.stream,
                 frame,
-                self.params.range_noise_m,
-                self.params.outlier_probability,
+                params.range_noise_m,
+                params.outlier_probability,
                 OUTLIER_MAX_M,
             );
             // A negative error larger than the range would put the arrival before the transmission:
@@ -307,6 +291,31 @@ impl Channel {
             );
         }
         Ok(())
+    }
+
+    /// One frame on the link `from → to` over `range_m`: numbered, drawn for loss, and counted if lost.
+    /// Returns its number on the link and the link if it gets through.
+    fn send_on(&mut self, from: u8, to: u8, range_m: f64) -> Option<(u64, &mut Link)> {
+        let link = self
+            .links
+            .entry((from, to))
+            .or_insert_with(|| Link::new(self.seed, from, to));
+        let frame = link.sent;
+        link.sent += 1;
+        // The loss model draws for every frame, heard or not, so that a bursty link's chain makes
+        // exactly one transition per frame.
+        let dropped = self
+            .dropout
+            .is_lost(&link.stream, frame, range_m, &mut link.state);
+        if range_m > self.params.max_range_m {
+            link.lost_out_of_range += 1;
+            return None;
+        }
+        if dropped {
+            link.lost_dropout += 1;
+            return None;
+        }
+        Some((frame, link))
     }
 
     /// An AUV's interrogation of the beacon (module docs): one draw on each leg's link for loss and
@@ -329,56 +338,28 @@ impl Channel {
         let c_mps = self.params.sound_speed_mps;
         let (auv_m, auv_velocity_mps) = self.position_at(auv, from_node, t_ns)?;
         let (beacon_m, beacon_velocity_mps) = self.position_at(beacon, from_node, t_ns)?;
-        let max_range_m = self.params.max_range_m;
-        // The interrogation, AUV → beacon.
-        let out_link = self
-            .links
-            .entry((auv, beacon))
-            .or_insert_with(|| Link::new(self.seed, auv, beacon));
-        let frame = out_link.sent;
-        out_link.sent += 1;
-        let out_range_m = (beacon_m - auv_m).norm();
-        let dropped =
-            self.dropout
-                .is_lost(&out_link.stream, frame, out_range_m, &mut out_link.state);
-        if out_range_m > max_range_m {
-            out_link.lost_out_of_range += 1;
+        // The interrogation, AUV → beacon: nothing is handed to the beacon's node.
+        let Some((_, out_link)) = self.send_on(auv, beacon, (beacon_m - auv_m).norm()) else {
             return Ok(());
-        }
-        if dropped {
-            out_link.lost_dropout += 1;
-            return Ok(());
-        }
+        };
         out_link.delivered += 1;
         let out_s = arrival_time_s(0.0, auv_m, beacon_m, beacon_velocity_mps, c_mps);
         // The reply, beacon → AUV, from where the beacon is when it answers.
         let reply_s = out_s + TURNAROUND_S;
         let beacon_then_m = beacon_m + beacon_velocity_mps * reply_s;
         let auv_then_m = auv_m + auv_velocity_mps * reply_s;
-        let back_link = self
-            .links
-            .entry((beacon, auv))
-            .or_insert_with(|| Link::new(self.seed, beacon, auv));
-        let frame = back_link.sent;
-        back_link.sent += 1;
-        let back_range_m = (auv_then_m - beacon_then_m).norm();
-        let dropped =
-            self.dropout
-                .is_lost(&back_link.stream, frame, back_range_m, &mut back_link.state);
-        if back_range_m > max_range_m {
-            back_link.lost_out_of_range += 1;
+        let params = self.params;
+        let Some((frame, back_link)) =
+            self.send_on(beacon, auv, (auv_then_m - beacon_then_m).norm())
+        else {
             return Ok(());
-        }
-        if dropped {
-            back_link.lost_dropout += 1;
-            return Ok(());
-        }
+        };
         let back_s = arrival_time_s(0.0, beacon_then_m, auv_then_m, auv_velocity_mps, c_mps);
         let error_m = range_error_m(
             &back_link.stream,
             frame,
-            self.params.range_noise_m,
-            self.params.outlier_probability,
+            params.range_noise_m,
+            params.outlier_probability,
             OUTLIER_MAX_M,
         );
         // What the AUV's modem measures: half the round trip less the turnaround (a negative error
@@ -387,7 +368,7 @@ impl Channel {
         let arrival_ns = t_ns
             .saturating_add(ns_from_s(TURNAROUND_S))
             .saturating_add(2 * travel_ns);
-        let delivery_ns = arrival_ns.saturating_add(ns_from_s(self.params.latency_s));
+        let delivery_ns = arrival_ns.saturating_add(ns_from_s(params.latency_s));
         back_link.in_flight += 1;
         self.queue.insert(
             (delivery_ns, beacon, auv, frame),

@@ -236,12 +236,7 @@ impl Scenario {
                 } else {
                     1.0
                 };
-                let denom = if epsbar_sq > eps_sq {
-                    eps_sq + (epsbar_sq - eps_sq) * sin_sq_max
-                } else {
-                    eps_sq
-                };
-                epsbar_sq = eps_sq * epsbar_sq / denom + self.alpha_tau_m2;
+                epsbar_sq = epsbar_sq_lower_bound(eps_sq, epsbar_sq, sin_sq_max, self.alpha_tau_m2);
                 eps_sq = self.sigma_sq_m2;
                 total += eps_sq + epsbar_sq;
                 range_m = (range_m - delta_m).max(0.0);
@@ -282,12 +277,7 @@ impl Scenario {
                     Some((r_m, moved_m)) if r_m > moved_m => (moved_m / r_m).powi(2),
                     _ => 1.0,
                 };
-                let denom = if epsbar_sq > eps_sq {
-                    eps_sq + (epsbar_sq - eps_sq) * sin_sq_max
-                } else {
-                    eps_sq
-                };
-                epsbar_sq = eps_sq * epsbar_sq / denom + self.alpha_tau_m2;
+                epsbar_sq = epsbar_sq_lower_bound(eps_sq, epsbar_sq, sin_sq_max, self.alpha_tau_m2);
                 eps_sq = self.sigma_sq_m2;
                 total += eps_sq + epsbar_sq;
                 axis = Some((range_m, 0.0));
@@ -295,4 +285,16 @@ impl Scenario {
         }
         total
     }
+}
+
+/// The least ε̄'² of eq. 4 over a bearing turned by γ with sin²γ ≤ `sin_sq_max`, from ε² and ε̄²: when
+/// ε̄ > ε it decreases in sin²γ, so the largest turn gives it; otherwise it is at least ε².
+#[inline]
+fn epsbar_sq_lower_bound(eps_sq: f64, epsbar_sq: f64, sin_sq_max: f64, alpha_tau_m2: f64) -> f64 {
+    let denom = if epsbar_sq > eps_sq {
+        eps_sq + (epsbar_sq - eps_sq) * sin_sq_max
+    } else {
+        eps_sq
+    };
+    eps_sq * epsbar_sq / denom + alpha_tau_m2
 }

@@ -60,28 +60,9 @@ fn dr(k: u64, velocity_mps: Vec2) -> DeadReckoning {
 }
 
 /// A ping sent at `tx_s` from `beacon_m` (quantised to cm, as the frame carries it), arriving at
-/// `arrival_s`.
+/// `arrival_s`, from a beacon that stands still.
 fn ping(seq: u16, tx_s: f64, beacon_m: Vec2, arrival_s: f64) -> Reception {
-    let frame = AcousticFrame::Ping(BeaconPing {
-        beacon: 0,
-        seq,
-        tx_time_us: ns_from_s(tx_s) / 1000,
-        position_cm: [
-            acoustic::cm_from_m(beacon_m.x),
-            acoustic::cm_from_m(beacon_m.y),
-        ],
-        velocity_cm_s: [0, 0],
-    });
-    let arrival_ns = ns_from_s(arrival_s);
-    Reception {
-        header: Header {
-            t_ns: arrival_ns,
-            seq: u64::from(seq),
-        },
-        from: 0,
-        arrival_ns,
-        frame: wire::encode(&frame),
-    }
+    beacon_ping(seq, tx_s, beacon_m, [0, 0], arrival_s)
 }
 
 fn position(e: &Estimate) -> Vec2 {
@@ -659,6 +640,7 @@ fn twtt_mission() -> Mission {
     Mission::parse(&text, "loc-test").expect("the test mission with twtt is valid")
 }
 
+/// [`ping`] from a beacon moving at `velocity_cm_s`.
 fn beacon_ping(
     seq: u16,
     tx_s: f64,

@@ -248,6 +248,29 @@ impl MicroModemConfig {
             boot_clock_offset_ns: 0,
         }
     }
+
+    /// How long one period of two-way ranging keeps the water busy with the AUVs `range_m` from the
+    /// beacon (ns): the beacon's rate-0 ping cycle of one frame, the AUV's interrogation and the
+    /// beacon's reply (two mini-packets, TAT between), the AUV's report of `report_bytes` at `rate`,
+    /// and the four travel times between them. If it is longer than the period, the report runs into
+    /// the next ping at the beacon, which cannot hear while it transmits.
+    pub fn two_way_period_ns(
+        &self,
+        rate: u8,
+        report_bytes: usize,
+        range_m: f64,
+        c_mps: f64,
+    ) -> u64 {
+        let d = &self.durations;
+        let frame_bytes = rate_frames(rate).map_or(32, |(_, bytes)| bytes);
+        let report_frames = report_bytes.div_ceil(frame_bytes).max(1);
+        let travel_ns = (range_m.max(0.0) / c_mps * 1e9).round() as u64;
+        d.cycle_ns(0, 1)
+            .saturating_add(2 * d.mini_ns)
+            .saturating_add(self.tat_ns)
+            .saturating_add(d.cycle_ns(rate, report_frames))
+            .saturating_add(4 * travel_ns)
+    }
 }
 
 /// Something the modem will do at a time.

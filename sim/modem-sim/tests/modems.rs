@@ -1323,3 +1323,20 @@ proptest! {
         prop_assert!(!out.is_empty());
     }
 }
+
+#[test]
+fn a_two_way_ranging_period_adds_up_the_ping_the_exchange_the_report_and_four_flights() {
+    let cfg = MicroModemConfig::new(1, 0, Generation::Mm2);
+    // Rate-0 ping cycle 5.0 s, two 0.5 s mini-packets, TAT 0.05 s; a 30-byte report is one rate-1
+    // frame of 64 bytes: 1.0 s + 512 bits at 250 bit/s = 3.048 s; 750 m is 0.5 s each way.
+    assert_eq!(
+        cfg.two_way_period_ns(1, 30, 750.0, 1500.0),
+        5_000_000_000 + 1_000_000_000 + 50_000_000 + 3_048_000_000 + 2_000_000_000
+    );
+    // At rate 6 (32-byte frames) a 64-byte report takes two frames; at range 0 no flight time.
+    let rate6 = cfg.durations.cycle_ns(6, 2);
+    assert_eq!(
+        cfg.two_way_period_ns(6, 64, 0.0, 1500.0),
+        5_000_000_000 + 1_050_000_000 + rate6
+    );
+}
