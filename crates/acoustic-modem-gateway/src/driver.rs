@@ -209,6 +209,13 @@ pub trait ModemDriver: Send {
     /// then `AT?T`); the answer is a [`ModemEvent::Range`] or a [`ModemEvent::Failed`].
     fn range(&mut self, now_ns: u64, dest: u8) -> Result<(), Refused>;
 
+    /// Ask the modem something cheap, to learn whether it still answers (the gateway does when the
+    /// modem has been silent for a while: a hung modem behind a link that stays open says nothing,
+    /// and a gateway with nothing to send would never notice). No answer in time is a
+    /// [`ModemEvent::ModemError`]. A probe already waiting is not repeated; a modem not ready is
+    /// refused.
+    fn probe(&mut self, now_ns: u64) -> Result<(), Refused>;
+
     /// Let time pass: timeouts fire, timed sends go out.
     fn tick(&mut self, now_ns: u64);
 

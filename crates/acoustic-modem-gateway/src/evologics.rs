@@ -1033,6 +1033,21 @@ impl ModemDriver for EvoLogicsDriver {
         Ok(())
     }
 
+    /// The S2C's probe is the clock reading it makes every minute anyway (`AT?CLOCK`), made now.
+    fn probe(&mut self, now_ns: u64) -> Result<(), Refused> {
+        self.check_ready()?;
+        let reading = self
+            .pending
+            .as_ref()
+            .is_some_and(|p| matches!(p.purpose, Purpose::ClockSync));
+        if !reading {
+            self.next_clock_sync_ns =
+                Some(self.next_clock_sync_ns.map_or(now_ns, |t| t.min(now_ns)));
+            self.pump(now_ns);
+        }
+        Ok(())
+    }
+
     fn tick(&mut self, now_ns: u64) {
         if let Some(pending) = self.pending.take_if(|p| now_ns >= p.deadline_ns) {
             self.on_pending_timeout(now_ns, pending);

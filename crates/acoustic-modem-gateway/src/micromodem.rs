@@ -213,6 +213,8 @@ enum Link {
 enum Request {
     Tx(Transmission),
     Range(u8),
+    /// `$CCCFQ,SRC`, answered `$CACFG,SRC,<address>`: is the modem still there?
+    Probe,
 }
 
 /// A transmission in progress.
@@ -237,6 +239,9 @@ enum Active {
     Range {
         dest: u8,
         modem_dest: u8,
+        deadline: u64,
+    },
+    Probe {
         deadline: u64,
     },
 }
@@ -576,10 +581,12 @@ impl MicroModemDriver {
         });
     }
 
-    fn request_dest(request: &Request) -> u8 {
+    /// The addressee of a request; none for a probe.
+    fn request_dest(request: &Request) -> Option<u8> {
         match request {
-            Request::Tx(tx) => tx.dest,
-            Request::Range(dest) => *dest,
+            Request::Tx(tx) => Some(tx.dest),
+            Request::Range(dest) => Some(*dest),
+            Request::Probe => None,
         }
     }
 
@@ -611,6 +618,12 @@ impl MicroModemDriver {
             match self.queue.pop_front() {
                 Some(Request::Tx(tx)) => self.start_tx(now, tx),
                 Some(Request::Range(dest)) => self.start_range(now, dest),
+                Some(Request::Probe) => {
+                    self.send("CCCFQ", &["SRC"]);
+                    self.active = Some(Active::Probe {
+                        deadline: now.saturating_add(self.timeout()),
+                    });
+                }
                 None => return,
             }
         }
@@ -667,6 +680,7 @@ impl MicroModemDriver {
         match self.active.take() {
             Some(Active::Tx(c)) => self.fail(c.dest, reason),
             Some(Active::Range { dest, .. }) => self.fail(dest, reason),
+            Some(Active::Probe { .. }) => self.event(ModemEvent::ModemError(reason.to_string())),
             None => {}
         }
     }
@@ -728,7 +742,15 @@ impl MicroModemDriver {
     /// Act on a sentence; `None` if it is unknown or malformed (garbage).
     fn handle_sentence(&mut self, now: u64, s: &Sentence) -> Option<()> {
         match s.address.as_str() {
-            "CACFG" | "CATMS" | "CACLK" => self.setup_echo(now, s),
+            "CACFG" | "CATMS" | "CACLK" => {
+                if matches!(self.active, Some(Active::Probe { .. }))
+                    && s.field(0)
+                        .is_some_and(|k| k.trim().eq_ignore_ascii_case("SRC"))
+                {
+                    self.active = None;
+                }
+                self.setup_echo(now, s)
+            }
             "CAREV" => {
                 if s.field(1).is_some_and(|f| f.trim() == "INIT") {
                     self.on_reboot(now);
@@ -1067,6 +1089,9 @@ impl MicroModemDriver {
             Some(Active::Range { deadline, .. }) if now >= *deadline => {
                 Some("no reply to the two-way ping in time".into())
             }
+            Some(Active::Probe { deadline }) if now >= *deadline => {
+                Some("no answer to $CCCFQ,SRC in time: the modem is silent".into())
+            }
             _ => None,
         };
         if let Some(reason) = expired {
@@ -1093,12 +1118,13 @@ impl MicroModemDriver {
         let active_dest = match self.active.take() {
             Some(Active::Tx(c)) => Some(c.dest),
             Some(Active::Range { dest, .. }) => Some(dest),
-            None => None,
+            Some(Active::Probe { .. }) | None => None,
         };
+        // A probe is no transmission: it goes without a failure.
         let queued: Vec<u8> = self
             .queue
             .drain(..)
-            .map(|r| Self::request_dest(&r))
+            .filter_map(|r| Self::request_dest(&r))
             .collect();
         for dest in active_dest.into_iter().chain(queued) {
             self.stats.dropped_on_disconnect += 1;
@@ -1215,6 +1241,19 @@ impl ModemDriver for MicroModemDriver {
         Ok(())
     }
 
+    fn probe(&mut self, now_ns: u64) -> Result<(), Refused> {
+        if !self.is_ready() {
+            return Err(Refused::NotReady);
+        }
+        let waiting = matches!(self.active, Some(Active::Probe { .. }))
+            || self.queue.iter().any(|r| matches!(r, Request::Probe));
+        if !waiting {
+            self.queue.push_back(Request::Probe);
+            self.try_start(now_ns);
+        }
+        Ok(())
+    }
+
     fn tick(&mut self, now_ns: u64) {
         if matches!(self.link, Link::Down) {
             return;
@@ -1232,7 +1271,9 @@ impl ModemDriver for MicroModemDriver {
             .and_then(|(s, _)| s.deadline.or(s.clock_at));
         let active = match &self.active {
             Some(Active::Tx(c)) => Some(c.deadline),
-            Some(Active::Range { deadline, .. }) => Some(*deadline),
+            Some(Active::Range { deadline, .. }) | Some(Active::Probe { deadline }) => {
+                Some(*deadline)
+            }
             None => None,
         };
         let head = match self.queue.front() {

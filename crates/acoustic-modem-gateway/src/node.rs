@@ -81,6 +81,8 @@ pub struct GatewayNode {
     /// silence means a hung modem or a dead link that still looks open.
     last_heard_ns: u64,
     hang_ns: u64,
+    /// When the modem was last probed ([`ModemDriver::probe`]) for having said nothing for `hang_ns`.
+    last_probe_ns: u64,
     state: LinkState,
     since_ns: u64,
     counters: ModemCounters,
@@ -130,6 +132,7 @@ impl GatewayNode {
             to_device,
             last_heard_ns: 0,
             hang_ns,
+            last_probe_ns: 0,
             state: LinkState::Down,
             since_ns: 0,
             counters: ModemCounters::default(),
@@ -363,6 +366,32 @@ impl GatewayNode {
         }
     }
 
+    /// When the probe of a silent modem is due: `hang_ns` after it last spoke or was probed.
+    fn next_probe_ns(&self) -> Option<u64> {
+        (self.state == LinkState::Ready).then(|| {
+            self.last_heard_ns
+                .max(self.last_probe_ns)
+                .saturating_add(self.hang_ns)
+        })
+    }
+
+    /// A ready modem that has said nothing for `hang_ns` is asked something cheap: a hung modem
+    /// behind a link that stays open (an AUV's, between pings it no longer hears) would otherwise go
+    /// unnoticed, since nothing is asked of it. No answer in time fails the probe, after `hang_ns` of
+    /// silence, so the gateway reconnects ([`Self::check_hung`]).
+    fn probe_if_silent(&mut self, now_ns: u64) {
+        if self.next_probe_ns().is_some_and(|t| now_ns >= t) {
+            self.last_probe_ns = now_ns;
+            tracing::debug!(member = %self.member, "the modem has been silent: probing it");
+            if let Err(why) = self.driver.probe(now_ns) {
+                tracing::debug!(member = %self.member, "probe not sent: {why}");
+            }
+            while let Some(bytes) = self.driver.poll_output() {
+                (self.to_device)(DeviceCommand::Write(bytes));
+            }
+        }
+    }
+
     /// Folds the driver's counters into the gateway's.
     fn fold_stats(&mut self) {
         let now = self.driver.stats();
@@ -441,6 +470,7 @@ impl Node for GatewayNode {
         while let Some(event) = self.driver.poll_event() {
             self.on_event(now_ns, event, out);
         }
+        self.probe_if_silent(now_ns);
         self.fold_stats();
         if self.report_now || now_ns >= self.next_report_ns {
             self.report(now_ns, out);
@@ -455,9 +485,10 @@ impl Node for GatewayNode {
             self.next_report_ns
         };
         Some(
-            self.driver
-                .next_deadline_ns()
-                .map_or(report, |d| d.min(report)),
+            [self.driver.next_deadline_ns(), self.next_probe_ns()]
+                .into_iter()
+                .flatten()
+                .fold(report, u64::min),
         )
     }
 
@@ -490,6 +521,8 @@ mod tests {
         stats: DriverStats,
         /// The addresses ranged to.
         ranges: Vec<u8>,
+        /// When the gateway probed the modem.
+        probes: Vec<u64>,
     }
 
     struct Scripted(Arc<Mutex<Script>>);
@@ -524,6 +557,10 @@ mod tests {
                 return Err(r);
             }
             s.ranges.push(dest);
+            Ok(())
+        }
+        fn probe(&mut self, now: u64) -> Result<(), Refused> {
+            self.0.lock().unwrap().probes.push(now);
             Ok(())
         }
         fn tick(&mut self, _: u64) {}
@@ -850,6 +887,48 @@ mod tests {
             Ok(DeviceCommand::Reconnect(_))
         ));
         assert_eq!(b.node.state(), LinkState::Down);
+    }
+
+    #[test]
+    fn a_ready_modem_silent_for_the_hang_time_is_probed_and_reconnected_if_it_stays_silent() {
+        let mut auv = rig("auv1");
+        step(
+            &mut auv,
+            0,
+            vec![GatewayInput::Device(DeviceEvent::Connected)],
+        );
+        auv.script.lock().unwrap().events = vec![ModemEvent::Ready];
+        step(&mut auv, 1_000_000_000, vec![]);
+        assert_eq!(auv.node.state(), LinkState::Ready);
+        // The modem spoke at 0 (the connection) and at 3 s: the probe is due at 13 s, not before.
+        step(
+            &mut auv,
+            3_000_000_000,
+            vec![GatewayInput::Device(DeviceEvent::Bytes(
+                b"$CAXST\r\n".to_vec(),
+            ))],
+        );
+        step(&mut auv, 12_999_999_999, vec![]);
+        assert!(auv.script.lock().unwrap().probes.is_empty());
+        assert_eq!(auv.node.next_event_ns(), Some(13_000_000_000));
+        step(&mut auv, 13_000_000_000, vec![]);
+        assert_eq!(auv.script.lock().unwrap().probes, [13_000_000_000]);
+        // Once per hang time, however often the gateway steps.
+        step(&mut auv, 14_000_000_000, vec![]);
+        assert_eq!(auv.script.lock().unwrap().probes.len(), 1);
+        // The probe goes unanswered (the driver's timeout): 15 s of silence, so reconnect.
+        auv.script.lock().unwrap().events = vec![ModemEvent::ModemError(
+            "no answer to $CCCFQ,SRC in time".into(),
+        )];
+        step(&mut auv, 18_000_000_000, vec![]);
+        assert!(matches!(
+            auv.device.try_recv(),
+            Ok(DeviceCommand::Reconnect(_))
+        ));
+        assert_eq!(auv.node.state(), LinkState::Down);
+        // Down: nothing to probe.
+        step(&mut auv, 40_000_000_000, vec![]);
+        assert_eq!(auv.script.lock().unwrap().probes.len(), 1);
     }
 
     #[test]

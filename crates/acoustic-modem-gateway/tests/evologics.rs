@@ -506,6 +506,31 @@ fn the_clock_is_read_again_while_idle() {
     assert_eq!(d.next_deadline_ns(), Some(T_CONF + 60 * S));
 }
 
+#[test]
+fn a_probe_reads_the_clock_now_and_no_answer_is_a_modem_error() {
+    let mut d = ready(0, EvoMode::Command, 1_000_000);
+    d.probe(T_CONF + 5 * S).unwrap();
+    assert_out(&mut d, &[b"AT?CLOCK\n"]);
+    // One reading at a time.
+    d.probe(T_CONF + 5 * S).unwrap();
+    assert_out(&mut d, &[]);
+    d.receive_bytes(T_CONF + 5 * S, b"6000000\r\n");
+    assert_eq!(events(&mut d), vec![]);
+    d.probe(T_CONF + 20 * S).unwrap();
+    assert_out(&mut d, &[b"AT?CLOCK\n"]);
+    let deadline = d.next_deadline_ns().expect("the reading's deadline");
+    d.tick(deadline);
+    let got = events(&mut d);
+    assert!(
+        matches!(got.as_slice(), [ModemEvent::ModemError(e)] if e.contains("AT?CLOCK")),
+        "{got:?}"
+    );
+    assert_eq!(
+        EvoLogicsDriver::new(config(0), EvoMode::Command).probe(0),
+        Err(Refused::NotReady)
+    );
+}
+
 // ----- transmissions -----
 
 #[test]

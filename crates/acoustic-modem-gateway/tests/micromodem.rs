@@ -1316,6 +1316,45 @@ fn an_empty_or_missing_range_reply_fails() {
     assert_eq!(d.stats().send_failures, 2);
 }
 
+// ----- probing a silent modem -----
+
+#[test]
+fn a_probe_is_answered_by_the_address_echo_and_an_unanswered_one_is_a_modem_error() {
+    let mut d = ready(config(1));
+    d.probe(at(1001, 0)).unwrap();
+    // One probe at a time: asking again while it waits adds nothing.
+    d.probe(at(1001, 1)).unwrap();
+    assert_eq!(outputs(&mut d), vec![nm("CCCFQ,SRC")]);
+    feed(&mut d, at(1001, 10), "CACFG,SRC,2");
+    d.tick(at(1010, 0));
+    assert_eq!(events(&mut d), vec![], "answered: nothing to report");
+    // A transmission queued behind a probe waits for its answer, then goes.
+    d.probe(at(1020, 0)).unwrap();
+    d.transmit(at(1020, 0), now_tx(0, vec![1, 2, 3])).unwrap();
+    assert_eq!(outputs(&mut d), vec![nm("CCCFQ,SRC")]);
+    d.tick(at(1026, 0));
+    assert_eq!(
+        events(&mut d),
+        vec![ModemEvent::ModemError(
+            "no answer to $CCCFQ,SRC in time: the modem is silent".into()
+        )]
+    );
+    assert!(
+        outputs(&mut d)[0].starts_with("$CCCYC"),
+        "the queue goes on"
+    );
+    assert_eq!(d.stats().send_failures, 0, "a probe is no transmission");
+    // Not ready: refused; a probe waiting when the link drops goes without a failure.
+    let mut down = MicroModemDriver::new(config(1));
+    assert_eq!(down.probe(0), Err(Refused::NotReady));
+    d.disconnected(at(1030, 0));
+    let mut e = ready(config(1));
+    e.probe(at(1001, 0)).unwrap();
+    e.disconnected(at(1001, 5));
+    assert_eq!(events(&mut e), vec![]);
+    assert_eq!(e.stats().dropped_on_disconnect, 0);
+}
+
 #[test]
 fn being_pinged_is_informational() {
     let mut d = ready(config(1));
