@@ -22,6 +22,10 @@ pub enum Command {
     Rehearse(RehearseArgs),
     /// Run a Zenoh router for processes started by hand, on this or other hosts, until Ctrl-C.
     Router(RouterArgs),
+    /// A rehearsal's vehicle bus in its network namespace (`rehearse --netns` starts one per vehicle):
+    /// the vehicle's router, and the simulation-only relays between it and the water's bus.
+    #[command(name = "vehicle-bus", hide = true)]
+    VehicleBus(VehicleBusArgs),
     /// Score a run whose processes were started by hand (on any hosts): report, tracks and plots.
     Evaluate(EvaluateArgs),
     /// The world-sim process (the same as the `world-sim` binary).
@@ -105,6 +109,26 @@ pub struct RouterArgs {
     /// A Zenoh JSON5 configuration file; the flags above override it.
     #[arg(long, value_name = "FILE", env = "ZENOH_CONFIG")]
     pub zenoh_config: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct VehicleBusArgs {
+    /// Mission file (TOML): its name and nodes.
+    #[arg(long, value_name = "FILE")]
+    pub mission: PathBuf,
+    /// The vehicle's node (`beacon` or an AUV's id).
+    #[arg(long)]
+    pub node: String,
+    /// Where the vehicle's router listens, e.g. tcp/127.0.0.1:7447.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub listen: String,
+    /// The water's router, e.g. tcp/10.77.1.1:7447.
+    #[arg(long, value_name = "ENDPOINT")]
+    pub water: String,
+    /// Write every key seen on the vehicle's bus, with its count, to FILE as JSON, every second and
+    /// when it stops.
+    #[arg(long, value_name = "FILE")]
+    pub status_file: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]

@@ -10,6 +10,7 @@ mod cli;
 mod evaluate_cmd;
 mod experiment;
 mod missions;
+mod netns;
 mod plan_cmd;
 mod plot;
 mod run_cmd;
@@ -43,6 +44,7 @@ fn main() -> ExitCode {
         cli::Command::Run(args) => run_cmd::run(&args),
         cli::Command::Rehearse(args) => run_cmd::rehearse(&args),
         cli::Command::Router(args) => run_cmd::router(&args),
+        cli::Command::VehicleBus(args) => run_cmd::vehicle_bus(&args),
         cli::Command::Evaluate(args) => evaluate_cmd::run(&args),
         cli::Command::Plan(args) => plan_cmd::run(&args),
         cli::Command::Sweep(args) => sweep_cmd::run(&args),

@@ -6,6 +6,7 @@ use std::fs::File;
 use std::io::{BufWriter, Write};
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant, SystemTime};
 
 use anyhow::{bail, Context};
@@ -42,16 +43,35 @@ struct Process {
     restarts: u32,
     /// Payloads refused by earlier incarnations (restarted processes), per key.
     carried: BTreeMap<String, u64>,
+    /// The network namespace it runs in (`rehearse --netns`), or the launcher's.
+    netns: Option<String>,
+    /// A vehicle's bus: it runs until the other processes have stopped, and is then asked to stop.
+    outlives: bool,
 }
 
 impl Process {
-    fn spawn(exe: &Path, subcommand: &str, args: &[String], log: &Path) -> anyhow::Result<Child> {
+    fn spawn(
+        exe: &Path,
+        subcommand: &str,
+        args: &[String],
+        log: &Path,
+        netns: Option<&str>,
+    ) -> anyhow::Result<Child> {
         let log_file = std::fs::OpenOptions::new()
             .create(true)
             .append(true)
             .open(log)
             .with_context(|| format!("creating `{}`", log.display()))?;
-        Command::new(exe)
+        // `ip netns exec` enters the namespace and execs the process: the child's pid is its own.
+        let mut command = match netns {
+            Some(netns) => {
+                let mut c = Command::new("ip");
+                c.args(["netns", "exec", netns]).arg(exe);
+                c
+            }
+            None => Command::new(exe),
+        };
+        command
             .arg(subcommand)
             .args(args)
             .stdin(Stdio::null())
@@ -143,6 +163,9 @@ pub(crate) struct Rehearsal {
     /// Modems already listening (`HOST`, `BASE`: node n's modem on port BASE + n + 1), instead of
     /// modem-sim.
     pub modem_endpoint: Option<navstack::modem_sim::Listen>,
+    /// `--netns`: the namespaces of the water and of each vehicle, made already; the launcher is in
+    /// the water's.
+    pub netns: Option<crate::netns::Layout>,
 }
 
 /// The least `[ranging] ping_delay_s` over a modem: the Micro-Modem needs its cycle command half a
@@ -324,9 +347,9 @@ pub(crate) fn run_layout(args: &RunArgs, rehearsal: Option<&Rehearsal>) -> anyho
 
 /// `navstack rehearse`: the field layout on one machine (DESIGN 1.1, 5.6).
 pub fn rehearse(args: &crate::cli::RehearseArgs) -> anyhow::Result<()> {
-    if args.netns {
+    if args.netns && args.modem_endpoint.is_some() {
         return Err(missions::BadInput(
-            "--netns is not available yet: rehearsals run every vehicle's bus on loopback".into(),
+            "--netns with --modem-endpoint: modems already listening are outside the rehearsal's namespaces, out of the vehicles' reach; drop one of them".into(),
         )
         .into());
     }
@@ -362,11 +385,23 @@ pub fn rehearse(args: &crate::cli::RehearseArgs) -> anyhow::Result<()> {
         partition_grace_s: 60.0,
         in_process: false,
     };
+    // Made here, before any thread starts (this thread then moves into the water's namespace), and
+    // removed when the rehearsal returns, however it ends.
+    let namespaces = if args.netns {
+        let table = wire::table::NodeTable::new(mission.auvs.iter().map(|a| a.id.as_str()))
+            .map_err(|e| missions::BadInput(format!("the mission's AUVs: {e}")))?;
+        let namespaces = crate::netns::Namespaces::create(table.nodes())?;
+        namespaces.enter_water()?;
+        Some(namespaces)
+    } else {
+        None
+    };
     run_layout(
         &run_args,
         Some(&Rehearsal {
             modem,
             modem_endpoint,
+            netns: namespaces.as_ref().map(|n| n.layout.clone()),
         }),
     )
 }
@@ -430,6 +465,84 @@ pub fn router(args: &crate::cli::RouterArgs) -> anyhow::Result<()> {
             .close()
             .await
             .map_err(|e| anyhow::anyhow!("closing the router: {e}"))?;
+        Ok(())
+    })
+}
+
+/// `navstack vehicle-bus` (hidden; `rehearse --netns` starts one in each vehicle's namespace): the
+/// vehicle's router, the relays of [`relayed_keys`] between it and the water's router, and a census of
+/// every key that goes by on the vehicle's bus (its status file), until SIGTERM.
+pub fn vehicle_bus(args: &crate::cli::VehicleBusArgs) -> anyhow::Result<()> {
+    let mission = missions::load(Some(&args.mission))?;
+    let table = wire::table::NodeTable::new(mission.auvs.iter().map(|a| a.id.as_str()))
+        .map_err(|e| missions::BadInput(format!("the mission's AUVs: {e}")))?;
+    if !table.nodes().contains(&args.node) {
+        return Err(missions::BadInput(format!(
+            "--node `{}`: not a node of mission `{}` (nodes: {})",
+            args.node,
+            mission.name,
+            table.nodes().join(", ")
+        ))
+        .into());
+    }
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()?;
+    runtime.block_on(async {
+        let shutdown = Shutdown::on_signals();
+        let router = bus::session::open(&bus::session::BusArgs {
+            connect: Vec::new(),
+            listen: vec![args.listen.clone()],
+            mode: bus::session::Mode::Router,
+            zenoh_config: None,
+            multicast_scouting: false,
+        })
+        .await?;
+        let water = bus::session::open_waiting(&bus::session::BusArgs::client(&args.water)).await?;
+        let relays = relay_vehicle(&water, &router, &mission.name, &args.node).await?;
+        let census = Arc::new(Mutex::new(BTreeMap::<String, u64>::new()));
+        let counts = census.clone();
+        let _census = router
+            .declare_subscriber(wire::keys::all(&mission.name))
+            .callback(move |sample| {
+                if let Ok(mut counts) = counts.lock() {
+                    *counts.entry(sample.key_expr().to_string()).or_insert(0) += 1;
+                }
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("subscribing to the vehicle's bus: {e}"))?;
+        eprintln!(
+            "navstack vehicle-bus `{}` listening on {}, relaying to the water at {}",
+            args.node, args.listen, args.water
+        );
+        let write_status = || -> anyhow::Result<()> {
+            let Some(path) = &args.status_file else {
+                return Ok(());
+            };
+            let keys = census.lock().map(|c| c.clone()).unwrap_or_default();
+            let json = serde_json::json!({ "node": args.node, "keys_seen": keys });
+            // Whole or not at all: a reader never sees half a file.
+            let tmp = path.with_extension("json.tmp");
+            std::fs::write(&tmp, serde_json::to_string_pretty(&json)? + "\n")
+                .and_then(|()| std::fs::rename(&tmp, path))
+                .with_context(|| format!("writing `{}`", path.display()))
+        };
+        let mut stop = shutdown.clone();
+        let mut tick = tokio::time::interval(Duration::from_secs(1));
+        loop {
+            tokio::select! {
+                () = stop.requested() => break,
+                _ = tick.tick() => write_status()?,
+            }
+        }
+        write_status()?;
+        drop(relays);
+        let _ = water.close().await;
+        router
+            .close()
+            .await
+            .map_err(|e| anyhow::anyhow!("closing the vehicle's router: {e}"))?;
         Ok(())
     })
 }
@@ -506,6 +619,24 @@ fn relayed_keys(mission: &str, node: &str) -> (Vec<String>, Vec<String>) {
     }
 }
 
+/// The relays of [`relayed_keys`] between the water's bus and `node`'s; they stop when dropped.
+async fn relay_vehicle(
+    water: &zenoh::Session,
+    vehicle: &zenoh::Session,
+    mission: &str,
+    node: &str,
+) -> Result<Vec<zenoh::pubsub::Subscriber<()>>, bus::BusError> {
+    let (onto, off) = relayed_keys(mission, node);
+    let mut relays = Vec::new();
+    for key in onto {
+        relays.push(bus::session::relay(water, vehicle, &key).await?);
+    }
+    for key in off {
+        relays.push(bus::session::relay(vehicle, water, &key).await?);
+    }
+    Ok(relays)
+}
+
 /// A free base port for `count` modems (ports BASE + 1 ..= BASE + count free on loopback now), below
 /// the kernel's ephemeral range, so that no connection the run's processes open in the meantime takes
 /// one of them before modem-sim binds it.
@@ -533,6 +664,34 @@ fn free_modem_base(count: u16) -> anyhow::Result<u16> {
     bail!("no {count} free loopback ports in a row for the simulated modems")
 }
 
+/// The modems' base port inside the water's namespace (`rehearse --netns`), where every port is free.
+const MODEM_BASE_NETNS: u16 = 4000;
+
+/// A process to start: its name (log and status file), subcommand and own flags.
+struct Spec {
+    name: String,
+    subcommand: &'static str,
+    own: Vec<String>,
+    /// The bus it joins, with every node process's common flags (the mission, the clock); none for a
+    /// vehicle's bus itself.
+    bus: Option<String>,
+    /// Its network namespace (`rehearse --netns`).
+    netns: Option<String>,
+}
+
+impl Spec {
+    /// A node process on the bus at `endpoint`.
+    fn node(name: &str, subcommand: &'static str, own: Vec<String>, endpoint: &str) -> Self {
+        Spec {
+            name: name.to_owned(),
+            subcommand,
+            own,
+            bus: Some(endpoint.to_owned()),
+            netns: None,
+        }
+    }
+}
+
 async fn launch(
     mission: &Mission,
     mission_file: &Path,
@@ -541,8 +700,15 @@ async fn launch(
     rehearsal: Option<&Rehearsal>,
 ) -> anyhow::Result<Launched> {
     let shutdown = Shutdown::on_signals();
+    let netns = rehearsal.and_then(|r| r.netns.as_ref());
+    // With --netns the vehicles reach the water's router over their links to the water, on the
+    // water's end of each (the launcher is in the water's namespace: `rehearse`).
+    let mut listen = args.listen.clone();
+    if netns.is_some() {
+        listen.push(format!("tcp/0.0.0.0:{}", crate::netns::ROUTER_PORT));
+    }
     let (router, endpoint) = bus::session::open_loopback_router(
-        &args.listen,
+        &listen,
         args.clock == Clock::Lockstep && rehearsal.is_none(),
     )
     .await?;
@@ -551,16 +717,15 @@ async fn launch(
     // (in a rehearsal, and the modems configured: a few seconds of dialogue at 19200 baud).
     let lead = Duration::from_secs(if rehearsal.is_some() { 3 } else { 1 });
     let epoch = wall.then(|| WallClock::next_whole_second() + lead);
-    // (member, subcommand, its own flags, the endpoint of its bus)
-    let mut specs: Vec<(String, &'static str, Vec<String>, String)> = vec![(
-        members::WORLD_SIM.into(),
+    let mut specs = vec![Spec::node(
+        members::WORLD_SIM,
         "world-sim",
         if wall {
             vec![]
         } else {
             vec!["--member".into(), members::EVALUATOR.into()]
         },
-        endpoint.clone(),
+        &endpoint,
     )];
     // A rehearsal's vehicle buses and the relays between them and the water's.
     let mut vehicle_routers = Vec::new();
@@ -568,24 +733,24 @@ async fn launch(
     let mut buses = BTreeMap::from([("water".to_owned(), endpoint.clone())]);
     match rehearsal {
         None => {
-            specs.push((
-                members::BEACON_PLANNER.into(),
+            specs.push(Spec::node(
+                members::BEACON_PLANNER,
                 "beacon-planner",
                 vec![],
-                endpoint.clone(),
+                &endpoint,
             ));
-            specs.push((
-                members::CHANNEL.into(),
+            specs.push(Spec::node(
+                members::CHANNEL,
                 "acoustic-channel-emulator",
                 vec![],
-                endpoint.clone(),
+                &endpoint,
             ));
             for auv in &mission.auvs {
-                specs.push((
-                    members::localizer(&auv.id),
+                specs.push(Spec::node(
+                    &members::localizer(&auv.id),
                     "survey-auv-localizer",
                     vec!["--auv".into(), auv.id.clone()],
-                    endpoint.clone(),
+                    &endpoint,
                 ));
             }
         }
@@ -595,60 +760,103 @@ async fn launch(
             let modems = match &r.modem_endpoint {
                 Some(listen) => listen.clone(),
                 None => {
-                    let base = free_modem_base(nodes)?;
-                    specs.push((
-                        "modem-sim".into(),
+                    // In its own namespace modem-sim has every port to itself, and listens on the
+                    // water's end of every vehicle's link.
+                    let (host, base) = match netns {
+                        Some(_) => ("0.0.0.0", MODEM_BASE_NETNS),
+                        None => ("127.0.0.1", free_modem_base(nodes)?),
+                    };
+                    specs.push(Spec::node(
+                        "modem-sim",
                         "modem-sim",
                         vec![
                             "--modem".into(),
                             r.modem.name().into(),
                             "--listen".into(),
-                            format!("tcp:127.0.0.1:{base}"),
+                            format!("tcp:{host}:{base}"),
                             "--links-file".into(),
                             out.join("status")
                                 .join("modem-links.json")
                                 .display()
                                 .to_string(),
                         ],
-                        endpoint.clone(),
+                        &endpoint,
                     ));
                     navstack::modem_sim::Listen {
-                        host: "127.0.0.1".to_owned(),
+                        host: host.to_owned(),
                         base,
                     }
                 }
             };
             for (n, node) in table.nodes().iter().enumerate() {
-                let (bus, bus_endpoint) = bus::session::open_loopback_router(&[], false).await?;
-                let (onto, off) = relayed_keys(&mission.name, node);
-                for key in onto {
-                    relays.push(bus::session::relay(&router, &bus, &key).await?);
-                }
-                for key in off {
-                    relays.push(bus::session::relay(&bus, &router, &key).await?);
-                }
-                // Node n's modem is modem address n + 1.
+                let vehicle = netns.map(|layout| &layout.vehicles[n]);
+                let bus_endpoint = match vehicle {
+                    // The vehicle's router is a process of its namespace, on its own loopback.
+                    Some(v) => {
+                        let bus_endpoint = format!("tcp/127.0.0.1:{}", crate::netns::ROUTER_PORT);
+                        specs.push(Spec {
+                            name: format!("vehicle-bus-{node}"),
+                            subcommand: "vehicle-bus",
+                            own: vec![
+                                "--mission".into(),
+                                mission_file.display().to_string(),
+                                "--node".into(),
+                                node.clone(),
+                                "--listen".into(),
+                                bus_endpoint.clone(),
+                                "--water".into(),
+                                format!("tcp/{}:{}", v.water_addr, crate::netns::ROUTER_PORT),
+                            ],
+                            bus: None,
+                            netns: Some(v.netns.clone()),
+                        });
+                        bus_endpoint
+                    }
+                    None => {
+                        let (bus, bus_endpoint) =
+                            bus::session::open_loopback_router(&[], false).await?;
+                        relays.extend(relay_vehicle(&router, &bus, &mission.name, node).await?);
+                        vehicle_routers.push(bus);
+                        bus_endpoint
+                    }
+                };
+                // Node n's modem is modem address n + 1, reached (with --netns) on the water's end
+                // of the vehicle's link.
+                let modem_host = match vehicle {
+                    Some(v) if r.modem_endpoint.is_none() => v.water_addr.to_string(),
+                    _ => modems.host.clone(),
+                };
                 let device = u8::try_from(n + 1)
                     .ok()
-                    .and_then(|address| modems.endpoint(address))
+                    .and_then(|address| {
+                        navstack::modem_sim::Listen {
+                            host: modem_host,
+                            base: modems.base,
+                        }
+                        .endpoint(address)
+                    })
                     .with_context(|| format!("no modem port for node `{node}`"))?;
+                let in_vehicle = |mut spec: Spec| {
+                    spec.netns = vehicle.map(|v| v.netns.clone());
+                    spec
+                };
                 if n == 0 {
-                    specs.push((
-                        members::BEACON_PLANNER.into(),
+                    specs.push(in_vehicle(Spec::node(
+                        members::BEACON_PLANNER,
                         "beacon-planner",
                         vec![],
-                        bus_endpoint.clone(),
-                    ));
+                        &bus_endpoint,
+                    )));
                 } else {
-                    specs.push((
-                        members::localizer(node),
+                    specs.push(in_vehicle(Spec::node(
+                        &members::localizer(node),
                         "survey-auv-localizer",
                         vec!["--auv".into(), node.clone()],
-                        bus_endpoint.clone(),
-                    ));
+                        &bus_endpoint,
+                    )));
                 }
-                specs.push((
-                    members::gateway(node),
+                specs.push(in_vehicle(Spec::node(
+                    &members::gateway(node),
                     "acoustic-modem-gateway",
                     vec![
                         "--node".into(),
@@ -658,20 +866,27 @@ async fn launch(
                         "--device".into(),
                         format!("tcp:{}", device),
                     ],
-                    bus_endpoint.clone(),
-                ));
-                vehicle_routers.push(bus);
+                    &bus_endpoint,
+                )));
                 buses.insert(node.clone(), bus_endpoint);
             }
             // Where each bus is and the mission's epoch, for tools that watch a vehicle or bring their
-            // own modems (and the tests that check that no message crosses between vehicles).
+            // own modems (and the tests that check that no message crosses between vehicles). With
+            // --netns each endpoint is inside the bus's namespace (`ip netns exec NETNS ...`).
             let path = out.join("buses.json");
-            let layout = serde_json::json!({
+            let mut layout = serde_json::json!({
                 "buses": buses,
                 "epoch": epoch.map(bus::process::format_epoch),
                 "modem_base": modems.base,
                 "modem_host": modems.host,
             });
+            if let Some(netns) = netns {
+                let mut names = BTreeMap::from([("water".to_owned(), netns.water.clone())]);
+                for (node, v) in table.nodes().iter().zip(&netns.vehicles) {
+                    names.insert(node.clone(), v.netns.clone());
+                }
+                layout["netns"] = serde_json::json!(names);
+            }
             std::fs::write(&path, serde_json::to_string_pretty(&layout)? + "\n")
                 .with_context(|| format!("writing `{}`", path.display()))?;
         }
@@ -683,31 +898,41 @@ async fn launch(
     // needs nothing but `navstack` (the standalone binaries are the same code, for the field).
     let exe = std::env::current_exe().context("locating the navstack executable")?;
     let mut processes = Vec::new();
-    for (name, subcommand, own, bus_endpoint) in specs {
-        let log = out.join("logs").join(format!("{name}.log"));
-        let status_file = out.join("status").join(format!("{name}.json"));
-        let mut process_args = own;
-        process_args.extend(common_args(
-            mission,
-            mission_file,
-            &bus_endpoint,
-            args,
-            epoch,
-        ));
+    for spec in specs {
+        let log = out.join("logs").join(format!("{}.log", spec.name));
+        let status_file = out.join("status").join(format!("{}.json", spec.name));
+        let mut process_args = spec.own;
+        if let Some(bus_endpoint) = &spec.bus {
+            process_args.extend(common_args(
+                mission,
+                mission_file,
+                bus_endpoint,
+                args,
+                epoch,
+            ));
+        }
         process_args.extend([
             "--status-file".to_owned(),
             status_file.display().to_string(),
         ]);
-        let child = Process::spawn(&exe, subcommand, &process_args, &log)?;
+        let child = Process::spawn(
+            &exe,
+            spec.subcommand,
+            &process_args,
+            &log,
+            spec.netns.as_deref(),
+        )?;
         processes.push(Process {
-            name,
-            subcommand,
+            name: spec.name,
+            subcommand: spec.subcommand,
             args: process_args,
             child,
             log,
             status_file,
             restarts: 0,
             carried: BTreeMap::new(),
+            outlives: spec.bus.is_none(),
+            netns: spec.netns,
         });
     }
 
@@ -898,7 +1123,7 @@ async fn restart(
         "navstack: restarting `{}` (restart {} of at most {MAX_RESTARTS} in this mission)",
         p.name, p.restarts
     );
-    p.child = Process::spawn(exe, p.subcommand, &args, &p.log)?;
+    p.child = Process::spawn(exe, p.subcommand, &args, &p.log, p.netns.as_deref())?;
     Ok(())
 }
 
@@ -960,24 +1185,42 @@ fn terminate(pid: u32) {
 
 /// Waits for every process to exit (after a normal end they do so by themselves; otherwise they are
 /// asked to stop with SIGTERM, and killed if they have not within 10 s).
+///
+/// The vehicles' buses go last, once everything else has exited: until then they carry the other
+/// processes' last words (their final estimates and statuses).
 async fn finish(processes: &mut [Process], ended: bool, wall: bool) -> Vec<ProcessReport> {
     if !ended {
-        for p in processes.iter() {
+        for p in processes.iter().filter(|p| !p.outlives) {
             if let Some(pid) = p.child.id() {
                 terminate(pid);
             }
         }
     }
-    let mut reports = Vec::new();
-    for p in processes.iter_mut() {
-        let pid = p.child.id();
-        let status = match tokio::time::timeout(Duration::from_secs(10), p.child.wait()).await {
-            Ok(Ok(status)) => Some(status),
-            _ => {
-                let _ = p.child.start_kill();
-                p.child.wait().await.ok()
+    let mut statuses = BTreeMap::new();
+    for outlives in [false, true] {
+        for (i, p) in processes.iter_mut().enumerate() {
+            if p.outlives != outlives {
+                continue;
             }
-        };
+            if outlives {
+                if let Some(pid) = p.child.id() {
+                    terminate(pid);
+                }
+            }
+            let pid = p.child.id();
+            let status = match tokio::time::timeout(Duration::from_secs(10), p.child.wait()).await {
+                Ok(Ok(status)) => Some(status),
+                _ => {
+                    let _ = p.child.start_kill();
+                    p.child.wait().await.ok()
+                }
+            };
+            statuses.insert(i, (pid, status));
+        }
+    }
+    let mut reports = Vec::new();
+    for (i, p) in processes.iter_mut().enumerate() {
+        let (pid, status) = statuses.remove(&i).unwrap_or_default();
         let (_, mut by_key) = read_status(&p.status_file);
         for (key, n) in &p.carried {
             *by_key.entry(key.clone()).or_insert(0) += n;

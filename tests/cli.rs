@@ -524,7 +524,16 @@ fn field_processes_and_rehearse_refuse_bad_arguments_before_the_network() {
         ]),
         &["wall clock"],
     );
-    assert_bad_input(&navstack(&["rehearse", "--netns"]), &["--netns"]);
+    // Modems listening outside the rehearsal's namespaces are out of the vehicles' reach.
+    assert_bad_input(
+        &navstack(&[
+            "rehearse",
+            "--netns",
+            "--modem-endpoint",
+            "tcp:127.0.0.1:4000",
+        ]),
+        &["--netns with --modem-endpoint"],
+    );
     // Pings stamped 1 s ahead would be more than 2 s of wall time early at 0.3x.
     assert_bad_input(
         &navstack(&["rehearse", "--time-scale", "0.3"]),

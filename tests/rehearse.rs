@@ -7,6 +7,10 @@
 //!   channel's loss allows.
 //! - Nothing crosses between the vehicles' buses: an observer on each vehicle's router sees only that
 //!   vehicle's keys (and sees them: the check is not vacuous).
+//! - With `--netns` (as root; otherwise `SKIPPED`), each vehicle and the water are network namespaces:
+//!   a vehicle has a route to the water and none to another vehicle, each vehicle's bus carries only
+//!   its own keys (its router's census), and the namespaces are gone when the rehearsal ends, also
+//!   when it is stopped by a signal, with every process it started.
 //! - With two-way travel time (Micro-Modem `$CCMPC`), the AUVs take turns to range and stay localised
 //!   (the same bound, against the lockstep run of the two-way mission).
 //! - The modems gone for 30 s mid-mission (modem-sim, started by the test for `--modem-endpoint`,
@@ -194,55 +198,129 @@ fn allowed_on(mission: &str, node: &str, key: &str) -> bool {
     }
 }
 
-/// A rehearsal of `m` with `modem` at `scale`, started in `dir`: the process, its out directory,
-/// stdout and stderr.
+/// A rehearsal of `m` with `modem` at `scale` (and `extra` flags), started in `dir`: the process, its
+/// out directory, stdout and stderr.
 fn start_rehearsal(
     m: &Path,
     modem: &str,
     scale: &str,
+    extra: &[&str],
     dir: &Path,
 ) -> (Running, PathBuf, PathBuf, PathBuf) {
     let out = dir.join("run");
     let (stdout, stderr) = (dir.join("stdout.json"), dir.join("stderr.log"));
-    let run = spawn(
-        &[
-            "rehearse",
-            m.to_str().unwrap(),
-            "--modem",
-            modem,
-            "--time-scale",
-            scale,
-            "--json",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        &stdout,
-        &stderr,
-    );
+    let mut args = vec![
+        "rehearse",
+        m.to_str().unwrap(),
+        "--modem",
+        modem,
+        "--time-scale",
+        scale,
+        "--json",
+        "--out",
+        out.to_str().unwrap(),
+    ];
+    args.extend(extra);
+    let run = spawn(&args, &stdout, &stderr);
     (run, out, stdout, stderr)
 }
 
-fn checks_two_auvs(modem: &str, scale: &str) {
-    let dir = tempfile_dir(&format!("rehearse-{modem}"));
+/// Whether this test can make network namespaces (root); if not it says so, and passes.
+fn can_make_namespaces(tag: &str) -> bool {
+    // SAFETY: geteuid has no preconditions and cannot fail.
+    let root = unsafe { libc::geteuid() } == 0;
+    if !root {
+        eprintln!("SKIPPED: {tag}: not root (network namespaces need root)");
+    }
+    root
+}
+
+/// `ip ARGS`: what it printed, or why it failed.
+fn ip(args: &[&str]) -> Result<String, String> {
+    let output = Command::new("ip")
+        .args(args)
+        .output()
+        .map_err(|e| format!("ip {}: {e}", args.join(" ")))?;
+    if output.status.success() {
+        Ok(String::from_utf8_lossy(&output.stdout).into_owned())
+    } else {
+        Err(String::from_utf8_lossy(&output.stderr).into_owned())
+    }
+}
+
+/// The network namespaces of the rehearsal with process id `pid`.
+fn namespaces_of(pid: u32) -> Vec<String> {
+    let prefix = format!("navstack-{pid}-");
+    ip(&["netns", "list"])
+        .expect("ip netns list")
+        .lines()
+        .filter_map(|line| line.split_whitespace().next())
+        .filter(|name| name.starts_with(&prefix))
+        .map(str::to_owned)
+        .collect()
+}
+
+const NODES: [&str; 3] = ["beacon", "auv1", "auv2"];
+
+/// With --netns: each node's namespace is there, reaches the water, and has no route to another
+/// vehicle (vehicle k's end of its link is 10.77.k.2, the water's 10.77.k.1).
+fn check_namespaces(layout: &Value) {
+    let names = &layout["netns"];
+    for (k, node) in NODES.iter().enumerate() {
+        let netns = names[node].as_str().expect("a namespace per node");
+        let water = format!("10.77.{k}.1");
+        ip(&["-n", netns, "route", "get", &water])
+            .unwrap_or_else(|e| panic!("{node} cannot reach the water at {water}: {e}"));
+        for j in (0..NODES.len()).filter(|&j| j != k) {
+            let other = format!("10.77.{j}.2");
+            let route = ip(&["-n", netns, "route", "get", &other]);
+            assert!(
+                route.is_err(),
+                "{node} has a route to {}: {route:?}",
+                NODES[j]
+            );
+        }
+    }
+    assert!(names["water"].is_string(), "{layout}");
+}
+
+/// With `netns`, every vehicle and the water in a namespace of its own: the bus census of each
+/// vehicle's router (its status file) then stands for the observers, which cannot reach inside.
+fn checks_two_auvs(modem: &str, scale: &str, netns: bool) {
+    let dir = tempfile_dir(&format!(
+        "rehearse-{modem}{}",
+        if netns { "-netns" } else { "" }
+    ));
     let m = mission(TWO_AUVS);
-    let (run, out, stdout, stderr) = start_rehearsal(&m, modem, scale, &dir);
+    let extra: &[&str] = if netns { &["--netns"] } else { &[] };
+    let (run, out, stdout, stderr) = start_rehearsal(&m, modem, scale, extra, &dir);
+    let pid = run.0.id();
     let layout = wait_for("buses.json", Duration::from_secs(30), || {
         json_file(&out.join("buses.json"))
     });
     let rt = runtime();
-    let observers: Vec<(String, Observer)> = ["beacon", "auv1", "auv2"]
-        .iter()
-        .map(|node| {
-            let endpoint = layout["buses"][node].as_str().expect("a bus per vehicle");
-            (
-                node.to_string(),
-                rt.block_on(observe(endpoint, "rehearse-2auv")),
-            )
-        })
-        .collect();
+    let observers: Vec<(String, Observer)> = if netns {
+        assert_eq!(namespaces_of(pid).len(), NODES.len() + 1, "{layout}");
+        check_namespaces(&layout);
+        Vec::new()
+    } else {
+        NODES
+            .iter()
+            .map(|node| {
+                let endpoint = layout["buses"][node].as_str().expect("a bus per vehicle");
+                (
+                    node.to_string(),
+                    rt.block_on(observe(endpoint, "rehearse-2auv")),
+                )
+            })
+            .collect()
+    };
     let report = report_of(run, &stdout, &stderr, Duration::from_secs(180));
     assert_eq!(report["completed"], true);
     assert_eq!(report["clock"], "wall");
+    if netns {
+        assert_eq!(namespaces_of(pid), Vec::<String>::new(), "left behind");
+    }
 
     // The AUVs stay localised: within twice the lockstep run's error, plus a metre.
     let lockstep = lockstep_rms(&m, &dir.join("lockstep"));
@@ -270,10 +348,24 @@ fn checks_two_auvs(modem: &str, scale: &str) {
     }
 
     // Nothing crossed between the vehicles' buses, and each saw its own traffic.
-    for (node, observer) in &observers {
-        let seen = observer.seen.lock().unwrap();
-        let crossed: Vec<&String> = seen
-            .keys
+    let seen: Vec<(String, BTreeSet<String>)> = if netns {
+        NODES
+            .iter()
+            .map(|node| {
+                let census = out.join("status").join(format!("vehicle-bus-{node}.json"));
+                let census = json_file(&census).expect("the vehicle bus's census");
+                let keys = census["keys_seen"].as_object().expect("keys_seen");
+                (node.to_string(), keys.keys().cloned().collect())
+            })
+            .collect()
+    } else {
+        observers
+            .iter()
+            .map(|(node, o)| (node.clone(), o.seen.lock().unwrap().keys.clone()))
+            .collect()
+    };
+    for (node, keys) in &seen {
+        let crossed: Vec<&String> = keys
             .iter()
             .filter(|k| !allowed_on("rehearse-2auv", node, k))
             .collect();
@@ -283,7 +375,7 @@ fn checks_two_auvs(modem: &str, scale: &str) {
             format!("navstack/rehearse-2auv/acoustic/tx/{node}"),
             format!("navstack/rehearse-2auv/modem/{node}/link"),
         ] {
-            assert!(seen.keys.contains(&own), "{node}'s bus lacks {own}");
+            assert!(keys.contains(&own), "{node}'s bus lacks {own}");
         }
     }
     let _ = std::fs::remove_dir_all(&dir);
@@ -302,7 +394,7 @@ fn tempfile_dir(tag: &str) -> PathBuf {
     ignore = "slow: a 40 s rehearsal; run with --features slow-tests"
 )]
 fn a_micromodem_rehearsal_stays_localised_and_nothing_crosses_between_vehicles() {
-    checks_two_auvs("micromodem", SCALE);
+    checks_two_auvs("micromodem", SCALE, false);
 }
 
 #[test]
@@ -313,7 +405,7 @@ fn a_micromodem_rehearsal_stays_localised_and_nothing_crosses_between_vehicles()
 fn a_two_way_rehearsal_ranges_in_turn_and_stays_localised() {
     let dir = tempfile_dir("rehearse-twtt");
     let m = mission(TWTT);
-    let (run, _, stdout, stderr) = start_rehearsal(&m, "micromodem", SCALE, &dir);
+    let (run, _, stdout, stderr) = start_rehearsal(&m, "micromodem", SCALE, &[], &dir);
     let report = report_of(run, &stdout, &stderr, Duration::from_secs(180));
     assert_eq!(report["completed"], true);
     let lockstep = lockstep_rms(&m, &dir.join("lockstep"));
@@ -342,10 +434,72 @@ fn a_two_way_rehearsal_ranges_in_turn_and_stays_localised() {
 #[test]
 #[cfg_attr(
     not(feature = "slow-tests"),
+    ignore = "slow: a 40 s rehearsal; run with --features slow-tests"
+)]
+fn with_netns_each_vehicle_is_a_namespace_that_reaches_only_the_water() {
+    if can_make_namespaces("netns rehearsal") {
+        checks_two_auvs("micromodem", SCALE, true);
+    }
+}
+
+#[test]
+#[cfg_attr(
+    not(feature = "slow-tests"),
+    ignore = "slow: a rehearsal stopped after 10 s; run with --features slow-tests"
+)]
+fn a_netns_rehearsal_stopped_by_a_signal_leaves_no_namespace_or_process_behind() {
+    if !can_make_namespaces("netns rehearsal stopped") {
+        return;
+    }
+    let dir = tempfile_dir("rehearse-netns-stopped");
+    let m = mission(TWO_AUVS);
+    let (mut run, out, _, stderr) = start_rehearsal(&m, "micromodem", SCALE, &["--netns"], &dir);
+    let pid = run.0.id();
+    let layout = wait_for("buses.json", Duration::from_secs(30), || {
+        json_file(&out.join("buses.json"))
+    });
+    // Stopped once the mission is under way: the beacon's gateway has sent a ping.
+    wait_for("a ping on the way", Duration::from_secs(60), || {
+        let census = json_file(&out.join("status").join("vehicle-bus-beacon.json"))?;
+        census["keys_seen"]["navstack/rehearse-2auv/acoustic/tx/beacon"]
+            .as_u64()
+            .filter(|&n| n > 0)
+    });
+    assert_eq!(namespaces_of(pid).len(), NODES.len() + 1, "{layout}");
+    // SAFETY: kill(2) on the child we started, with a valid signal number.
+    unsafe {
+        libc::kill(pid as i32, libc::SIGTERM);
+    }
+    let status = wait_for("the rehearsal to stop", Duration::from_secs(60), || {
+        run.0.try_wait().expect("try_wait")
+    });
+    let err = std::fs::read_to_string(&stderr).unwrap_or_default();
+    assert!(!status.success(), "an interrupted rehearsal fails: {err}");
+    assert!(err.contains("interrupted"), "{err}");
+    assert_eq!(namespaces_of(pid), Vec::<String>::new(), "left behind");
+    // Every process of the rehearsal has exited (the partial report lists them).
+    let report = json_file(&out.join("report.json")).expect("the partial report");
+    assert_eq!(report["completed"], false);
+    let processes = report["processes"].as_array().expect("processes");
+    assert_eq!(processes.len(), 11, "{processes:?}");
+    for p in processes {
+        let child = p["pid"].as_u64().expect("a pid");
+        assert!(
+            !Path::new(&format!("/proc/{child}")).exists(),
+            "{} (pid {child}) still runs",
+            p["name"]
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+#[cfg_attr(
+    not(feature = "slow-tests"),
     ignore = "slow: an 80 s rehearsal; run with --features slow-tests"
 )]
 fn an_evologics_rehearsal_stays_localised_and_nothing_crosses_between_vehicles() {
-    checks_two_auvs("evologics", SCALE_S2C);
+    checks_two_auvs("evologics", SCALE_S2C, false);
 }
 
 #[test]
@@ -355,8 +509,6 @@ fn an_evologics_rehearsal_stays_localised_and_nothing_crosses_between_vehicles()
 )]
 fn the_gateways_are_back_within_5_s_of_modems_gone_for_30_s() {
     let dir = tempfile_dir("rehearse-outage");
-    let out = dir.join("run");
-    let (stdout, stderr) = (dir.join("stdout.json"), dir.join("stderr.log"));
     let m = mission(OUTAGE);
     // Four free ports in a row for the modems: BASE + 1 (beacon) and BASE + 2 (auv1).
     let base = wait_for("free modem ports", Duration::from_secs(5), || {
@@ -368,20 +520,12 @@ fn the_gateways_are_back_within_5_s_of_modems_gone_for_30_s() {
             .then_some(base)
     });
     let endpoint = format!("tcp:127.0.0.1:{base}");
-    let run = spawn(
-        &[
-            "rehearse",
-            m.to_str().unwrap(),
-            "--modem-endpoint",
-            &endpoint,
-            "--time-scale",
-            SCALE,
-            "--json",
-            "--out",
-            out.to_str().unwrap(),
-        ],
-        &stdout,
-        &stderr,
+    let (run, out, stdout, stderr) = start_rehearsal(
+        &m,
+        "micromodem",
+        SCALE,
+        &["--modem-endpoint", &endpoint],
+        &dir,
     );
     let layout = wait_for("buses.json", Duration::from_secs(30), || {
         json_file(&out.join("buses.json"))

@@ -141,6 +141,18 @@ impl Link {
             in_flight: 0,
         }
     }
+
+    /// The range error of `frame` on this link (the channel's noise and outliers, from the link's
+    /// own stream: the same whatever else the channel carries).
+    fn range_error_m(&self, frame: u64, params: &ChannelParams) -> f64 {
+        range_error_m(
+            &self.stream,
+            frame,
+            params.range_noise_m,
+            params.outlier_probability,
+            OUTLIER_MAX_M,
+        )
+    }
 }
 
 /// A frame on its way to one receiver.
@@ -270,13 +282,7 @@ impl Channel {
             };
             // Travel time from 0 rather than from the transmit time: the offset is exact in ns.
             let travel_s = arrival_time_s(0.0, tx_m, rx_m, rx_velocity_mps, c_mps);
-            let error_m = range_error_m(
-                &link.stream,
-                frame,
-                params.range_noise_m,
-                params.outlier_probability,
-                OUTLIER_MAX_M,
-            );
+            let error_m = link.range_error_m(frame, &params);
             // A negative error larger than the range would put the arrival before the transmission:
             // ns_from_s clamps the flight to 0.
             let arrival_ns = t_ns.saturating_add(ns_from_s(travel_s + error_m / c_mps));
@@ -355,13 +361,7 @@ impl Channel {
             return Ok(());
         };
         let back_s = arrival_time_s(0.0, beacon_then_m, auv_then_m, auv_velocity_mps, c_mps);
-        let error_m = range_error_m(
-            &back_link.stream,
-            frame,
-            params.range_noise_m,
-            params.outlier_probability,
-            OUTLIER_MAX_M,
-        );
+        let error_m = back_link.range_error_m(frame, &params);
         // What the AUV's modem measures: half the round trip less the turnaround (a negative error
         // larger than the range clamps the travel time to 0).
         let travel_ns = ns_from_s(0.5 * (out_s + back_s) + error_m / c_mps);

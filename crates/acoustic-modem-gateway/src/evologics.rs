@@ -38,7 +38,9 @@
 //!    configuration goes on.
 //! 5. `AT?CLOCK`: the System Clock, a 32-bit µs counter (guide 5.9.16). Its value is taken to be the
 //!    counter at the midpoint of the mission times the query was written and answered; that fixes the
-//!    offset between the two clocks (see below). If it fails, the driver is still [`ModemEvent::Ready`]
+//!    offset between the two clocks (see below). It is read [`DEFAULT_CLOCK_READINGS`] times in a row,
+//!    and the reading with the shortest round trip is kept: the host's latency (a busy machine, a
+//!    scheduler's delay) only lengthens a round trip, and shifts its midpoint by half its asymmetry. If it fails, the driver is still [`ModemEvent::Ready`]
 //!    but refuses [`TxTiming::At`] and reports `arrival_ns: None`.
 //!
 //! Then [`ModemEvent::Ready`]. An `ERROR`/`BUSY` to a needed step, or no answer after the attempts,
@@ -83,7 +85,7 @@
 //! (EVINS computes its ranges the same way: `RECVIMS` timestamp − `SENDEND` timestamp). A `RECVIM` has
 //! no timestamp: `arrival_ns` is `None`. The counter is placed on the mission clock with the offset from
 //! `AT?CLOCK`, at its occurrence nearest the time the driver learns of it (so the 71.6-min wrap is
-//! handled); the offset is read again every [`DEFAULT_CLOCK_RESYNC_NS`] while idle (modem crystals drift
+//! handled); the offset is read again (the same round of readings) every [`DEFAULT_CLOCK_RESYNC_NS`] while idle (modem crystals drift
 //! by tens of ppm), see [`EvoLogicsDriver::with_clock_resync`].
 //!
 //! # Other notifications
@@ -121,6 +123,11 @@ pub const CONFIG_ATTEMPTS: u32 = 3;
 pub const DEFAULT_ADDRESS_OFFSET: u8 = 1;
 /// How often (ns) the System Clock is read again while idle, by default.
 pub const DEFAULT_CLOCK_RESYNC_NS: u64 = 60_000_000_000;
+
+/// How many `AT?CLOCK` readings are taken in a row, each time the clock is read: the one answered
+/// soonest fixes the offset (the least host latency, which would otherwise shift every timestamp by
+/// half its asymmetry; see [`EvoLogicsDriver::with_clock_readings`]).
+pub const DEFAULT_CLOCK_READINGS: usize = 4;
 /// A [`TxTiming::At`] request is handed to the modem at most this long (ns) before its time.
 pub const SCHEDULE_HORIZON_NS: u64 = 30_000_000_000;
 /// The payload of a two-way ranging message.
@@ -269,6 +276,7 @@ pub struct EvoLogicsDriver {
     highest_address: Option<u8>,
     ims_for_noack: bool,
     clock_resync_ns: Option<u64>,
+    clock_readings: usize,
 
     link: Link,
     framer: Framer,
@@ -277,6 +285,8 @@ pub struct EvoLogicsDriver {
     active: Option<Active>,
     queue: VecDeque<Job>,
     clock: Option<ClockAnchor>,
+    /// The readings of the clock taken so far in this round: (round trip, anchor at its midpoint).
+    readings: Vec<(u64, ClockAnchor)>,
     next_clock_sync_ns: Option<u64>,
     reconfigure_at_ns: Option<u64>,
     outputs: VecDeque<Vec<u8>>,
@@ -296,6 +306,7 @@ impl EvoLogicsDriver {
             highest_address: None,
             ims_for_noack: false,
             clock_resync_ns: Some(DEFAULT_CLOCK_RESYNC_NS),
+            clock_readings: DEFAULT_CLOCK_READINGS,
             link: Link::Down,
             framer: Framer::new(mode == EvoMode::Data),
             steps: Vec::new(),
@@ -303,6 +314,7 @@ impl EvoLogicsDriver {
             active: None,
             queue: VecDeque::new(),
             clock: None,
+            readings: Vec::new(),
             next_clock_sync_ns: None,
             reconfigure_at_ns: None,
             outputs: VecDeque::new(),
@@ -339,6 +351,14 @@ impl EvoLogicsDriver {
     /// Read the System Clock again this often (ns) while idle, or never after configuration (`None`).
     pub fn with_clock_resync(mut self, every_ns: Option<u64>) -> Self {
         self.clock_resync_ns = every_ns;
+        self
+    }
+
+    /// Reads the clock `n` times in a row (at least once; default [`DEFAULT_CLOCK_READINGS`]) each
+    /// time it reads it, and takes the offset from the reading with the shortest round trip (the
+    /// least delayed by the host, as NTP does).
+    pub fn with_clock_readings(mut self, n: usize) -> Self {
+        self.clock_readings = n.max(1);
         self
     }
 
@@ -415,6 +435,7 @@ impl EvoLogicsDriver {
         self.reconfigure_at_ns = None;
         self.next_clock_sync_ns = None;
         self.clock = None;
+        self.readings.clear();
         self.pending = None;
         let Some(own) = self.own_wire_address() else {
             // Permanent: no point in trying again.
@@ -468,8 +489,12 @@ impl EvoLogicsDriver {
             }
             Answer::Number(n) => match u32::try_from(n) {
                 Ok(counter) => {
-                    self.set_clock(pending.sent_ns, now_ns, counter);
-                    self.send_step(now_ns, step + 1);
+                    let next = if self.clock_reading(pending.sent_ns, now_ns, counter) {
+                        step + 1
+                    } else {
+                        step
+                    };
+                    self.send_step(now_ns, next);
                 }
                 Err(_) => {
                     let message = format!("{}: {n} is not a 32-bit counter", pending.text);
@@ -487,6 +512,7 @@ impl EvoLogicsDriver {
         } else {
             self.event(ModemEvent::ModemError(message));
             if s == Step::Clock {
+                self.readings.clear();
                 self.next_clock_sync_ns = self.resync_time(now_ns);
             }
             self.send_step(now_ns, step + 1);
@@ -495,11 +521,25 @@ impl EvoLogicsDriver {
 
     // ----- clock -----
 
-    /// The query written at `sent_ns` was answered at `now_ns` with `counter`.
-    fn set_clock(&mut self, sent_ns: u64, now_ns: u64, counter: u32) {
-        let midpoint = sent_ns + now_ns.saturating_sub(sent_ns) / 2;
-        self.clock = Some(ClockAnchor::new(midpoint, counter));
+    /// The query written at `sent_ns` was answered at `now_ns` with `counter`. True once the round's
+    /// readings are all in: the offset is then set from the one with the shortest round trip.
+    fn clock_reading(&mut self, sent_ns: u64, now_ns: u64, counter: u32) -> bool {
+        let round_trip_ns = now_ns.saturating_sub(sent_ns);
+        let midpoint = sent_ns + round_trip_ns / 2;
+        self.readings
+            .push((round_trip_ns, ClockAnchor::new(midpoint, counter)));
+        if self.readings.len() < self.clock_readings {
+            return false;
+        }
+        // The first of the shortest: readings come in time order.
+        self.clock = self
+            .readings
+            .iter()
+            .min_by_key(|(round_trip_ns, _)| *round_trip_ns)
+            .map(|&(_, anchor)| anchor);
+        self.readings.clear();
         self.next_clock_sync_ns = self.resync_time(now_ns);
+        true
     }
 
     fn resync_time(&self, now_ns: u64) -> Option<u64> {
@@ -636,13 +676,20 @@ impl EvoLogicsDriver {
     fn on_clock_answer(&mut self, now_ns: u64, pending: &Pending, answer: Answer) {
         match answer {
             Answer::Number(n) if n <= u64::from(u32::MAX) => {
-                self.set_clock(pending.sent_ns, now_ns, n as u32);
+                if !self.clock_reading(pending.sent_ns, now_ns, n as u32) {
+                    // The next reading of the round, before anything else.
+                    self.send_command(now_ns, "AT?CLOCK".to_string(), &[], Purpose::ClockSync);
+                    return;
+                }
             }
             Answer::Refused(e) => {
+                // The round is over: the offset in use stays until the next.
+                self.readings.clear();
                 self.event(ModemEvent::ModemError(format!("{}: {e}", pending.text)));
                 self.next_clock_sync_ns = self.resync_time(now_ns);
             }
             _ => {
+                self.readings.clear();
                 self.event(ModemEvent::ModemError(format!(
                     "{}: not a counter",
                     pending.text
@@ -912,6 +959,7 @@ impl EvoLogicsDriver {
                 }
             }
             Purpose::ClockSync => {
+                self.readings.clear();
                 self.event(ModemEvent::ModemError(reason));
                 self.next_clock_sync_ns = self.resync_time(now_ns);
             }
@@ -962,6 +1010,7 @@ impl ModemDriver for EvoLogicsDriver {
         self.framer.clear();
         self.outputs.clear();
         self.clock = None;
+        self.readings.clear();
         self.next_clock_sync_ns = None;
         self.reconfigure_at_ns = None;
     }

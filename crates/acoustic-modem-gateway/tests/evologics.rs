@@ -63,7 +63,7 @@ fn reply(mode: EvoMode, head: &str, body: &[u8]) -> Vec<u8> {
 fn configure_at(d: &mut EvoLogicsDriver, now: u64, counter: u32) {
     d.connected(now);
     let mode = d.mode();
-    for _ in 0..8 {
+    for _ in 0..16 {
         let Some(cmd) = d.poll_output() else { break };
         let cmd = text(&cmd);
         let cmd = cmd.trim_start_matches("+++").trim_end();
@@ -134,12 +134,49 @@ fn command_mode_configuration_dialogue() {
         Err(Refused::NotReady)
     );
     d.receive_bytes(T_CONF, b"OK\r\n");
-    assert_out(&mut d, &[b"AT?CLOCK\n"]);
-    assert_eq!(events(&mut d), vec![]);
-    d.receive_bytes(T_CONF, b"419888076\r\n");
+    // The clock, read four times in a row (the quickest answer is kept: see below).
+    for reading in 0..acoustic_modem_gateway::evologics::DEFAULT_CLOCK_READINGS {
+        assert_out(&mut d, &[b"AT?CLOCK\n"]);
+        assert_eq!(events(&mut d), vec![], "reading {reading}");
+        d.receive_bytes(T_CONF, b"419888076\r\n");
+    }
     assert_eq!(events(&mut d), vec![ModemEvent::Ready]);
     assert_out(&mut d, &[]);
     assert_eq!(d.stats(), DriverStats::default());
+}
+
+/// Of a round of clock readings, the one with the shortest round trip fixes the offset: the others
+/// were delayed by the host (the first answered 10 ms after it was written, the third 40 ms, against
+/// 2 ms for the second), and their midpoints are off by half the delay's asymmetry (4 and 15 ms).
+#[test]
+fn the_clock_reading_with_the_shortest_round_trip_is_kept() {
+    let mut d = EvoLogicsDriver::new(config(0), EvoMode::Command)
+        .with_clock_readings(3)
+        .with_clock_resync(None);
+    d.connected(T_CONF);
+    d.receive_bytes(T_CONF, b"OK\r\nOK\r\nOK\r\n");
+    assert_eq!(outputs(&mut d).last().unwrap(), b"AT?CLOCK\n");
+    // The modem's counter runs 5 000 000 µs ahead of mission time − T_CONF (in µs): each answer is
+    // the counter when the modem read it. Written at T, read by the modem at T + up, answered at
+    // T + up + down.
+    let mut t = T_CONF;
+    let counter_at = |ns: u64| 5_000_000 + (ns - T_CONF) / 1000;
+    for (k, (up, down)) in [(MS, 9 * MS), (MS, MS), (35 * MS, 5 * MS)]
+        .into_iter()
+        .enumerate()
+    {
+        let counter = counter_at(t + up);
+        t += up + down;
+        d.receive_bytes(t, format!("{counter}\r\n").as_bytes());
+        if k < 2 {
+            assert_eq!(events(&mut d), vec![]);
+            assert_out(&mut d, &[b"AT?CLOCK\n"]);
+        }
+    }
+    assert_eq!(events(&mut d), vec![ModemEvent::Ready]);
+    // The second reading (written at T + 10 ms, read at T + 11, answered at T + 12): exact.
+    d.transmit(T_CONF, at_tx(1, b"x", T_CONF + S)).unwrap();
+    assert_out(&mut d, &[b"AT*SENDIMS,1,2,6000000,x\n"]);
 }
 
 #[test]
@@ -148,7 +185,8 @@ fn data_mode_configuration_dialogue_with_highest_address_and_cr() {
     cfg.sound_speed_mps = 1487.6;
     let mut d = EvoLogicsDriver::new(cfg, EvoMode::Data)
         .with_highest_address(14)
-        .with_line_ending(LineEnding::Cr);
+        .with_line_ending(LineEnding::Cr)
+        .with_clock_readings(1);
     d.connected(T_CONF);
     assert_out(&mut d, &[b"+++AT@ZX1\r"]);
     d.receive_bytes(T_CONF, b"+++AT@ZX:2:OK\r\n");
@@ -218,7 +256,7 @@ fn configuration_error_on_a_needed_setting_fails_it() {
 fn sound_speed_error_is_reported_and_configuration_goes_on() {
     let mut cfg = config(0);
     cfg.sound_speed_mps = 1250.0;
-    let mut d = EvoLogicsDriver::new(cfg, EvoMode::Command);
+    let mut d = EvoLogicsDriver::new(cfg, EvoMode::Command).with_clock_readings(1);
     d.connected(T_CONF);
     d.receive_bytes(T_CONF, b"OK\r\nOK\r\n");
     assert_out(&mut d, &[b"AT@ZX1\n", b"AT!AL1\n", b"AT!CA1250\n"]);
@@ -428,7 +466,7 @@ fn sendims_timestamp_is_the_counter_at_the_mission_time() {
 
 #[test]
 fn clock_offset_is_taken_at_the_midpoint_of_the_query() {
-    let mut d = EvoLogicsDriver::new(config(0), EvoMode::Command);
+    let mut d = EvoLogicsDriver::new(config(0), EvoMode::Command).with_clock_readings(1);
     d.connected(T_CONF);
     d.receive_bytes(T_CONF, b"OK\r\nOK\r\n");
     // AT?CLOCK written at 10.000 s ...
@@ -483,7 +521,9 @@ fn the_microsecond_counter_wraps() {
 
 #[test]
 fn the_clock_is_read_again_while_idle() {
-    let mut d = EvoLogicsDriver::new(config(0), EvoMode::Command).with_clock_resync(Some(30 * S));
+    let mut d = EvoLogicsDriver::new(config(0), EvoMode::Command)
+        .with_clock_resync(Some(30 * S))
+        .with_clock_readings(1);
     configure_at(&mut d, T_CONF, 1_000_000);
     assert_eq!(d.next_deadline_ns(), Some(T_CONF + 30 * S));
     d.tick(T_CONF + 30 * S);
@@ -946,7 +986,7 @@ fn disconnect_fails_everything_waiting_and_reconnect_configures_again() {
     // The half-read message is forgotten.
     d.connected(13 * S);
     assert_out(&mut d, &[b"AT@ZX1\n"]);
-    d.receive_bytes(13 * S, b"st\r\nOK\r\nOK\r\nOK\r\n5\r\n");
+    d.receive_bytes(13 * S, b"st\r\nOK\r\nOK\r\nOK\r\n5\r\n5\r\n5\r\n5\r\n");
     assert_eq!(events(&mut d), vec![ModemEvent::Ready]);
     assert_eq!(d.stats().received, 0);
 }
@@ -975,7 +1015,7 @@ fn phyon_means_a_restart_and_reconfigures() {
     );
     d.receive_bytes(
         11 * S,
-        b"+++AT@ZX:2:OK\r\n+++AT!AL:2:OK\r\n+++AT!CA:2:OK\r\n+++AT?CLOCK:1:7\r\n",
+        b"+++AT@ZX:2:OK\r\n+++AT!AL:2:OK\r\n+++AT!CA:2:OK\r\n+++AT?CLOCK:1:7\r\n+++AT?CLOCK:1:7\r\n+++AT?CLOCK:1:7\r\n+++AT?CLOCK:1:7\r\n",
     );
     assert_eq!(events(&mut d), vec![ModemEvent::Ready]);
     // The queued request survives.
