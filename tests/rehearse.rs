@@ -8,7 +8,8 @@
 //! - Nothing crosses between the vehicles' buses: an observer on each vehicle's router sees only that
 //!   vehicle's keys (and sees them: the check is not vacuous).
 //! - With `--netns` (as root; otherwise `SKIPPED`), each vehicle and the water are network namespaces:
-//!   a vehicle has a route to the water and none to another vehicle, each vehicle's bus carries only
+//!   each vehicle's processes run in its namespace and the rest in the water's, a vehicle has a
+//!   route to the water and none to another vehicle, each vehicle's bus carries only
 //!   its own keys (its router's census), and the namespaces are gone when the rehearsal ends, also
 //!   when it is stopped by a signal, with every process it started.
 //! - With two-way travel time (Micro-Modem `$CCMPC`), the AUVs take turns to range and stay localised
@@ -281,7 +282,58 @@ fn check_namespaces(layout: &Value) {
             );
         }
     }
-    assert!(names["water"].is_string(), "{layout}");
+    // Every process runs where it belongs: the vehicle's own in its namespace, the water's (the
+    // rehearsal itself included) in the water's. They are started after buses.json is written.
+    let water = names["water"].as_str().expect("the water's namespace");
+    let expected = |node: &str| -> BTreeSet<String> {
+        let own = if node == "beacon" {
+            "beacon-planner".to_owned()
+        } else {
+            format!("survey-auv-localizer {node}")
+        };
+        [
+            own,
+            format!("acoustic-modem-gateway {node}"),
+            format!("vehicle-bus {node}"),
+        ]
+        .into()
+    };
+    for node in NODES {
+        let netns = names[node].as_str().unwrap();
+        wait_for(
+            &format!("{node}'s processes in {netns}"),
+            Duration::from_secs(30),
+            || (processes_in(netns) == expected(node)).then_some(()),
+        );
+    }
+    let in_water: BTreeSet<String> = ["rehearse", "world-sim", "modem-sim"]
+        .map(str::to_owned)
+        .into();
+    assert_eq!(processes_in(water), in_water);
+}
+
+/// The processes in network namespace `netns`, each as its subcommand and node (`ip netns pids`,
+/// `/proc/<pid>/cmdline`).
+fn processes_in(netns: &str) -> BTreeSet<String> {
+    let pids = ip(&["netns", "pids", netns]).unwrap_or_default();
+    pids.split_whitespace()
+        .filter_map(|pid| std::fs::read(format!("/proc/{pid}/cmdline")).ok())
+        .map(|cmdline| {
+            let args: Vec<String> = cmdline
+                .split(|&b| b == 0)
+                .map(|a| String::from_utf8_lossy(a).into_owned())
+                .collect();
+            let node = args
+                .iter()
+                .position(|a| a == "--node" || a == "--auv")
+                .and_then(|i| args.get(i + 1));
+            let subcommand = args.get(1).cloned().unwrap_or_default();
+            match node {
+                Some(node) => format!("{subcommand} {node}"),
+                None => subcommand,
+            }
+        })
+        .collect()
 }
 
 /// With `netns`, every vehicle and the water in a namespace of its own: the bus census of each
