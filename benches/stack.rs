@@ -3,13 +3,16 @@
 //! sweep of the default mission. Every figure is the median of repeated whole runs, with the in-process
 //! run of the same machine and moment as the baseline the others are quoted against.
 //!
+//! With a deliberately slow subscriber on every key (issue 8), the default mission's multi-process run
+//! must stay within 10 % of its time without one, measured in the same bench.
+//!
 //! `cargo bench --bench stack` (add `-- --quick` for fewer repeats). Multi-process runs are timed from
 //! outside (whole `navstack` process, start-up, router and report included) and by their own report's
 //! `wall_time_s`; the results are also written to `target/bench-stack.json`.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use serde_json::{json, Value};
 
@@ -27,7 +30,7 @@ fn median(mut xs: Vec<f64>) -> f64 {
 }
 
 /// Runs `navstack ARGS --json` and returns (whole-process seconds, its JSON).
-fn navstack(args: &[&str]) -> (f64, Value) {
+fn navstack<S: AsRef<std::ffi::OsStr> + std::fmt::Debug>(args: &[S]) -> (f64, Value) {
     let t0 = Instant::now();
     let out = Command::new(NAVSTACK)
         .args(args)
@@ -57,25 +60,86 @@ struct Figure {
     target_s: f64,
 }
 
+/// A subscriber on `navstack/default/**` through the router at `endpoint` that sleeps 5 ms in Zenoh's
+/// callback for every sample (a busy logger or GUI), connecting as soon as the router is up.
+fn slow_observer(
+    runtime: &tokio::runtime::Runtime,
+    endpoint: &str,
+) -> (zenoh::Session, zenoh::pubsub::Subscriber<()>) {
+    let mut config = zenoh::Config::default();
+    for (k, v) in [
+        ("mode", r#""client""#.to_owned()),
+        ("scouting/multicast/enabled", "false".to_owned()),
+        ("connect/endpoints", format!(r#"["{endpoint}"]"#)),
+        ("connect/timeout_ms", "-1".to_owned()),
+        (
+            "connect/retry",
+            "{ period_init_ms: 10, period_max_ms: 20, period_increase_factor: 1 }".to_owned(),
+        ),
+    ] {
+        config.insert_json5(k, &v).expect("observer config");
+    }
+    runtime.block_on(async {
+        let session = tokio::time::timeout(Duration::from_secs(30), zenoh::open(config))
+            .await
+            .expect("the observer reaches the router")
+            .expect("a session");
+        let subscriber = session
+            .declare_subscriber("navstack/default/**")
+            .callback(|_| std::thread::sleep(Duration::from_millis(5)))
+            .await
+            .expect("a subscriber");
+        (session, subscriber)
+    })
+}
+
 fn run_processes(
     name: &'static str,
     mission: Option<&str>,
     runs: usize,
     dir: &Path,
     target_s: f64,
+    observed: Option<&tokio::runtime::Runtime>,
+) -> Figure {
+    run_processes_with(name, mission, &[], runs, dir, target_s, observed)
+}
+
+fn run_processes_with(
+    name: &'static str,
+    mission: Option<&str>,
+    extra: &[&str],
+    runs: usize,
+    dir: &Path,
+    target_s: f64,
+    observed: Option<&tokio::runtime::Runtime>,
 ) -> Figure {
     let (mut whole, mut reported) = (Vec::new(), Vec::new());
     let mut sim_s = 0.0;
     let mut digest = None;
     for i in 0..runs {
-        let out = dir.join(format!("{name}-{i}"));
-        let mut args = vec!["run"];
+        let out = dir.join(format!("{}-{i}", name.replace(' ', "-")));
+        let mut args = vec!["run".to_owned()];
         if let Some(m) = mission {
-            args.push(m);
+            args.push(m.to_owned());
         }
-        let out_s = out.display().to_string();
-        args.extend(["--out", &out_s]);
-        let (t, report) = navstack(&args);
+        args.extend(["--out".to_owned(), out.display().to_string()]);
+        args.extend(extra.iter().map(|a| a.to_string()));
+        let (t, report) = match observed {
+            None => navstack(&args),
+            Some(runtime) => {
+                let port = std::net::TcpListener::bind("127.0.0.1:0")
+                    .and_then(|l| l.local_addr())
+                    .expect("a free port")
+                    .port();
+                let endpoint = format!("tcp/127.0.0.1:{port}");
+                args.extend(["--listen".to_owned(), endpoint.clone()]);
+                let run = std::thread::spawn(move || navstack(&args));
+                let observer = slow_observer(runtime, &endpoint);
+                let result = run.join().expect("the run's thread");
+                drop(observer);
+                result
+            }
+        };
         whole.push(t);
         reported.push(report["wall_time_s"].as_f64().expect("wall_time_s"));
         sim_s = report["sim_time_s"].as_f64().expect("sim_time_s");
@@ -134,13 +198,40 @@ fn main() {
         repeats(7),
         &dir,
         2.0,
+        None,
     ));
+    // Issue 8's targets: recording `run.mcap` costs a run at most 10 %, and so does a subscriber
+    // taking 5 ms a sample on every key.
+    figures.push(run_processes_with(
+        "default mission, separate processes, --no-record",
+        None,
+        &["--no-record"],
+        repeats(7),
+        &dir,
+        2.0,
+        None,
+    ));
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()
+        .expect("a runtime for the observer");
+    let observed = run_processes(
+        "default mission, separate processes, a subscriber taking 5 ms a sample",
+        None,
+        repeats(7),
+        &dir,
+        1.1 * figures[1].median_s,
+        Some(&runtime),
+    );
+    figures.push(observed);
     figures.push(run_processes(
         "ten AUVs, separate processes",
         Some("config/ten-auvs.toml"),
         repeats(3),
         &dir,
         7.0,
+        None,
     ));
 
     let sweep_runs = repeats(3);
@@ -165,7 +256,7 @@ fn main() {
     println!("|---|---|---|---|---|---|---|");
     for f in &figures {
         println!(
-            "| {} | {} | {:.3} s | {} | {} | {:.0}× | ≤ {} s {} |",
+            "| {} | {} | {:.3} s | {} | {} | {:.0}× | ≤ {:.2} s {} |",
             f.name,
             f.runs,
             f.median_s,
@@ -180,6 +271,14 @@ fn main() {
             }
         );
     }
+    // Issue 8's ratios, against runs of the same bench: recording on against off, and a slow
+    // subscriber against none.
+    let cost = |a: usize, b: usize| 100.0 * (figures[a].median_s / figures[b].median_s - 1.0);
+    println!(
+        "recording run.mcap costs {:+.1} % (target ≤ +10 %); a subscriber taking 5 ms a sample, {:+.1} % (target ≤ +10 %)",
+        cost(1, 2),
+        cost(3, 1)
+    );
     let json: Vec<Value> = figures
         .iter()
         .map(|f| {

@@ -28,6 +28,11 @@ pub enum Command {
     VehicleBus(VehicleBusArgs),
     /// Score a run whose processes were started by hand (on any hosts): report, tracks and plots.
     Evaluate(EvaluateArgs),
+    /// Print a mission's messages as they pass, decoded (acoustic frames too): one JSON object a line.
+    Echo(EchoArgs),
+    /// Record a mission's bus from outside into an MCAP file (what `navstack run` writes as run.mcap),
+    /// until the mission stops or Ctrl-C.
+    Record(RecordArgs),
     /// The world-sim process (the same as the `world-sim` binary).
     #[command(name = "world-sim")]
     WorldSim(navstack::processes::WorldSimArgs),
@@ -165,6 +170,9 @@ pub struct RunArgs {
     /// (digest included) as the multi-process run, without processes or a bus.
     #[arg(long, conflicts_with_all = ["listen", "reverse_start"])]
     pub in_process: bool,
+    /// Do not record the run's bus into `run.mcap`.
+    #[arg(long)]
+    pub no_record: bool,
 }
 
 #[derive(Debug, Args)]
@@ -193,6 +201,52 @@ pub struct RehearseArgs {
     /// on BASE + 1) instead of starting modem-sim.
     #[arg(long, value_name = "tcp:HOST:BASE")]
     pub modem_endpoint: Option<navstack::modem_sim::Listen>,
+}
+
+#[derive(Debug, Args)]
+pub struct EchoArgs {
+    /// Key expression: relative to the mission's root (`auv/*/estimate`) or absolute
+    /// (`navstack/...`). Default: everything of the mission (`navstack/<mission>/**`; the lockstep
+    /// clock's `sim/@grant/*` and `sim/@ready/*` only when named).
+    pub key: Option<String>,
+    /// The bus to reach: a run's `--listen` endpoint, a router, a vehicle's router (repeatable).
+    #[arg(
+        long = "connect",
+        short = 'e',
+        value_name = "ENDPOINT",
+        required = true
+    )]
+    pub connect: Vec<String>,
+    /// The mission's name (the mission file's `name`).
+    #[arg(long, default_value = "default")]
+    pub mission: String,
+    /// Stop after this many messages.
+    #[arg(long, value_name = "N")]
+    pub count: Option<u64>,
+    /// A Zenoh JSON5 configuration file; the flags above override it.
+    #[arg(long, value_name = "FILE", env = "ZENOH_CONFIG")]
+    pub zenoh_config: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct RecordArgs {
+    /// The bus to reach: a run's `--listen` endpoint, a router, a vehicle's router (repeatable).
+    #[arg(
+        long = "connect",
+        short = 'e',
+        value_name = "ENDPOINT",
+        required = true
+    )]
+    pub connect: Vec<String>,
+    /// The mission's name (the mission file's `name`).
+    #[arg(long, default_value = "default")]
+    pub mission: String,
+    /// The MCAP file to write.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub out: PathBuf,
+    /// A Zenoh JSON5 configuration file; the flags above override it.
+    #[arg(long, value_name = "FILE", env = "ZENOH_CONFIG")]
+    pub zenoh_config: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]

@@ -7,12 +7,14 @@ use clap::Parser;
 use navstack::processes;
 
 mod cli;
+mod echo_cmd;
 mod evaluate_cmd;
 mod experiment;
 mod missions;
 mod netns;
 mod plan_cmd;
 mod plot;
+mod record_cmd;
 mod run_cmd;
 mod summary;
 mod sweep_cmd;
@@ -46,6 +48,8 @@ fn main() -> ExitCode {
         cli::Command::Router(args) => run_cmd::router(&args),
         cli::Command::VehicleBus(args) => run_cmd::vehicle_bus(&args),
         cli::Command::Evaluate(args) => evaluate_cmd::run(&args),
+        cli::Command::Echo(args) => echo_cmd::run(&args),
+        cli::Command::Record(args) => record_cmd::run(&args),
         cli::Command::Plan(args) => plan_cmd::run(&args),
         cli::Command::Sweep(args) => sweep_cmd::run(&args),
         cli::Command::Experiment(cli::ExperimentCommand::Paper(args)) => {

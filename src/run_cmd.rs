@@ -384,6 +384,7 @@ pub fn rehearse(args: &crate::cli::RehearseArgs) -> anyhow::Result<()> {
         listen: Vec::new(),
         partition_grace_s: 60.0,
         in_process: false,
+        no_record: false,
     };
     // Made here, before any thread starts (this thread then moves into the water's namespace), and
     // removed when the rehearsal returns, however it ends.
@@ -712,6 +713,20 @@ async fn launch(
         args.clock == Clock::Lockstep && rehearsal.is_none(),
     )
     .await?;
+    // Everything of the mission that reaches the router (in a rehearsal, what the vehicles' buses
+    // relay to the water: a topside station's view), from before the first process starts.
+    let recording = if args.no_record {
+        None
+    } else {
+        Some(
+            navstack::recording::Recording::start(
+                &router,
+                &[wire::keys::all(&mission.name)],
+                &out.join("run.mcap"),
+            )
+            .await?,
+        )
+    };
     let wall = args.clock == Clock::Wall;
     // On the wall clock every process shares an epoch a little ahead, so that all have started by then
     // (in a rehearsal, and the modems configured: a few seconds of dialogue at 19200 baud).
@@ -1082,7 +1097,26 @@ async fn launch(
     }
     drop(relays);
     drop(vehicle_routers);
-    drop(router);
+    if let Some(recording) = recording {
+        let summary = recording.finish()?;
+        tracing::info!(
+            samples = summary.samples,
+            bytes = summary.bytes,
+            "recorded {}",
+            summary.path.display()
+        );
+    }
+    // Closing the router first sends on what it still holds for each subscriber, and Zenoh waits up
+    // to a keep-alive period (2.5 s) per batch for a subscriber that does not read, blocking the
+    // closing thread: a slow observer would hold the run's end (measured: 1.7 to 2.5 s with one taking
+    // 5 ms a sample). So it closes on a thread of its own, which nothing waits for: the launcher goes
+    // on with the report, and what an observer has not taken by the time it exits is lost to it.
+    if let Err(e) = std::thread::Builder::new()
+        .name("router-close".into())
+        .spawn(move || drop(router))
+    {
+        tracing::warn!("closing the router on a thread of its own: {e}");
+    }
     Ok(Launched {
         obs: evaluator.observations(finished.stop),
         processes: reports,

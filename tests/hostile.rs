@@ -374,26 +374,32 @@ impl Recorder {
     }
 }
 
-/// Subscribes `recorder` to everything of `mission` that other sessions publish.
+/// Subscribes `recorder` to everything of `mission` that other sessions publish, the clock's keys
+/// included.
 fn record(
     session: &Session,
     mission: &str,
     recorder: &Arc<Recorder>,
-) -> zenoh::pubsub::Subscriber<()> {
-    let (r, m) = (recorder.clone(), mission.to_owned());
-    session
-        .declare_subscriber(keys::all(mission))
-        .allowed_origin(Locality::Remote)
-        .callback(move |sample| {
-            r.record(
-                &m,
-                sample.key_expr().as_str(),
-                sample.payload().to_bytes().into_owned(),
-                sample.attachment().map(|a| a.to_bytes().into_owned()),
-            )
+) -> Vec<zenoh::pubsub::Subscriber<()>> {
+    keys::everything(mission)
+        .into_iter()
+        .map(|key| {
+            let (r, m) = (recorder.clone(), mission.to_owned());
+            session
+                .declare_subscriber(key)
+                .allowed_origin(Locality::Remote)
+                .callback(move |sample| {
+                    r.record(
+                        &m,
+                        sample.key_expr().as_str(),
+                        sample.payload().to_bytes().into_owned(),
+                        sample.attachment().map(|a| a.to_bytes().into_owned()),
+                    )
+                })
+                .wait()
+                .expect("subscribing to the mission")
         })
-        .wait()
-        .expect("subscribing to the mission")
+        .collect()
 }
 
 // ---------------------------------------------------------------------------------------------------

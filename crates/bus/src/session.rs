@@ -170,12 +170,31 @@ pub fn configure_zenoh_runtime() {
     }
 }
 
+/// The launcher's router's QoS rule (Zenoh's `qos/network`): every put and delete it sends on, to any
+/// session, with congestion control `drop`. A subscriber that cannot keep up loses samples (and can
+/// count them by the origin's sequence numbers) instead of slowing the publishers.
+pub const OBSERVERS_BEST_EFFORT: &str = r#"[{
+    id: "observers-best-effort",
+    messages: ["put", "delete"],
+    flows: ["egress"],
+    overwrite: { congestion_control: "drop" },
+}]"#;
+
 /// Opens a router on a free loopback port, for the processes of one machine to connect to. Returns the
 /// session and the endpoint to give them (`tcp/127.0.0.1:PORT`).
 ///
 /// `also_listen` adds endpoints (e.g. `tcp/0.0.0.0:7447`) for outside tools to reach the router. With
 /// `mesh`, the router tells the peers that connect to it about each other (gossip), so that peers
 /// listening on loopback connect to each other directly and messages between them skip the router.
+///
+/// The router forwards every publication best-effort ([`OBSERVERS_BEST_EFFORT`]): what it sends on is
+/// dropped, not waited for, when the receiver's queue is full. Members of a lockstep run publish with
+/// blocking congestion control, so that the bus never loses what the clock counts; but through a
+/// router, blocking towards one slow subscriber (a logger, a viewer, anyone's tool on `--listen`) would
+/// block the router's reading of the publisher's link, and with it the whole run (measured: a subscriber
+/// taking 5 ms a sample on `navstack/<mission>/**` took the default mission from 3.7 s to 21 s). In the
+/// mesh the members' messages to one another go peer to peer, not through the router, and what reaches
+/// a member through it (while the mesh forms) and is dropped, the clock's re-grant sends again.
 pub async fn open_loopback_router(
     also_listen: &[String],
     mesh: bool,
@@ -207,6 +226,9 @@ pub async fn open_loopback_router(
                 if mesh { "true" } else { "false" },
             )
             .map_err(|e| BusError::Config(format!("scouting/gossip/enabled: {e}")))?;
+        config
+            .insert_json5("qos/network", OBSERVERS_BEST_EFFORT)
+            .map_err(|e| BusError::Config(format!("qos/network: {e}")))?;
         match zenoh::open(config).await {
             Ok(session) => return Ok((session, endpoint)),
             Err(e) => last_error = Some(e),

@@ -15,7 +15,6 @@ use std::time::Duration;
 use tokio::sync::oneshot;
 use tokio::task::JoinHandle;
 use tokio::time::Instant;
-use zenoh::handlers::FifoChannelHandler;
 use zenoh::pubsub::Subscriber;
 use zenoh::qos::{CongestionControl, Priority};
 use zenoh::sample::{Locality, Sample, SampleKind};
@@ -387,25 +386,36 @@ impl Captured {
     }
 }
 
-/// A plain session's subscription to everything of a mission (others' publications only), keeping
-/// what it saw.
+/// A plain session's subscriptions to everything of a mission, the clock's keys included (others'
+/// publications only), keeping what it saw.
 struct Tap {
-    subscriber: Subscriber<FifoChannelHandler<Sample>>,
+    _subscribers: Vec<Subscriber<()>>,
+    samples: tokio::sync::mpsc::UnboundedReceiver<Sample>,
     seen: Vec<Captured>,
 }
 
 impl Tap {
     async fn new(session: &Session, mission: &str) -> Self {
-        let subscriber = within(
-            "declaring the tap",
-            session
-                .declare_subscriber(keys::all(mission))
-                .allowed_origin(Locality::Remote),
-        )
-        .await
-        .expect("tap");
+        let (tx, samples) = tokio::sync::mpsc::unbounded_channel();
+        let mut subscribers = Vec::new();
+        for key in keys::everything(mission) {
+            let tx = tx.clone();
+            let subscriber = within(
+                "declaring the tap",
+                session
+                    .declare_subscriber(key)
+                    .allowed_origin(Locality::Remote)
+                    .callback(move |sample| {
+                        let _ = tx.send(sample);
+                    }),
+            )
+            .await
+            .expect("tap");
+            subscribers.push(subscriber);
+        }
         Self {
-            subscriber,
+            _subscribers: subscribers,
+            samples,
             seen: Vec::new(),
         }
     }
@@ -417,7 +427,7 @@ impl Tap {
         }
         within(what, async {
             loop {
-                let sample = self.subscriber.recv_async().await.expect("tap open");
+                let sample = self.samples.recv().await.expect("tap open");
                 let c = Captured::of(&sample);
                 self.seen.push(c.clone());
                 if pred(&c) {
@@ -700,7 +710,7 @@ async fn outsider_traffic_changes_nothing() {
     let (_router, endpoint) = router().await;
     let parts = Parts::on(&endpoint).await;
     let outsider = client(&endpoint).await;
-    let tap = Tap::new(&outsider, &plan.mission).await;
+    let mut tap = Tap::new(&outsider, &plan.mission).await;
     let (done_tx, mut done_rx) = oneshot::channel::<()>();
     let mission = plan.mission.clone();
     let flood = tokio::spawn(async move {
@@ -709,7 +719,7 @@ async fn outsider_traffic_changes_nothing() {
         loop {
             let sample = tokio::select! {
                 _ = &mut done_rx => break,
-                sample = tap.subscriber.recv_async() => sample.expect("tap open"),
+                sample = tap.samples.recv() => sample.expect("tap open"),
             };
             let c = Captured::of(&sample);
             if !replayed.insert(c.clone()) {

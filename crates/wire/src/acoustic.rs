@@ -4,6 +4,7 @@
 //! 1/65536 of a turn, and vehicles by their one-byte modem address. Frames cross the same codec gate as
 //! bus messages ([`crate::encode`] / [`crate::decode`]); [`AcousticFrame`] is what the channel carries.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::codec::Message;
@@ -16,7 +17,7 @@ pub const MAX_REPORT_BYTES: usize = 64;
 /// The beacon's ping: who sent it, when (for one-way travel-time ranging with synchronised clocks),
 /// where the beacon was at that moment and how it is moving (so that a two-way range taken seconds
 /// later can be placed where the beacon was then).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct BeaconPing {
     /// The beacon's modem address.
     pub beacon: u8,
@@ -32,7 +33,7 @@ pub struct BeaconPing {
 
 /// A survey AUV's report of its own estimate and error ellipse, sent back to the beacon so that an online
 /// planner can replace its model of that AUV's error.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct ErrorReport {
     /// The AUV's modem address.
     pub auv: u8,
@@ -54,7 +55,7 @@ pub struct ErrorReport {
 /// "twtt"`). The channel does not carry it as data: the AUV's modem interrogates the beacon's
 /// (Micro-Modem `$CCMPC`, S2C an acknowledged instant message), which answers by itself, and the
 /// channel hands the AUV a [`TwoWayRange`].
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct RangeRequest {
     /// The AUV's modem address.
     pub auv: u8,
@@ -67,7 +68,7 @@ pub struct RangeRequest {
 /// The answer to a [`RangeRequest`]: the one-way travel time the AUV's modem measured, half the round
 /// trip less the beacon modem's turnaround. It is delivered in a [`crate::channel::Reception`] from
 /// the beacon whose `arrival_ns` is when the reply arrived; it never travels as a frame.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct TwoWayRange {
     /// The AUV's modem address.
     pub auv: u8,
@@ -80,7 +81,7 @@ pub struct TwoWayRange {
 }
 
 /// Everything the acoustic channel carries.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub enum AcousticFrame {
     /// Beacon → every AUV.
     Ping(BeaconPing),

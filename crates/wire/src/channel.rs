@@ -1,12 +1,13 @@
 //! Nodes ↔ the acoustic channel (the emulator in simulation, a modem gateway in the field).
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::codec::Message;
 use crate::Header;
 
 /// A node hands a frame to its modem. `header.t_ns` is the transmit time.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Transmit {
     /// Transmit time and the sender's transmit sequence number.
     pub header: Header,
@@ -34,7 +35,7 @@ impl Message for Transmit {
 /// A modem delivers a received frame. `header.t_ns` is when the frame is handed to the node (arrival
 /// plus the modem's latency); `arrival_ns` is when the signal arrived, the time one-way travel-time
 /// ranging uses.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Reception {
     /// Delivery time and the receiver's reception sequence number.
     pub header: Header,
@@ -64,7 +65,7 @@ impl Message for Reception {
 }
 
 /// The state of a gateway's link to its modem.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub enum LinkState {
     /// No connection to the modem (never made, or lost): the gateway is retrying.
     Down,
@@ -86,7 +87,7 @@ impl LinkState {
 }
 
 /// What a gateway has counted since it started (never reset).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct ModemCounters {
     /// Connections to the modem made.
     pub connects: u64,
@@ -115,7 +116,7 @@ pub struct ModemCounters {
 }
 
 /// A gateway's report on its modem link, on [`crate::keys::modem_link`].
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ModemLink {
     /// Report time and sequence number.
     pub header: Header,

@@ -8,8 +8,20 @@ pub fn root(mission: &str) -> String {
 }
 
 /// Everything of a mission (for recorders and viewers): `navstack/<mission>/**`.
+///
+/// Not the lockstep clock's grants and readies ([`sim_grant`], [`sim_ready`]): their `@grant` and
+/// `@ready` chunks are Zenoh *verbatim* chunks, which no wildcard matches, so that a subscriber on
+/// everything does not pull four messages a clock step through the router (80 % of a lockstep run's
+/// messages; each one a subscriber takes costs the members a send on the run's critical path). Name
+/// them to see them: `navstack/<mission>/sim/@grant/*`, `navstack/<mission>/sim/@ready/*`.
 pub fn all(mission: &str) -> String {
     format!("navstack/{mission}/**")
+}
+
+/// Every key of a mission, the lockstep clock's included: [`all`], [`sim_grant_any`] and
+/// [`sim_ready_any`], to subscribe to each.
+pub fn everything(mission: &str) -> [String; 3] {
+    [all(mission), sim_grant_any(mission), sim_ready_any(mission)]
 }
 
 /// `navstack/<mission>/acoustic/tx/<node>`: [`crate::channel::Transmit`].
@@ -80,26 +92,26 @@ pub fn planned_path(mission: &str) -> String {
     format!("navstack/{mission}/beacon/plan")
 }
 
-/// `navstack/<mission>/sim/grant/<member>`: [`crate::sim::Grant`]s for one member. Published by the
+/// `navstack/<mission>/sim/@grant/<member>`: [`crate::sim::Grant`]s for one member. Published by the
 /// clock master (world-sim); subscribed by that member.
 pub fn sim_grant(mission: &str, member: &str) -> String {
-    format!("navstack/{mission}/sim/grant/{member}")
+    format!("navstack/{mission}/sim/@grant/{member}")
 }
 
-/// `navstack/<mission>/sim/grant/*`.
+/// `navstack/<mission>/sim/@grant/*`.
 pub fn sim_grant_any(mission: &str) -> String {
-    format!("navstack/{mission}/sim/grant/*")
+    format!("navstack/{mission}/sim/@grant/*")
 }
 
-/// `navstack/<mission>/sim/ready/<member>`: [`crate::sim::Ready`]. Published by each member; subscribed
+/// `navstack/<mission>/sim/@ready/<member>`: [`crate::sim::Ready`]. Published by each member; subscribed
 /// by the master (on [`sim_ready_any`]).
 pub fn sim_ready(mission: &str, member: &str) -> String {
-    format!("navstack/{mission}/sim/ready/{member}")
+    format!("navstack/{mission}/sim/@ready/{member}")
 }
 
-/// `navstack/<mission>/sim/ready/*`.
+/// `navstack/<mission>/sim/@ready/*`.
 pub fn sim_ready_any(mission: &str) -> String {
-    format!("navstack/{mission}/sim/ready/*")
+    format!("navstack/{mission}/sim/@ready/*")
 }
 
 /// `navstack/<mission>/sim/stop`: [`crate::sim::Stop`]. Published by the master; subscribed by every
@@ -189,8 +201,8 @@ pub fn parse<'a>(mission: &str, key: &'a str) -> Option<Key<'a>> {
         ["auv", auv, "estimate"] => Key::Estimate(auv),
         ["beacon", "state"] => Key::PlannerState,
         ["beacon", "plan"] => Key::PlannedPath,
-        ["sim", "grant", member] => Key::SimGrant(member),
-        ["sim", "ready", member] => Key::SimReady(member),
+        ["sim", "@grant", member] => Key::SimGrant(member),
+        ["sim", "@ready", member] => Key::SimReady(member),
         ["sim", "stop"] => Key::SimStop,
         ["node", name] => Key::Node(name),
         ["status", member] => Key::Status(member),

@@ -9,6 +9,8 @@
 //! - One module per direction on the bus: [`channel`] (nodes ↔ the acoustic channel), [`vehicle`]
 //!   (world-sim ↔ the vehicles' sensors and actuators), [`nav`] (localizers and the planner → everyone),
 //!   [`sim`] (the lockstep clock).
+//! - [`json`]: every message as JSON (what `navstack echo` prints and recordings hold), its JSON Schema,
+//!   and [`json::Tally`], a subscriber's count of what it missed.
 //! - [`keys`]: the key expressions, each documented with who publishes and who subscribes, and their
 //!   parser; [`table`]: the node table (nodes, modem addresses, member names, who publishes on which key).
 //! - [`origin`]: the attachment naming the publisher and numbering its payloads; [`node`]: the contract
@@ -21,6 +23,7 @@
 pub mod acoustic;
 pub mod channel;
 pub mod codec;
+pub mod json;
 pub mod keys;
 pub mod nav;
 pub mod node;
@@ -31,10 +34,11 @@ pub mod vehicle;
 
 pub use codec::{decode, encode, DecodeError, Message, WIRE_VERSION};
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 /// The first field of every bus message.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct Header {
     /// When the message was produced: simulated time since the mission start in simulation, Unix time in
     /// the field (ns).

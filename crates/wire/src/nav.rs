@@ -1,13 +1,14 @@
 //! Navigation outputs: what the localizers and the planner publish for everyone (other teams, recorders,
 //! viewers, the evaluator).
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::codec::Message;
 use crate::Header;
 
 /// A survey AUV's position estimate and its covariance.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Estimate {
     /// Estimate time.
     pub header: Header,
@@ -31,7 +32,7 @@ impl Message for Estimate {
 }
 
 /// The planner's model of one AUV's error (the paper's ellipse).
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ModelEllipse {
     /// The AUV's id, as in the mission file.
     pub auv: String,
@@ -44,7 +45,7 @@ pub struct ModelEllipse {
 }
 
 /// The planner's state after a decision: its model of every AUV's error, and the decision.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct PlannerState {
     /// Decision time.
     pub header: Header,
@@ -72,7 +73,7 @@ impl Message for PlannerState {
 
 /// An offline plan: the beacon's whole path, published once before the beacon starts to follow it, so
 /// that other vehicles (or the AUVs, with limited acoustic bandwidth) can know where the beacon will be.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct PlannedPath {
     /// When the plan was published.
     pub header: Header,

@@ -8,6 +8,7 @@
 
 use crate::codec::{decode, DecodeError, Message};
 use crate::Header;
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 /// Why a payload was refused before it reached a node.
@@ -195,7 +196,7 @@ impl Digest {
 
 /// A process's account of itself, published by its driver (not counted by the clock) every second of
 /// wall time and when it stops, on [`crate::keys::status`]: what it accepted and what it refused.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct NodeStatus {
     /// Mission time of the status, and the status's own sequence number.
     pub header: Header,

@@ -10,12 +10,13 @@
 //! An origin is a claim, not a proof: a session that knows the protocol can claim to be a member. That is
 //! what an access-controlled, authenticated bus (DESIGN 5.8) rules out.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::codec::Message;
 
 /// The attachment of every bus payload.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct Origin {
     /// The publishing member's name (`world-sim`, `localizer-auv1`, …).
     pub sender: String,

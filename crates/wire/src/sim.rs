@@ -2,6 +2,7 @@
 //! done with a step and when it next needs to act, and the clock jumps to the next event. No process
 //! reads the wall clock in simulation.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::codec::Message;
@@ -12,7 +13,7 @@ use crate::codec::Message;
 /// and the master folds their last digest. A grant without `act` is the master asking a member that
 /// has nothing to do in the step to publish again what it published in its last step before (a step
 /// has made no progress: somebody lacks a message).
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct Grant {
     /// Step number, from 0, consecutive over the run (a member sees the steps it is granted, so its
     /// numbers have gaps).
@@ -32,7 +33,7 @@ impl Message for Grant {
 }
 
 /// Member → master: done with `step`; everything the member published for it has been put on the bus.
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct Ready {
     /// The member's name (as in its liveliness token).
     pub member: String,
@@ -64,7 +65,7 @@ impl Message for Ready {
 }
 
 /// Master → members: the run is over (normally or not).
-#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize, JsonSchema)]
 pub struct Stop {
     /// Whether the mission completed.
     pub completed: bool,

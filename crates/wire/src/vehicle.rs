@@ -1,6 +1,7 @@
 //! world-sim ↔ the vehicles: sensors and actuators. In the field these come from the vehicles' own
 //! navigation and autopilot.
 
+use schemars::JsonSchema;
 use serde::{Deserialize, Serialize};
 
 use crate::codec::Message;
@@ -8,7 +9,7 @@ use crate::Header;
 
 /// A survey AUV's dead-reckoning sensors over one interval: the velocity over ground its DVL and compass
 /// measured, east and north (m/s), valid from the previous sample to `header.t_ns`.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct DeadReckoning {
     /// Time at the end of the interval.
     pub header: Header,
@@ -35,7 +36,7 @@ impl Message for DeadReckoning {
 }
 
 /// The beacon's own navigation (GPS on a surface craft): where it is now.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct NavFix {
     /// Fix time.
     pub header: Header,
@@ -55,7 +56,7 @@ impl Message for NavFix {
 }
 
 /// The planner's command to the beacon vehicle: turn by `turn_rad` now and hold speed for one period.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct BeaconCommand {
     /// Command time.
     pub header: Header,
@@ -77,7 +78,7 @@ impl Message for BeaconCommand {
 }
 
 /// Ground truth of one vehicle (simulation only: read by the channel emulator and the evaluator).
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct Truth {
     /// Time of the pose.
     pub header: Header,

@@ -1,0 +1,484 @@
+//! Every bus message as JSON, for people and other tools: what `navstack echo` prints, what the MCAP
+//! recording holds, what `schemas/` describes (issue 8, DESIGN 5.7).
+//!
+//! The JSON of a message is its serde form (field names as in the Rust types and the README's protocol
+//! table), except that an acoustic frame's bytes (`Transmit::frame`, `Reception::frame`) are given as
+//! hex and decoded beside them ([`TransmitJson`], [`ReceptionJson`]). [`decode_json`] picks the type from
+//! the key; [`schemas`] gives the JSON Schema of each type's JSON, and of the [`Line`] around it.
+
+use schemars::JsonSchema;
+use serde::Serialize;
+
+use crate::acoustic::AcousticFrame;
+use crate::channel::{ModemLink, Reception, Transmit};
+use crate::codec::{decode, DecodeError, Message};
+use crate::keys::Key;
+use crate::nav::{Estimate, PlannedPath, PlannerState};
+use crate::node::NodeStatus;
+use crate::origin::Origin;
+use crate::sim::{Grant, Ready, Stop};
+use crate::vehicle::{BeaconCommand, DeadReckoning, NavFix, Truth};
+use crate::Header;
+
+/// A [`Transmit`] as JSON: the frame in hex and decoded.
+#[derive(Clone, Debug, PartialEq, Serialize, JsonSchema)]
+pub struct TransmitJson {
+    /// The message header.
+    pub header: Header,
+    /// The sender's modem address.
+    pub from: u8,
+    /// The frame's bytes, in lower-case hex.
+    pub frame_hex: String,
+    /// The frame, decoded (null if it does not decode: see `frame_error`).
+    pub frame: Option<AcousticFrame>,
+    /// Why the frame does not decode (null if it does).
+    pub frame_error: Option<String>,
+}
+
+/// A [`Reception`] as JSON: the frame in hex and decoded.
+#[derive(Clone, Debug, PartialEq, Serialize, JsonSchema)]
+pub struct ReceptionJson {
+    /// The message header (`t_ns`: when the channel delivered it).
+    pub header: Header,
+    /// The sender's modem address.
+    pub from: u8,
+    /// When the frame arrived at the receiver's transducer (ns).
+    pub arrival_ns: u64,
+    /// The frame's bytes, in lower-case hex.
+    pub frame_hex: String,
+    /// The frame, decoded (null if it does not decode: see `frame_error`).
+    pub frame: Option<AcousticFrame>,
+    /// Why the frame does not decode (null if it does).
+    pub frame_error: Option<String>,
+}
+
+/// One sample of the bus as a line of JSON (`navstack echo`, the MCAP recording's JSON channels).
+#[derive(Clone, Debug, PartialEq, Serialize, JsonSchema)]
+pub struct Line {
+    /// The sample's key expression.
+    pub key: String,
+    /// The message type (`Estimate`, `Transmit`, …), null for a payload that does not decode or a key
+    /// that is not navstack's.
+    #[serde(rename = "type")]
+    pub type_name: Option<String>,
+    /// The message header's time (ns; simulated time since the mission start in simulation, Unix time in
+    /// the field), or the grant's time for a `Grant`; null for messages without one.
+    pub t_ns: Option<u64>,
+    /// The message header's per-stream sequence number; null for messages without a header.
+    pub seq: Option<u64>,
+    /// The publisher's origin attachment (null if it had none or it does not decode).
+    pub origin: Option<Origin>,
+    /// The message (null if it does not decode: see `error`).
+    pub msg: Option<serde_json::Value>,
+    /// Why the payload does not decode (null if it does).
+    pub error: Option<String>,
+    /// The payload in hex, when it does not decode (null otherwise), so that nothing is lost.
+    pub payload_hex: Option<String>,
+    /// How many samples of this stream (key, sender, incarnation) did not arrive before this one, as
+    /// the origin's sequence numbers show (0 when none or unknown).
+    pub missed_before: u64,
+    /// Whether this stream's sample with this sequence number was seen before (the lockstep clock
+    /// sends again what a stalled step may have lost).
+    pub duplicate: bool,
+}
+
+impl Line {
+    /// The line of one sample: its key, payload and attachment, counted in `tally` by its origin.
+    pub fn of(key: &str, payload: &[u8], attachment: Option<&[u8]>, tally: &mut Tally) -> Self {
+        let origin = attachment.and_then(|a| decode::<Origin>(a).ok());
+        let (missed_before, duplicate) = match &origin {
+            Some(o) => tally.count(key, o),
+            None => {
+                tally.received += 1;
+                (0, false)
+            }
+        };
+        let (type_name, t_ns, seq, msg, error, payload_hex) = match decode_json(key, payload) {
+            Ok(d) => (
+                Some(d.type_name.to_owned()),
+                d.t_ns,
+                d.seq,
+                Some(d.json),
+                None,
+                None,
+            ),
+            Err(e) => {
+                let type_name = mission_of(key)
+                    .and_then(|m| crate::keys::parse(m, key))
+                    .and_then(|k| type_of(&k))
+                    .map(str::to_owned);
+                (
+                    type_name,
+                    None,
+                    None,
+                    None,
+                    Some(e.to_string()),
+                    Some(hex(payload)),
+                )
+            }
+        };
+        Line {
+            key: key.to_owned(),
+            type_name,
+            t_ns,
+            seq,
+            origin,
+            msg,
+            error,
+            payload_hex,
+            missed_before,
+            duplicate,
+        }
+    }
+}
+
+/// Lower-case hex of `bytes`.
+pub fn hex(bytes: &[u8]) -> String {
+    use std::fmt::Write;
+    bytes
+        .iter()
+        .fold(String::with_capacity(2 * bytes.len()), |mut s, b| {
+            let _ = write!(s, "{b:02x}");
+            s
+        })
+}
+
+/// Why a sample has no JSON form.
+#[derive(Clone, Debug, PartialEq, Eq, thiserror::Error)]
+pub enum JsonError {
+    /// The key is not one of the mission's.
+    #[error("`{0}` is not a navstack key")]
+    UnknownKey(String),
+    /// The payload does not decode as the key's message.
+    #[error(transparent)]
+    Decode(#[from] DecodeError),
+}
+
+/// The name of the message type that `key` carries (None for a key that is not one of navstack's, or
+/// a liveliness token's).
+pub fn type_of(key: &Key<'_>) -> Option<&'static str> {
+    Some(match key {
+        Key::AcousticTx(_) => Transmit::NAME,
+        Key::AcousticRx(_) => Reception::NAME,
+        Key::ModemLink(_) => ModemLink::NAME,
+        Key::DeadReckoning(_) => DeadReckoning::NAME,
+        Key::BeaconNav => NavFix::NAME,
+        Key::BeaconCommand => BeaconCommand::NAME,
+        Key::Truth(_) => Truth::NAME,
+        Key::Estimate(_) => Estimate::NAME,
+        Key::PlannerState => PlannerState::NAME,
+        Key::PlannedPath => PlannedPath::NAME,
+        Key::SimGrant(_) => Grant::NAME,
+        Key::SimReady(_) => Ready::NAME,
+        Key::SimStop => Stop::NAME,
+        Key::Status(_) => NodeStatus::NAME,
+        Key::Node(_) => return None,
+    })
+}
+
+/// The mission of a navstack key (`navstack/<mission>/…`).
+pub fn mission_of(key: &str) -> Option<&str> {
+    key.strip_prefix("navstack/")?.split('/').next()
+}
+
+/// A decoded message: its type name, header time and sequence number where it has them, and its JSON.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Decoded {
+    /// The message type's name.
+    pub type_name: &'static str,
+    /// The header's time (or a grant's).
+    pub t_ns: Option<u64>,
+    /// The header's sequence number.
+    pub seq: Option<u64>,
+    /// The message as JSON.
+    pub json: serde_json::Value,
+}
+
+fn with_header<T: Message + Serialize>(
+    bytes: &[u8],
+    header: impl Fn(&T) -> Header,
+) -> Result<Decoded, JsonError> {
+    let value: T = decode(bytes)?;
+    let h = header(&value);
+    Ok(Decoded {
+        type_name: T::NAME,
+        t_ns: Some(h.t_ns),
+        seq: Some(h.seq),
+        json: to_value(&value),
+    })
+}
+
+fn to_value<T: Serialize>(value: &T) -> serde_json::Value {
+    // Our message types are plain data with string keys: serde_json cannot fail on them.
+    serde_json::to_value(value).expect("every wire type has a JSON form")
+}
+
+fn frame(bytes: &[u8]) -> (String, Option<AcousticFrame>, Option<String>) {
+    match decode::<AcousticFrame>(bytes) {
+        Ok(f) => (hex(bytes), Some(f), None),
+        Err(e) => (hex(bytes), None, Some(e.to_string())),
+    }
+}
+
+/// Decodes `payload` as the message `key` carries and gives its JSON form.
+pub fn decode_json(key: &str, payload: &[u8]) -> Result<Decoded, JsonError> {
+    let unknown = || JsonError::UnknownKey(key.to_owned());
+    let mission = mission_of(key).ok_or_else(unknown)?;
+    let parsed = crate::keys::parse(mission, key).ok_or_else(unknown)?;
+    let plain = |name: &'static str, t_ns: Option<u64>, json: serde_json::Value| Decoded {
+        type_name: name,
+        t_ns,
+        seq: None,
+        json,
+    };
+    Ok(match parsed {
+        Key::AcousticTx(_) => {
+            let tx: Transmit = decode(payload)?;
+            let (frame_hex, frame, frame_error) = frame(&tx.frame);
+            Decoded {
+                type_name: Transmit::NAME,
+                t_ns: Some(tx.header.t_ns),
+                seq: Some(tx.header.seq),
+                json: to_value(&TransmitJson {
+                    header: tx.header,
+                    from: tx.from,
+                    frame_hex,
+                    frame,
+                    frame_error,
+                }),
+            }
+        }
+        Key::AcousticRx(_) => {
+            let rx: Reception = decode(payload)?;
+            let (frame_hex, frame, frame_error) = frame(&rx.frame);
+            Decoded {
+                type_name: Reception::NAME,
+                t_ns: Some(rx.header.t_ns),
+                seq: Some(rx.header.seq),
+                json: to_value(&ReceptionJson {
+                    header: rx.header,
+                    from: rx.from,
+                    arrival_ns: rx.arrival_ns,
+                    frame_hex,
+                    frame,
+                    frame_error,
+                }),
+            }
+        }
+        Key::ModemLink(_) => with_header(payload, |m: &ModemLink| m.header)?,
+        Key::DeadReckoning(_) => with_header(payload, |m: &DeadReckoning| m.header)?,
+        Key::BeaconNav => with_header(payload, |m: &NavFix| m.header)?,
+        Key::BeaconCommand => with_header(payload, |m: &BeaconCommand| m.header)?,
+        Key::Truth(_) => with_header(payload, |m: &Truth| m.header)?,
+        Key::Estimate(_) => with_header(payload, |m: &Estimate| m.header)?,
+        Key::PlannerState => with_header(payload, |m: &PlannerState| m.header)?,
+        Key::PlannedPath => with_header(payload, |m: &PlannedPath| m.header)?,
+        Key::Status(_) => with_header(payload, |m: &NodeStatus| m.header)?,
+        Key::SimGrant(_) => {
+            let g: Grant = decode(payload)?;
+            plain(Grant::NAME, Some(g.t_ns), to_value(&g))
+        }
+        Key::SimReady(_) => plain(Ready::NAME, None, to_value(&decode::<Ready>(payload)?)),
+        Key::SimStop => plain(Stop::NAME, None, to_value(&decode::<Stop>(payload)?)),
+        Key::Node(_) => return Err(unknown()),
+    })
+}
+
+/// The JSON Schema (draft 7, which Foxglove reads) of each message type's JSON form, by type name, and
+/// of [`Line`] (as `Line`).
+pub fn schemas() -> Vec<(&'static str, schemars::Schema)> {
+    fn of<T: JsonSchema>() -> schemars::Schema {
+        schemars::generate::SchemaSettings::draft07()
+            .into_generator()
+            .into_root_schema_for::<T>()
+    }
+    vec![
+        (Transmit::NAME, of::<TransmitJson>()),
+        (Reception::NAME, of::<ReceptionJson>()),
+        (ModemLink::NAME, of::<ModemLink>()),
+        (DeadReckoning::NAME, of::<DeadReckoning>()),
+        (NavFix::NAME, of::<NavFix>()),
+        (BeaconCommand::NAME, of::<BeaconCommand>()),
+        (Truth::NAME, of::<Truth>()),
+        (Estimate::NAME, of::<Estimate>()),
+        (PlannerState::NAME, of::<PlannerState>()),
+        (PlannedPath::NAME, of::<PlannedPath>()),
+        (Grant::NAME, of::<Grant>()),
+        (Ready::NAME, of::<Ready>()),
+        (Stop::NAME, of::<Stop>()),
+        (NodeStatus::NAME, of::<NodeStatus>()),
+        (Origin::NAME, of::<Origin>()),
+        (AcousticFrame::NAME, of::<AcousticFrame>()),
+        ("Line", of::<Line>()),
+    ]
+}
+
+/// Tallies one subscriber's view of the bus by the origins' sequence numbers: per stream (key, sender,
+/// incarnation), how many arrived, how many it never got (gaps), and how many came twice (the lockstep
+/// clock's re-sends).
+#[derive(Clone, Debug, Default)]
+pub struct Tally {
+    streams: std::collections::BTreeMap<(String, String, u64), Stream>,
+    /// Samples seen.
+    pub received: u64,
+    /// Samples seen twice.
+    pub duplicates: u64,
+}
+
+#[derive(Clone, Debug, Default)]
+struct Stream {
+    window: crate::origin::SeqWindow,
+    next: u64,
+    missed: u64,
+}
+
+impl Tally {
+    /// Counts a sample of `key` with `origin`: returns how many of its stream were missed just before
+    /// it (0 for the first of a stream: what came before the subscriber started is not missed), and
+    /// whether it is a duplicate.
+    pub fn count(&mut self, key: &str, origin: &Origin) -> (u64, bool) {
+        self.received += 1;
+        let stream_key = (key.to_owned(), origin.sender.clone(), origin.incarnation);
+        let first = !self.streams.contains_key(&stream_key);
+        let s = self.streams.entry(stream_key).or_default();
+        if first {
+            s.next = origin.seq;
+        }
+        if !s.window.accept(origin.seq) {
+            self.duplicates += 1;
+            return (0, true);
+        }
+        if origin.seq >= s.next {
+            let gap = origin.seq - s.next;
+            s.missed += gap;
+            s.next = origin.seq + 1;
+            (gap, false)
+        } else {
+            // A late one, within the window: it fills a gap counted before.
+            s.missed = s.missed.saturating_sub(1);
+            (0, false)
+        }
+    }
+
+    /// Samples never received, over every stream (between the first and the last seen of each).
+    pub fn missed(&self) -> u64 {
+        self.streams.values().map(|s| s.missed).sum()
+    }
+
+    /// How many streams were seen.
+    pub fn streams(&self) -> usize {
+        self.streams.len()
+    }
+
+    /// The streams with gaps: (key, sender, missed).
+    pub fn gaps(&self) -> Vec<(String, String, u64)> {
+        self.streams
+            .iter()
+            .filter(|(_, s)| s.missed > 0)
+            .map(|((k, sender, _), s)| (k.clone(), sender.clone(), s.missed))
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::acoustic::BeaconPing;
+    use crate::encode;
+
+    fn origin(seq: u64) -> Origin {
+        Origin {
+            sender: "world-sim".into(),
+            incarnation: 7,
+            seq,
+        }
+    }
+
+    #[test]
+    fn a_transmission_decodes_with_its_frame_inside() {
+        let ping = AcousticFrame::Ping(BeaconPing {
+            beacon: 0,
+            seq: 3,
+            tx_time_us: 60_500_000,
+            position_cm: [1234, -5678],
+            velocity_cm_s: [150, -20],
+        });
+        let tx = Transmit {
+            header: Header { t_ns: 60, seq: 3 },
+            from: 0,
+            frame: encode(&ping),
+        };
+        let d = decode_json("navstack/default/acoustic/tx/beacon", &encode(&tx)).unwrap();
+        assert_eq!(d.type_name, "Transmit");
+        assert_eq!((d.t_ns, d.seq), (Some(60), Some(3)));
+        assert_eq!(d.json["frame"]["Ping"]["position_cm"][1], -5678);
+        assert_eq!(d.json["frame_hex"], hex(&encode(&ping)));
+        assert!(d.json["frame_error"].is_null());
+    }
+
+    #[test]
+    fn a_frame_that_does_not_decode_is_shown_in_hex_with_why() {
+        let tx = Transmit {
+            header: Header { t_ns: 1, seq: 0 },
+            from: 2,
+            frame: vec![9, 1, 2],
+        };
+        let d = decode_json("navstack/m/acoustic/tx/auv1", &encode(&tx)).unwrap();
+        assert_eq!(d.json["frame_hex"], "090102");
+        assert!(d.json["frame"].is_null());
+        assert!(d.json["frame_error"]
+            .as_str()
+            .unwrap()
+            .contains("wire version 9"));
+    }
+
+    #[test]
+    fn the_key_picks_the_type_and_a_bad_payload_or_key_is_named() {
+        let e = Estimate {
+            header: Header { t_ns: 5, seq: 1 },
+            position_m: [1.5, 2.0],
+            covariance_m2: [1.0, 0.0, 1.0],
+            ranges_accepted: 4,
+            ranges_rejected: 0,
+        };
+        let d = decode_json("navstack/m/auv/auv1/estimate", &encode(&e)).unwrap();
+        assert_eq!(d.type_name, "Estimate");
+        assert_eq!(d.json["position_m"][0], 1.5);
+        // The same bytes on a key of another type do not pass for it.
+        assert!(matches!(
+            decode_json("navstack/m/vehicle/beacon/nav", &encode(&e)),
+            Err(JsonError::Decode(_))
+        ));
+        assert!(matches!(
+            decode_json("navstack/m/nothing/here", &encode(&e)),
+            Err(JsonError::UnknownKey(_))
+        ));
+        assert!(matches!(
+            decode_json("elsewhere/m/auv/auv1/estimate", &encode(&e)),
+            Err(JsonError::UnknownKey(_))
+        ));
+    }
+
+    #[test]
+    fn the_tally_counts_gaps_late_fills_and_duplicates_per_stream() {
+        let mut t = Tally::default();
+        // The first seen starts the stream: what came before is not missed.
+        assert_eq!(t.count("k", &origin(10)), (0, false));
+        assert_eq!(t.count("k", &origin(11)), (0, false));
+        assert_eq!(t.count("k", &origin(14)), (2, false));
+        assert_eq!(t.missed(), 2);
+        // 12 comes late: one fewer missed. 11 again is a re-send.
+        assert_eq!(t.count("k", &origin(12)), (0, false));
+        assert_eq!(t.count("k", &origin(11)), (0, true));
+        assert_eq!(t.missed(), 1);
+        // Another key, or a new incarnation, is another stream.
+        assert_eq!(t.count("other", &origin(100)), (0, false));
+        let restarted = Origin {
+            incarnation: 8,
+            ..origin(0)
+        };
+        assert_eq!(t.count("k", &restarted), (0, false));
+        assert_eq!((t.received, t.duplicates, t.streams()), (7, 1, 3));
+        assert_eq!(t.gaps(), vec![("k".into(), "world-sim".into(), 1)]);
+    }
+}

@@ -1,0 +1,65 @@
+//! `navstack record`: an MCAP recording of a mission's bus from outside (a run's `--listen` endpoint,
+//! a router, a vehicle's router in the field), in the same form as `navstack run`'s `run.mcap`.
+
+use std::time::Duration;
+
+use anyhow::Context;
+
+use crate::cli::RecordArgs;
+
+/// After the mission's stop, how long stragglers may still arrive.
+const AFTER_STOP: Duration = Duration::from_millis(500);
+
+pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
+    let bus = bus::session::BusArgs {
+        connect: args.connect.clone(),
+        listen: Vec::new(),
+        mode: bus::session::Mode::Client,
+        zenoh_config: args.zenoh_config.clone(),
+        multicast_scouting: false,
+    };
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(1)
+        .enable_all()
+        .build()?;
+    runtime.block_on(async {
+        let session = bus::session::open(&bus)
+            .await
+            .with_context(|| format!("reaching the bus at {:?}", args.connect))?;
+        let (stopped_tx, mut stopped) = tokio::sync::mpsc::unbounded_channel::<()>();
+        let _stop = session
+            .declare_subscriber(wire::keys::sim_stop(&args.mission))
+            .callback(move |_| {
+                let _ = stopped_tx.send(());
+            })
+            .await
+            .map_err(|e| anyhow::anyhow!("subscribing to the mission's stop: {e}"))?;
+        let recording = navstack::recording::Recording::start(
+            &session,
+            &[wire::keys::all(&args.mission)],
+            &args.out,
+        )
+        .await?;
+        eprintln!(
+            "navstack record: recording `{}` into {} until the mission stops, or Ctrl-C",
+            wire::keys::all(&args.mission),
+            args.out.display()
+        );
+        let mut shutdown = bus::process::Shutdown::on_signals();
+        tokio::select! {
+            _ = stopped.recv() => tokio::time::sleep(AFTER_STOP).await,
+            () = shutdown.requested() => {}
+        }
+        let summary = recording.finish()?;
+        eprintln!(
+            "navstack record: {} sample(s) on {} key(s) ({} that did not decode, kept raw) in {} ({} bytes)",
+            summary.samples,
+            summary.keys,
+            summary.undecodable,
+            summary.path.display(),
+            summary.bytes
+        );
+        let _ = session.close().await;
+        Ok(())
+    })
+}

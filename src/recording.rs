@@ -1,0 +1,375 @@
+//! MCAP recordings of a mission's bus (issue 8, DESIGN 5.7): what `navstack run` writes as `run.mcap`
+//! and `navstack record` writes from outside.
+//!
+//! Each key gets two channels:
+//! - topic `<key>`, message encoding `json`, with the JSON Schema of its message type (schema encoding
+//!   `jsonschema`, named after the type; `schemas/` holds the same): the message as `navstack echo`'s
+//!   `msg`, so that Foxglove (or Lichtblick) opens the file with every field visible;
+//! - topic `raw/<key>`, message encoding [`RAW_ENCODING`], no schema: the payload exactly as it was
+//!   published and its attachment (the origin), for replay. A message's data is the attachment's length
+//!   (u32, little-endian), the attachment, then the payload.
+//!
+//! A payload that does not decode is kept on its raw channel only, and counted. Log and publish times
+//! are the message's own header time (mission time in simulation, Unix time in the field; a message
+//! without a header gets the latest header time seen), so a viewer's timeline is the mission's.
+//! Samples are queued by Zenoh's callback and written by a thread of the recording's own, without
+//! bound: a recording loses nothing, and its writing never holds up the bus.
+
+use std::collections::BTreeMap;
+use std::io::{BufWriter, Seek, Write};
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+
+use anyhow::Context;
+
+/// The raw channels' message encoding: an attachment length (u32 LE), the attachment, the payload.
+pub const RAW_ENCODING: &str = "navstack-raw";
+
+/// The prefix of the raw channels' topics.
+pub const RAW_PREFIX: &str = "raw/";
+
+/// One sample as the bus delivered it.
+#[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
+pub struct Sample {
+    /// Its key expression.
+    pub key: String,
+    /// Its payload.
+    pub payload: Vec<u8>,
+    /// Its attachment, if it had one.
+    pub attachment: Option<Vec<u8>>,
+}
+
+/// What a finished recording holds.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize)]
+pub struct Summary {
+    /// Where it is.
+    pub path: PathBuf,
+    /// Samples recorded (each on its JSON channel and its raw one, or its raw one only).
+    pub samples: u64,
+    /// Samples whose payload did not decode (on their raw channel only).
+    pub undecodable: u64,
+    /// Keys recorded.
+    pub keys: u64,
+    /// The file's size (bytes).
+    pub bytes: u64,
+}
+
+/// Writes samples into an MCAP file, two channels per key.
+pub struct Writer<W: Write + Seek> {
+    mcap: mcap::Writer<W>,
+    schemas: BTreeMap<&'static str, Vec<u8>>,
+    schema_ids: BTreeMap<&'static str, u16>,
+    /// Per key: the JSON channel (0 when the key has no JSON form) and the raw one.
+    channels: BTreeMap<String, (Option<u16>, u16)>,
+    sequences: BTreeMap<u16, u32>,
+    last_t_ns: u64,
+    samples: u64,
+    undecodable: u64,
+}
+
+impl<W: Write + Seek> Writer<W> {
+    /// A recording into `out`.
+    pub fn new(out: W) -> anyhow::Result<Self> {
+        let mcap = mcap::WriteOptions::new()
+            .profile("")
+            .library(concat!("navstack ", env!("CARGO_PKG_VERSION")))
+            .compression(Some(mcap::Compression::Zstd))
+            .create(out)
+            .context("starting the MCAP file")?;
+        let schemas = wire::json::schemas()
+            .into_iter()
+            .map(|(name, schema)| {
+                let text = serde_json::to_vec(&schema).expect("a schema is JSON");
+                (name, text)
+            })
+            .collect();
+        Ok(Self {
+            mcap,
+            schemas,
+            schema_ids: BTreeMap::new(),
+            channels: BTreeMap::new(),
+            sequences: BTreeMap::new(),
+            last_t_ns: 0,
+            samples: 0,
+            undecodable: 0,
+        })
+    }
+
+    fn channels_of(
+        &mut self,
+        key: &str,
+        type_name: Option<&'static str>,
+    ) -> anyhow::Result<(Option<u16>, u16)> {
+        if let Some(c) = self.channels.get(key) {
+            return Ok(*c);
+        }
+        let metadata =
+            BTreeMap::from([("wire_version".to_owned(), wire::WIRE_VERSION.to_string())]);
+        let json = match type_name.and_then(|t| self.schemas.get(t).map(|s| (t, s))) {
+            Some((name, schema)) => {
+                let schema_id = match self.schema_ids.get(name) {
+                    Some(id) => *id,
+                    None => {
+                        let id = self.mcap.add_schema(name, "jsonschema", schema)?;
+                        self.schema_ids.insert(name, id);
+                        id
+                    }
+                };
+                Some(self.mcap.add_channel(schema_id, key, "json", &metadata)?)
+            }
+            None => None,
+        };
+        let raw =
+            self.mcap
+                .add_channel(0, &format!("{RAW_PREFIX}{key}"), RAW_ENCODING, &metadata)?;
+        self.channels.insert(key.to_owned(), (json, raw));
+        Ok((json, raw))
+    }
+
+    fn write_on(&mut self, channel_id: u16, t_ns: u64, data: &[u8]) -> anyhow::Result<()> {
+        let sequence = self.sequences.entry(channel_id).or_insert(0);
+        *sequence = sequence.wrapping_add(1);
+        self.mcap.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id,
+                sequence: *sequence,
+                log_time: t_ns,
+                publish_time: t_ns,
+            },
+            data,
+        )?;
+        Ok(())
+    }
+
+    /// Records one sample.
+    pub fn write(&mut self, sample: &Sample) -> anyhow::Result<()> {
+        let decoded = wire::json::decode_json(&sample.key, &sample.payload);
+        let type_name = match &decoded {
+            Ok(d) => Some(d.type_name),
+            Err(_) => wire::json::mission_of(&sample.key)
+                .and_then(|m| wire::keys::parse(m, &sample.key))
+                .and_then(|k| wire::json::type_of(&k)),
+        };
+        let (json, raw) = self.channels_of(&sample.key, type_name)?;
+        let t_ns = match &decoded {
+            Ok(d) => d.t_ns.unwrap_or(self.last_t_ns),
+            Err(_) => self.last_t_ns,
+        };
+        self.last_t_ns = self.last_t_ns.max(t_ns);
+        match (&decoded, json) {
+            (Ok(d), Some(channel)) => {
+                let text = serde_json::to_vec(&d.json).expect("a message's JSON");
+                self.write_on(channel, t_ns, &text)?;
+            }
+            _ => self.undecodable += 1,
+        }
+        let attachment = sample.attachment.as_deref().unwrap_or_default();
+        let mut data = Vec::with_capacity(4 + attachment.len() + sample.payload.len());
+        data.extend_from_slice(&(attachment.len() as u32).to_le_bytes());
+        data.extend_from_slice(attachment);
+        data.extend_from_slice(&sample.payload);
+        self.write_on(raw, t_ns, &data)?;
+        self.samples += 1;
+        Ok(())
+    }
+
+    /// Ends the file (its summary and index); returns what it holds, less the path and size.
+    pub fn finish(mut self) -> anyhow::Result<Summary> {
+        self.mcap.finish().context("ending the MCAP file")?;
+        Ok(Summary {
+            path: PathBuf::new(),
+            samples: self.samples,
+            undecodable: self.undecodable,
+            keys: self.channels.len() as u64,
+            bytes: 0,
+        })
+    }
+}
+
+/// The raw samples of a recording, in the order they were recorded.
+pub fn raw_samples(bytes: &[u8]) -> anyhow::Result<Vec<(u64, Sample)>> {
+    let mut out = Vec::new();
+    for message in mcap::MessageStream::new(bytes).context("reading the MCAP file")? {
+        let message = message.context("reading the MCAP file")?;
+        if message.channel.message_encoding != RAW_ENCODING {
+            continue;
+        }
+        let key = message
+            .channel
+            .topic
+            .strip_prefix(RAW_PREFIX)
+            .with_context(|| {
+                format!(
+                    "raw channel `{}` without the `raw/` prefix",
+                    message.channel.topic
+                )
+            })?
+            .to_owned();
+        let data = &message.data;
+        let len = data
+            .get(..4)
+            .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")) as usize)
+            .with_context(|| format!("a raw message on `{key}` shorter than its length field"))?;
+        let attachment = data
+            .get(4..4 + len)
+            .with_context(|| format!("a raw message on `{key}` shorter than its attachment"))?;
+        out.push((
+            message.log_time,
+            Sample {
+                key,
+                payload: data[4 + len..].to_vec(),
+                attachment: (len > 0).then(|| attachment.to_vec()),
+            },
+        ));
+    }
+    Ok(out)
+}
+
+/// A recording in progress of a session's samples on some key expressions, written to a file by a
+/// thread of its own.
+pub struct Recording {
+    subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    tx: mpsc::Sender<Sample>,
+    thread: std::thread::JoinHandle<anyhow::Result<Summary>>,
+    path: PathBuf,
+}
+
+impl Recording {
+    /// Starts recording `session`'s samples on `key_exprs` into `path`.
+    pub async fn start(
+        session: &zenoh::Session,
+        key_exprs: &[String],
+        path: &Path,
+    ) -> anyhow::Result<Self> {
+        let file = std::fs::File::create(path)
+            .with_context(|| format!("creating `{}`", path.display()))?;
+        let mut writer = Writer::new(BufWriter::new(file))?;
+        let (tx, rx) = mpsc::channel::<Sample>();
+        let shown = path.display().to_string();
+        let thread = std::thread::Builder::new()
+            .name("recording".into())
+            .spawn(move || {
+                for sample in rx {
+                    writer
+                        .write(&sample)
+                        .with_context(|| format!("writing `{shown}`"))?;
+                }
+                writer.finish()
+            })
+            .context("starting the recording's thread")?;
+        let mut subscribers = Vec::new();
+        for key in key_exprs {
+            let tx = tx.clone();
+            subscribers.push(
+                session
+                    .declare_subscriber(key.clone())
+                    .callback(move |sample| {
+                        // Fails only once the recording has ended.
+                        let _ = tx.send(Sample {
+                            key: sample.key_expr().as_str().to_owned(),
+                            payload: sample.payload().to_bytes().into_owned(),
+                            attachment: sample.attachment().map(|a| a.to_bytes().into_owned()),
+                        });
+                    })
+                    .await
+                    .map_err(|e| anyhow::anyhow!("subscribing to `{key}` to record it: {e}"))?,
+            );
+        }
+        Ok(Self {
+            subscribers,
+            tx,
+            thread,
+            path: path.to_owned(),
+        })
+    }
+
+    /// Stops recording and ends the file.
+    pub fn finish(self) -> anyhow::Result<Summary> {
+        drop(self.subscribers);
+        drop(self.tx);
+        let mut summary = self
+            .thread
+            .join()
+            .map_err(|_| anyhow::anyhow!("the recording's thread panicked"))??;
+        summary.bytes = std::fs::metadata(&self.path).map(|m| m.len()).unwrap_or(0);
+        summary.path = self.path;
+        Ok(summary)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use wire::nav::Estimate;
+    use wire::origin::Origin;
+    use wire::{encode, Header};
+
+    #[test]
+    fn a_recording_holds_the_json_and_the_exact_bytes_of_every_sample() {
+        let estimate = Estimate {
+            header: Header {
+                t_ns: 5_000_000_000,
+                seq: 2,
+            },
+            position_m: [3.0, -4.0],
+            covariance_m2: [1.0, 0.0, 1.0],
+            ranges_accepted: 2,
+            ranges_rejected: 0,
+        };
+        let samples = vec![
+            Sample {
+                key: "navstack/m/auv/a1/estimate".into(),
+                payload: encode(&estimate),
+                attachment: Some(encode(&Origin {
+                    sender: "localizer-a1".into(),
+                    incarnation: 1,
+                    seq: 2,
+                })),
+            },
+            Sample {
+                key: "navstack/m/auv/a1/estimate".into(),
+                payload: vec![4, 0xff],
+                attachment: None,
+            },
+        ];
+        // The writer's summary counts what went in; the file gives it back.
+        let mut file = std::io::Cursor::new(Vec::new());
+        let mut w = Writer::new(&mut file).unwrap();
+        for s in &samples {
+            w.write(s).unwrap();
+        }
+        let summary = w.finish().unwrap();
+        assert_eq!(
+            (summary.samples, summary.undecodable, summary.keys),
+            (2, 1, 1)
+        );
+        let bytes = file.into_inner();
+        let raw = raw_samples(&bytes).unwrap();
+        assert_eq!(
+            raw.iter().map(|(_, s)| s.clone()).collect::<Vec<_>>(),
+            samples
+        );
+        // The bad one has no header: it takes the last time seen.
+        assert_eq!(raw[0].0, 5_000_000_000);
+        assert_eq!(raw[1].0, 5_000_000_000);
+        let json: Vec<_> = mcap::MessageStream::new(&bytes)
+            .unwrap()
+            .map(Result::unwrap)
+            .filter(|m| m.channel.message_encoding == "json")
+            .collect();
+        assert_eq!(
+            json.len(),
+            1,
+            "the undecodable one is on its raw channel only"
+        );
+        let channel = &json[0].channel;
+        assert_eq!(channel.topic, "navstack/m/auv/a1/estimate");
+        let schema = channel.schema.as_ref().expect("a schema");
+        assert_eq!(
+            (schema.name.as_str(), schema.encoding.as_str()),
+            ("Estimate", "jsonschema")
+        );
+        let value: serde_json::Value = serde_json::from_slice(&json[0].data).unwrap();
+        assert_eq!(value["position_m"], serde_json::json!([3.0, -4.0]));
+    }
+}
