@@ -203,50 +203,58 @@ pub struct RehearseArgs {
     pub modem_endpoint: Option<navstack::modem_sim::Listen>,
 }
 
+/// How a tool outside the mission (`echo`, `record`) reaches its bus.
+#[derive(Debug, Args)]
+pub struct ObserverArgs {
+    /// The bus to reach: a run's `--listen` endpoint, a router, a vehicle's router (repeatable).
+    #[arg(
+        long = "connect",
+        short = 'e',
+        value_name = "ENDPOINT",
+        required = true
+    )]
+    pub connect: Vec<String>,
+    /// The mission's name (the mission file's `name`).
+    #[arg(long, default_value = "default")]
+    pub mission: String,
+    /// A Zenoh JSON5 configuration file; the flags above override it.
+    #[arg(long, value_name = "FILE", env = "ZENOH_CONFIG")]
+    pub zenoh_config: Option<PathBuf>,
+}
+
+impl ObserverArgs {
+    /// A client of the bus at `--connect`.
+    pub fn bus(&self) -> bus::session::BusArgs {
+        bus::session::BusArgs {
+            connect: self.connect.clone(),
+            listen: Vec::new(),
+            mode: bus::session::Mode::Client,
+            zenoh_config: self.zenoh_config.clone(),
+            multicast_scouting: false,
+        }
+    }
+}
+
 #[derive(Debug, Args)]
 pub struct EchoArgs {
     /// Key expression: relative to the mission's root (`auv/*/estimate`) or absolute
     /// (`navstack/...`). Default: everything of the mission (`navstack/<mission>/**`; the lockstep
     /// clock's `sim/@grant/*` and `sim/@ready/*` only when named).
     pub key: Option<String>,
-    /// The bus to reach: a run's `--listen` endpoint, a router, a vehicle's router (repeatable).
-    #[arg(
-        long = "connect",
-        short = 'e',
-        value_name = "ENDPOINT",
-        required = true
-    )]
-    pub connect: Vec<String>,
-    /// The mission's name (the mission file's `name`).
-    #[arg(long, default_value = "default")]
-    pub mission: String,
+    #[command(flatten)]
+    pub observer: ObserverArgs,
     /// Stop after this many messages.
     #[arg(long, value_name = "N")]
     pub count: Option<u64>,
-    /// A Zenoh JSON5 configuration file; the flags above override it.
-    #[arg(long, value_name = "FILE", env = "ZENOH_CONFIG")]
-    pub zenoh_config: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
 pub struct RecordArgs {
-    /// The bus to reach: a run's `--listen` endpoint, a router, a vehicle's router (repeatable).
-    #[arg(
-        long = "connect",
-        short = 'e',
-        value_name = "ENDPOINT",
-        required = true
-    )]
-    pub connect: Vec<String>,
-    /// The mission's name (the mission file's `name`).
-    #[arg(long, default_value = "default")]
-    pub mission: String,
+    #[command(flatten)]
+    pub observer: ObserverArgs,
     /// The MCAP file to write.
     #[arg(long, value_name = "FILE.mcap")]
     pub out: PathBuf,
-    /// A Zenoh JSON5 configuration file; the flags above override it.
-    #[arg(long, value_name = "FILE", env = "ZENOH_CONFIG")]
-    pub zenoh_config: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]

@@ -37,17 +37,11 @@ pub fn key_expr(key: Option<&str>, mission: &str) -> Result<String, BadInput> {
 }
 
 pub fn run(args: &EchoArgs) -> anyhow::Result<()> {
-    let key = key_expr(args.key.as_deref(), &args.mission)?;
+    let key = key_expr(args.key.as_deref(), &args.observer.mission)?;
     if args.count == Some(0) {
         return Ok(());
     }
-    let bus = bus::session::BusArgs {
-        connect: args.connect.clone(),
-        listen: Vec::new(),
-        mode: bus::session::Mode::Client,
-        zenoh_config: args.zenoh_config.clone(),
-        multicast_scouting: false,
-    };
+    let bus = args.observer.bus();
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
@@ -55,7 +49,7 @@ pub fn run(args: &EchoArgs) -> anyhow::Result<()> {
     runtime.block_on(async {
         let session = bus::session::open(&bus)
             .await
-            .with_context(|| format!("reaching the bus at {:?}", args.connect))?;
+            .with_context(|| format!("reaching the bus at {:?}", args.observer.connect))?;
         let (tx, mut rx) = tokio::sync::mpsc::channel::<Sample>(QUEUE);
         let dropped = Arc::new(AtomicU64::new(0));
         let overflow = dropped.clone();

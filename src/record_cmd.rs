@@ -11,13 +11,7 @@ use crate::cli::RecordArgs;
 const AFTER_STOP: Duration = Duration::from_millis(500);
 
 pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
-    let bus = bus::session::BusArgs {
-        connect: args.connect.clone(),
-        listen: Vec::new(),
-        mode: bus::session::Mode::Client,
-        zenoh_config: args.zenoh_config.clone(),
-        multicast_scouting: false,
-    };
+    let bus = args.observer.bus();
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
@@ -25,10 +19,10 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
     runtime.block_on(async {
         let session = bus::session::open(&bus)
             .await
-            .with_context(|| format!("reaching the bus at {:?}", args.connect))?;
+            .with_context(|| format!("reaching the bus at {:?}", args.observer.connect))?;
         let (stopped_tx, mut stopped) = tokio::sync::mpsc::unbounded_channel::<()>();
         let _stop = session
-            .declare_subscriber(wire::keys::sim_stop(&args.mission))
+            .declare_subscriber(wire::keys::sim_stop(&args.observer.mission))
             .callback(move |_| {
                 let _ = stopped_tx.send(());
             })
@@ -36,13 +30,13 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
             .map_err(|e| anyhow::anyhow!("subscribing to the mission's stop: {e}"))?;
         let recording = navstack::recording::Recording::start(
             &session,
-            &[wire::keys::all(&args.mission)],
+            &[wire::keys::all(&args.observer.mission)],
             &args.out,
         )
         .await?;
         eprintln!(
             "navstack record: recording `{}` into {} until the mission stops, or Ctrl-C",
-            wire::keys::all(&args.mission),
+            wire::keys::all(&args.observer.mission),
             args.out.display()
         );
         let mut shutdown = bus::process::Shutdown::on_signals();

@@ -146,9 +146,7 @@ impl<W: Write + Seek> Writer<W> {
         let decoded = wire::json::decode_json(&sample.key, &sample.payload);
         let type_name = match &decoded {
             Ok(d) => Some(d.type_name),
-            Err(_) => wire::json::mission_of(&sample.key)
-                .and_then(|m| wire::keys::parse(m, &sample.key))
-                .and_then(|k| wire::json::type_of(&k)),
+            Err(_) => wire::json::type_of_key(&sample.key),
         };
         let (json, raw) = self.channels_of(&sample.key, type_name)?;
         let t_ns = match &decoded {

@@ -102,20 +102,14 @@ impl Line {
                 None,
                 None,
             ),
-            Err(e) => {
-                let type_name = mission_of(key)
-                    .and_then(|m| crate::keys::parse(m, key))
-                    .and_then(|k| type_of(&k))
-                    .map(str::to_owned);
-                (
-                    type_name,
-                    None,
-                    None,
-                    None,
-                    Some(e.to_string()),
-                    Some(hex(payload)),
-                )
-            }
+            Err(e) => (
+                type_of_key(key).map(str::to_owned),
+                None,
+                None,
+                None,
+                Some(e.to_string()),
+                Some(hex(payload)),
+            ),
         };
         Line {
             key: key.to_owned(),
@@ -174,6 +168,12 @@ pub fn type_of(key: &Key<'_>) -> Option<&'static str> {
         Key::Status(_) => NodeStatus::NAME,
         Key::Node(_) => return None,
     })
+}
+
+/// The name of the message type that a concrete key of navstack carries (None for any other key).
+pub fn type_of_key(key: &str) -> Option<&'static str> {
+    let mission = mission_of(key)?;
+    type_of(&crate::keys::parse(mission, key)?)
 }
 
 /// The mission of a navstack key (`navstack/<mission>/…`).
