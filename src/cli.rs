@@ -33,6 +33,10 @@ pub enum Command {
     /// Record a mission's bus from outside into an MCAP file (what `navstack run` writes as run.mcap),
     /// until the mission stops or Ctrl-C.
     Record(RecordArgs),
+    /// Republish a recording on its keys, byte for byte, at its pace × --speed or as fast as possible.
+    Replay(ReplayArgs),
+    /// The report, tracks and plots of a run from its recording alone (run.mcap, or `navstack record`'s).
+    Report(ReportArgs),
     /// The world-sim process (the same as the `world-sim` binary).
     #[command(name = "world-sim")]
     WorldSim(navstack::processes::WorldSimArgs),
@@ -255,6 +259,72 @@ pub struct RecordArgs {
     /// The MCAP file to write.
     #[arg(long, value_name = "FILE.mcap")]
     pub out: PathBuf,
+}
+
+/// How fast `navstack replay` goes.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Speed {
+    /// The recorded pace × this factor.
+    Times(f64),
+    /// As fast as the bus takes the samples.
+    Max,
+}
+
+fn parse_speed(s: &str) -> Result<Speed, String> {
+    if s == "max" {
+        return Ok(Speed::Max);
+    }
+    match s.parse::<f64>() {
+        Ok(x) if x.is_finite() && x > 0.0 => Ok(Speed::Times(x)),
+        _ => Err(format!("expected a positive factor or `max`, got `{s}`")),
+    }
+}
+
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// The recording (MCAP, as `navstack run` or `navstack record` write it).
+    #[arg(value_name = "FILE.mcap")]
+    pub recording: PathBuf,
+    /// A router to publish through (repeatable). Without one, replay is a router itself on --listen.
+    #[arg(long = "connect", short = 'e', value_name = "ENDPOINT")]
+    pub connect: Vec<String>,
+    /// Without --connect: where subscribers reach the replay (repeatable).
+    #[arg(
+        long = "listen",
+        short = 'l',
+        value_name = "ENDPOINT",
+        default_value = "tcp/127.0.0.1:7447"
+    )]
+    pub listen: Vec<String>,
+    /// The pace: the recorded one × X (2 is twice as fast), or `max`, as fast as the bus takes them.
+    #[arg(long, value_name = "X|max", default_value = "1", value_parser = parse_speed)]
+    pub speed: Speed,
+    /// Wait until something subscribes to one of the recording's keys (at most 60 s), then replay.
+    #[arg(long)]
+    pub wait: bool,
+    /// A Zenoh JSON5 configuration file; the flags above override it.
+    #[arg(long, value_name = "FILE", env = "ZENOH_CONFIG")]
+    pub zenoh_config: Option<PathBuf>,
+}
+
+#[derive(Debug, Args)]
+pub struct ReportArgs {
+    /// The recording (MCAP, as `navstack run` or `navstack record` write it).
+    #[arg(value_name = "FILE.mcap")]
+    pub recording: PathBuf,
+    /// The mission file, if the recording does not hold it (`navstack record`'s do not).
+    #[arg(long, value_name = "FILE")]
+    pub mission: Option<PathBuf>,
+    /// The run's seed, if it is not the recorded one or the mission file's (for the report).
+    #[arg(long)]
+    pub seed: Option<u64>,
+    /// Directory for report.json, the tracks and the plots (default: DIR/STEM-report beside
+    /// DIR/STEM.mcap).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Print report.json to stdout instead of the summary table.
+    #[arg(long)]
+    pub json: bool,
 }
 
 #[derive(Debug, Args)]

@@ -78,40 +78,18 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
             ..BusArgs::client("")
         })
         .await?;
-        // The processes' statuses, for their refusal counts: the mission's members only, per member and
-        // incarnation the latest (a restarted process is a new incarnation; their counts add up).
+        // The processes' statuses, for their refusal counts.
         let members =
             wire::table::NodeTable::new(mission.auvs.iter().map(|a| a.id.as_str()))?.members();
-        let statuses: Arc<Mutex<BTreeMap<(String, u64), NodeStatus>>> = Arc::default();
+        let statuses = Arc::new(Mutex::new(Statuses::new(&mission.name, members)));
         let sink = statuses.clone();
-        let name = mission.name.clone();
-        let known = members.clone();
         let _status = session
             .declare_subscriber(wire::keys::status_any(&mission.name))
             .callback(move |sample| {
-                let key = sample.key_expr().as_str();
                 let payload = sample.payload().to_bytes();
                 let attachment = sample.attachment().map(|a| a.to_bytes().into_owned());
-                let Some(origin) =
-                    check_origin(&name, key, attachment.as_deref(), &payload, u64::MAX).ok()
-                else {
-                    return;
-                };
-                let Some(status) = wire::decode::<NodeStatus>(&payload).ok().filter(|s| {
-                    s.member == origin.sender
-                        && s.incarnation == origin.incarnation
-                        && known.contains(&s.member)
-                }) else {
-                    return;
-                };
                 if let Ok(mut all) = sink.lock() {
-                    let id = (status.member.clone(), status.incarnation);
-                    if all
-                        .get(&id)
-                        .is_none_or(|s| s.header.seq < status.header.seq)
-                    {
-                        all.insert(id, status);
-                    }
+                    all.file(sample.key_expr().as_str(), attachment.as_deref(), &payload);
                 }
             })
             .await
@@ -133,51 +111,13 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
         )
         .await?;
         // Every process publishes a last status when it stops: wait a little for them.
-        let latest_stopped = |all: &BTreeMap<(String, u64), NodeStatus>, m: &String| {
-            all.iter()
-                .filter(|((member, _), _)| member == m)
-                .max_by_key(|(_, s)| s.header.t_ns)
-                .is_some_and(|(_, s)| s.stopped)
-        };
         let deadline = tokio::time::Instant::now() + Duration::from_secs(3);
-        while !statuses
-            .lock()
-            .is_ok_and(|all| members.iter().all(|m| latest_stopped(&all, m)))
+        while !statuses.lock().is_ok_and(|s| s.all_stopped())
             && tokio::time::Instant::now() < deadline
         {
             tokio::time::sleep(Duration::from_millis(20)).await;
         }
-        let processes = statuses
-            .lock()
-            .map(|all| {
-                members
-                    .iter()
-                    .filter_map(|m| {
-                        let incarnations: Vec<&NodeStatus> = all
-                            .iter()
-                            .filter(|((member, _), _)| member == m)
-                            .map(|(_, s)| s)
-                            .collect();
-                        let mut by_key: BTreeMap<String, u64> = BTreeMap::new();
-                        for s in &incarnations {
-                            for (key, n) in &s.rejected {
-                                *by_key.entry(key.clone()).or_insert(0) += n;
-                            }
-                        }
-                        let restarts = u32::try_from(incarnations.len().checked_sub(1)?).ok()?;
-                        Some(ProcessReport {
-                            name: m.clone(),
-                            pid: None,
-                            exit_code: None,
-                            restarts,
-                            rejected_inputs: by_key.values().sum(),
-                            rejected_by_key: by_key,
-                            input_lateness_ms: None,
-                        })
-                    })
-                    .collect()
-            })
-            .unwrap_or_default();
+        let processes = statuses.lock().map(|s| s.processes()).unwrap_or_default();
         let completed =
             !finished.interrupted && finished.stop.as_ref().is_none_or(|stop| stop.completed);
         let _ = session.close().await;
@@ -208,4 +148,89 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// The processes' statuses as an observer sees them (`status/<member>`): the mission's members only,
+/// per member and incarnation the latest (a restarted process is a new incarnation; their counts add
+/// up).
+pub(crate) struct Statuses {
+    mission: String,
+    members: Vec<String>,
+    all: BTreeMap<(String, u64), NodeStatus>,
+}
+
+impl Statuses {
+    /// No status yet of `members` of `mission`.
+    pub(crate) fn new(mission: &str, members: Vec<String>) -> Self {
+        Self {
+            mission: mission.to_owned(),
+            members,
+            all: BTreeMap::new(),
+        }
+    }
+
+    /// Files a status sample, unless its origin is not the member it speaks for.
+    pub(crate) fn file(&mut self, key: &str, attachment: Option<&[u8]>, payload: &[u8]) {
+        let Ok(origin) = check_origin(&self.mission, key, attachment, payload, u64::MAX) else {
+            return;
+        };
+        let Some(status) = wire::decode::<NodeStatus>(payload).ok().filter(|s| {
+            s.member == origin.sender
+                && s.incarnation == origin.incarnation
+                && self.members.contains(&s.member)
+        }) else {
+            return;
+        };
+        let id = (status.member.clone(), status.incarnation);
+        if self
+            .all
+            .get(&id)
+            .is_none_or(|s| s.header.seq < status.header.seq)
+        {
+            self.all.insert(id, status);
+        }
+    }
+
+    /// Whether every member's latest incarnation has said it stopped.
+    pub(crate) fn all_stopped(&self) -> bool {
+        self.members.iter().all(|m| {
+            self.all
+                .iter()
+                .filter(|((member, _), _)| member == m)
+                .max_by_key(|(_, s)| s.header.t_ns)
+                .is_some_and(|(_, s)| s.stopped)
+        })
+    }
+
+    /// Each member seen, in the node table's order: restarts and refusals (no pid or exit code: those
+    /// only the launcher knows).
+    pub(crate) fn processes(&self) -> Vec<ProcessReport> {
+        self.members
+            .iter()
+            .filter_map(|m| {
+                let incarnations: Vec<&NodeStatus> = self
+                    .all
+                    .iter()
+                    .filter(|((member, _), _)| member == m)
+                    .map(|(_, s)| s)
+                    .collect();
+                let mut by_key: BTreeMap<String, u64> = BTreeMap::new();
+                for s in &incarnations {
+                    for (key, n) in &s.rejected {
+                        *by_key.entry(key.clone()).or_insert(0) += n;
+                    }
+                }
+                let restarts = u32::try_from(incarnations.len().checked_sub(1)?).ok()?;
+                Some(ProcessReport {
+                    name: m.clone(),
+                    pid: None,
+                    exit_code: None,
+                    restarts,
+                    rejected_inputs: by_key.values().sum(),
+                    rejected_by_key: by_key,
+                    input_lateness_ms: None,
+                })
+            })
+            .collect()
+    }
 }

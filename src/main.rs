@@ -15,6 +15,8 @@ mod netns;
 mod plan_cmd;
 mod plot;
 mod record_cmd;
+mod replay_cmd;
+mod report_cmd;
 mod run_cmd;
 mod summary;
 mod sweep_cmd;
@@ -23,7 +25,10 @@ fn main() -> ExitCode {
     let cli = cli::Cli::parse();
     if matches!(
         cli.command,
-        cli::Command::Plan(_) | cli::Command::Sweep(_) | cli::Command::Experiment(_)
+        cli::Command::Plan(_)
+            | cli::Command::Sweep(_)
+            | cli::Command::Experiment(_)
+            | cli::Command::Report(_)
     ) {
         // Commands without sockets: output piped into `head` and the like ends them quietly, as Unix
         // tools do, rather than a panic in `println!`. (Where sockets are written, SIGPIPE stays
@@ -50,6 +55,8 @@ fn main() -> ExitCode {
         cli::Command::Evaluate(args) => evaluate_cmd::run(&args),
         cli::Command::Echo(args) => echo_cmd::run(&args),
         cli::Command::Record(args) => record_cmd::run(&args),
+        cli::Command::Replay(args) => replay_cmd::run(&args),
+        cli::Command::Report(args) => report_cmd::run(&args),
         cli::Command::Plan(args) => plan_cmd::run(&args),
         cli::Command::Sweep(args) => sweep_cmd::run(&args),
         cli::Command::Experiment(cli::ExperimentCommand::Paper(args)) => {

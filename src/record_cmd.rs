@@ -20,6 +20,14 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
         let session = bus::session::open(&bus)
             .await
             .with_context(|| format!("reaching the bus at {:?}", args.observer.connect))?;
+        // Recording first: a replay waiting for a subscriber (`replay --wait`) starts on the first.
+        let recording = navstack::recording::Recording::start(
+            &session,
+            &[wire::keys::all(&args.observer.mission)],
+            &args.out,
+            None,
+        )
+        .await?;
         let (stopped_tx, mut stopped) = tokio::sync::mpsc::unbounded_channel::<()>();
         let _stop = session
             .declare_subscriber(wire::keys::sim_stop(&args.observer.mission))
@@ -28,12 +36,6 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
             })
             .await
             .map_err(|e| anyhow::anyhow!("subscribing to the mission's stop: {e}"))?;
-        let recording = navstack::recording::Recording::start(
-            &session,
-            &[wire::keys::all(&args.observer.mission)],
-            &args.out,
-        )
-        .await?;
         eprintln!(
             "navstack record: recording `{}` into {} until the mission stops, or Ctrl-C",
             wire::keys::all(&args.observer.mission),

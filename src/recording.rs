@@ -9,6 +9,10 @@
 //!   published and its attachment (the origin), for replay. A message's data is the attachment's length
 //!   (u32, little-endian), the attachment, then the payload.
 //!
+//! The file's metadata says what it holds: record `navstack.run` (what `navstack run` recorded: the
+//! mission file as run, the seed, the clock and time scale), written first, and `navstack.recording`
+//! (the recording's wall time), written last. `navstack report` scores a recording from them alone.
+//!
 //! A payload that does not decode is kept on its raw channel only, and counted. Log and publish times
 //! are the message's own header time (mission time in simulation, Unix time in the field; a message
 //! without a header gets the latest header time seen), so a viewer's timeline is the mission's.
@@ -27,6 +31,87 @@ pub const RAW_ENCODING: &str = "navstack-raw";
 
 /// The prefix of the raw channels' topics.
 pub const RAW_PREFIX: &str = "raw/";
+
+/// The name of the metadata record that describes the run ([`RunInfo`]).
+pub const RUN_METADATA: &str = "navstack.run";
+
+/// The name of the metadata record written when the recording ends: `wall_time_s`, how long it lasted.
+pub const RECORDING_METADATA: &str = "navstack.recording";
+
+/// What a recording says about the run it holds (metadata [`RUN_METADATA`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunInfo {
+    /// The mission's name (the file's `name`, or the name it was given without one).
+    pub name: String,
+    /// The mission file as the processes read it (TOML).
+    pub mission_toml: String,
+    /// The seed the run used (the mission's or `--seed`).
+    pub seed: u64,
+    /// `lockstep` or `wall`.
+    pub clock: String,
+    /// The wall clock's time scale (1 in lockstep).
+    pub time_scale: f64,
+}
+
+impl RunInfo {
+    fn to_metadata(&self) -> mcap::records::Metadata {
+        mcap::records::Metadata {
+            name: RUN_METADATA.to_owned(),
+            metadata: BTreeMap::from([
+                ("mission".to_owned(), self.name.clone()),
+                ("mission_toml".to_owned(), self.mission_toml.clone()),
+                ("seed".to_owned(), self.seed.to_string()),
+                ("clock".to_owned(), self.clock.clone()),
+                ("time_scale".to_owned(), self.time_scale.to_string()),
+                ("navstack".to_owned(), env!("CARGO_PKG_VERSION").to_owned()),
+            ]),
+        }
+    }
+
+    fn from_metadata(m: &BTreeMap<String, String>) -> anyhow::Result<Self> {
+        let field = |name: &str| {
+            m.get(name)
+                .with_context(|| format!("metadata `{RUN_METADATA}` has no `{name}`"))
+        };
+        Ok(Self {
+            name: field("mission")?.clone(),
+            mission_toml: field("mission_toml")?.clone(),
+            seed: field("seed")?
+                .parse()
+                .with_context(|| format!("metadata `{RUN_METADATA}`: `seed`"))?,
+            clock: field("clock")?.clone(),
+            time_scale: field("time_scale")?
+                .parse()
+                .with_context(|| format!("metadata `{RUN_METADATA}`: `time_scale`"))?,
+        })
+    }
+}
+
+/// The metadata of a recording: the run it holds, if it says, and how long the recording lasted (wall
+/// time, s), if it ended properly (what a file cut short holds up to where it ends).
+pub fn metadata(bytes: &[u8]) -> anyhow::Result<(Option<RunInfo>, Option<f64>)> {
+    let mut run = None;
+    let mut wall_time_s = None;
+    let reader = mcap::read::LinearReader::new_with_options(
+        bytes,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    )
+    .context("reading the MCAP file")?;
+    // The run's metadata comes first and the recording's last: a file cut short has the one only.
+    for record in reader {
+        let Ok(record) = record else { break };
+        if let mcap::records::Record::Metadata(m) = record {
+            match m.name.as_str() {
+                RUN_METADATA => run = Some(RunInfo::from_metadata(&m.metadata)?),
+                RECORDING_METADATA => {
+                    wall_time_s = m.metadata.get("wall_time_s").and_then(|t| t.parse().ok());
+                }
+                _ => {}
+            }
+        }
+    }
+    Ok((run, wall_time_s))
+}
 
 /// One sample as the bus delivered it.
 #[derive(Clone, Debug, PartialEq, Eq, PartialOrd, Ord, Hash)]
@@ -141,6 +226,21 @@ impl<W: Write + Seek> Writer<W> {
         Ok(())
     }
 
+    /// Says what run the file holds (written where the messages are so far: call it first).
+    pub fn write_run_info(&mut self, info: &RunInfo) -> anyhow::Result<()> {
+        self.mcap.write_metadata(&info.to_metadata())?;
+        Ok(())
+    }
+
+    /// Says how long the recording lasted (wall time), before [`Writer::finish`].
+    pub fn write_wall_time(&mut self, wall_time_s: f64) -> anyhow::Result<()> {
+        self.mcap.write_metadata(&mcap::records::Metadata {
+            name: RECORDING_METADATA.to_owned(),
+            metadata: BTreeMap::from([("wall_time_s".to_owned(), wall_time_s.to_string())]),
+        })?;
+        Ok(())
+    }
+
     /// Records one sample.
     pub fn write(&mut self, sample: &Sample) -> anyhow::Result<()> {
         let decoded = wire::json::decode_json(&sample.key, &sample.payload);
@@ -186,41 +286,67 @@ impl<W: Write + Seek> Writer<W> {
 
 /// The raw samples of a recording, in the order they were recorded.
 pub fn raw_samples(bytes: &[u8]) -> anyhow::Result<Vec<(u64, Sample)>> {
+    match raw_samples_lenient(bytes) {
+        (samples, None) => Ok(samples),
+        (_, Some(e)) => Err(e),
+    }
+}
+
+/// The raw samples of a recording, in the order they were recorded, and why it ends early if it does
+/// (a file cut short: its recorder killed, the disk full): then the samples before are given.
+pub fn raw_samples_lenient(bytes: &[u8]) -> (Vec<(u64, Sample)>, Option<anyhow::Error>) {
     let mut out = Vec::new();
-    for message in mcap::MessageStream::new(bytes).context("reading the MCAP file")? {
-        let message = message.context("reading the MCAP file")?;
+    let stream = match mcap::MessageStream::new_with_options(
+        bytes,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    ) {
+        Ok(stream) => stream,
+        Err(e) => {
+            return (
+                out,
+                Some(anyhow::Error::new(e).context("reading the MCAP file")),
+            )
+        }
+    };
+    for message in stream {
+        let message = match message {
+            Ok(m) => m,
+            Err(e) => {
+                let e = anyhow::Error::new(e).context(format!(
+                    "reading the MCAP file (it ends early, after {} raw sample(s))",
+                    out.len()
+                ));
+                return (out, Some(e));
+            }
+        };
         if message.channel.message_encoding != RAW_ENCODING {
             continue;
         }
-        let key = message
-            .channel
-            .topic
-            .strip_prefix(RAW_PREFIX)
-            .with_context(|| {
-                format!(
-                    "raw channel `{}` without the `raw/` prefix",
-                    message.channel.topic
-                )
-            })?
-            .to_owned();
-        let data = &message.data;
-        let len = data
-            .get(..4)
-            .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")) as usize)
-            .with_context(|| format!("a raw message on `{key}` shorter than its length field"))?;
-        let attachment = data
-            .get(4..4 + len)
-            .with_context(|| format!("a raw message on `{key}` shorter than its attachment"))?;
-        out.push((
-            message.log_time,
-            Sample {
-                key,
-                payload: data[4 + len..].to_vec(),
-                attachment: (len > 0).then(|| attachment.to_vec()),
-            },
-        ));
+        match raw_sample(&message.channel.topic, &message.data) {
+            Ok(sample) => out.push((message.log_time, sample)),
+            Err(e) => return (out, Some(e)),
+        }
     }
-    Ok(out)
+    (out, None)
+}
+
+fn raw_sample(topic: &str, data: &[u8]) -> anyhow::Result<Sample> {
+    let key = topic
+        .strip_prefix(RAW_PREFIX)
+        .with_context(|| format!("raw channel `{topic}` without the `raw/` prefix"))?
+        .to_owned();
+    let len = data
+        .get(..4)
+        .map(|b| u32::from_le_bytes(b.try_into().expect("4 bytes")) as usize)
+        .with_context(|| format!("a raw message on `{key}` shorter than its length field"))?;
+    let attachment = data
+        .get(4..4 + len)
+        .with_context(|| format!("a raw message on `{key}` shorter than its attachment"))?;
+    Ok(Sample {
+        payload: data[4 + len..].to_vec(),
+        attachment: (len > 0).then(|| attachment.to_vec()),
+        key,
+    })
 }
 
 /// A recording in progress of a session's samples on some key expressions, written to a file by a
@@ -233,15 +359,20 @@ pub struct Recording {
 }
 
 impl Recording {
-    /// Starts recording `session`'s samples on `key_exprs` into `path`.
+    /// Starts recording `session`'s samples on `key_exprs` into `path`, saying it holds `run` if given.
     pub async fn start(
         session: &zenoh::Session,
         key_exprs: &[String],
         path: &Path,
+        run: Option<&RunInfo>,
     ) -> anyhow::Result<Self> {
         let file = std::fs::File::create(path)
             .with_context(|| format!("creating `{}`", path.display()))?;
         let mut writer = Writer::new(BufWriter::new(file))?;
+        if let Some(run) = run {
+            writer.write_run_info(run)?;
+        }
+        let started = std::time::Instant::now();
         let (tx, rx) = mpsc::channel::<Sample>();
         let shown = path.display().to_string();
         let thread = std::thread::Builder::new()
@@ -252,6 +383,7 @@ impl Recording {
                         .write(&sample)
                         .with_context(|| format!("writing `{shown}`"))?;
                 }
+                writer.write_wall_time(started.elapsed().as_secs_f64())?;
                 writer.finish()
             })
             .context("starting the recording's thread")?;

@@ -723,6 +723,14 @@ async fn launch(
                 &router,
                 &[wire::keys::all(&mission.name)],
                 &out.join("run.mcap"),
+                Some(&navstack::recording::RunInfo {
+                    name: mission.name.clone(),
+                    mission_toml: std::fs::read_to_string(mission_file)
+                        .with_context(|| format!("reading `{}`", mission_file.display()))?,
+                    seed: mission.seed,
+                    clock: clock_name(args.clock).to_owned(),
+                    time_scale: args.time_scale,
+                }),
             )
             .await?,
         )
@@ -1359,10 +1367,7 @@ pub(crate) fn write_outputs(
         mission: mission.name.clone(),
         seed: mission.seed,
         mode: mission.planner.mode,
-        clock: match clock {
-            Clock::Lockstep => "lockstep",
-            Clock::Wall => "wall",
-        },
+        clock: clock_name(clock),
         time_scale,
         completed: launched.completed,
         sim_time_s,
@@ -1379,6 +1384,14 @@ pub(crate) fn write_outputs(
     std::fs::write(&path, serde_json::to_string_pretty(&report)? + "\n")
         .with_context(|| format!("writing `{}`", path.display()))?;
     Ok(report)
+}
+
+/// The clock's name in reports and recordings.
+pub(crate) fn clock_name(clock: Clock) -> &'static str {
+    match clock {
+        Clock::Lockstep => "lockstep",
+        Clock::Wall => "wall",
+    }
 }
 
 fn figure(mission: &Mission, obs: &Observations) -> Figure {

@@ -8,6 +8,14 @@ use std::time::{Duration, Instant};
 use navstack::recording::{raw_samples, Sample};
 use serde_json::Value;
 
+fn wait_for_port(port: u16) {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
+        assert!(Instant::now() < deadline, "nothing listened on {port}");
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
 fn navstack(args: &[&str]) -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_navstack"));
     c.args(args).current_dir(env!("CARGO_MANIFEST_DIR"));
@@ -145,15 +153,118 @@ fn a_run_records_every_message_of_its_mission_and_record_from_outside_gets_the_s
         let json = &json_by_key[*key];
         assert_eq!(json.len(), samples.len(), "{key}");
         for (j, s) in json.iter().zip(samples) {
-            // Compared as text: a JSON reader may round the last digit of a float.
-            let expected = wire::json::decode_json(key, &s.payload).unwrap().json;
+            // Read back and encoded again, the JSON gives the payload to the byte: it loses nothing.
+            let value: Value = serde_json::from_slice(j).unwrap();
             assert_eq!(
-                String::from_utf8_lossy(j),
-                serde_json::to_string(&expected).unwrap(),
-                "{key}"
+                wire::json::encode_json(key, &value).unwrap(),
+                s.payload,
+                "{key}: {}",
+                String::from_utf8_lossy(j)
             );
         }
     }
+
+    // The run's own report again, from run.mcap alone; and its tracks to the byte.
+    let from_recording = dir.join("from-recording");
+    let scored = navstack(&[
+        "report",
+        out.join("run.mcap").to_str().unwrap(),
+        "--out",
+        from_recording.to_str().unwrap(),
+        "--json",
+    ])
+    .output()
+    .unwrap();
+    assert!(
+        scored.status.success(),
+        "{}",
+        String::from_utf8_lossy(&scored.stderr)
+    );
+    let mut scored: Value = serde_json::from_slice(&scored.stdout).unwrap();
+    let mut own = report.clone();
+    for r in [&mut scored, &mut own] {
+        let r = r.as_object_mut().unwrap();
+        // What only the launcher knows, and the wall clock's.
+        for field in ["wall_time_s", "real_time_factor"] {
+            assert!(r.remove(field).is_some(), "{field}");
+        }
+        for p in r["processes"].as_array_mut().unwrap() {
+            let p = p.as_object_mut().unwrap();
+            for field in ["pid", "exit_code", "input_lateness_ms"] {
+                p.remove(field);
+            }
+        }
+    }
+    assert_eq!(scored, own);
+    assert_eq!(own["processes"].as_array().unwrap().len(), 4, "{own}");
+    for file in ["track-auv1.csv", "track-beacon.csv"] {
+        assert_eq!(
+            std::fs::read_to_string(from_recording.join(file)).unwrap(),
+            std::fs::read_to_string(out.join(file)).unwrap(),
+            "{file}"
+        );
+    }
+
+    // Replayed at 3600 times the recorded pace (the mission's 2 h in 2 s) into `navstack record`:
+    // every sample again, byte for byte, in the same order, and no sooner than the pace allows.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .unwrap()
+        .port();
+    let replay_endpoint = format!("tcp/127.0.0.1:{port}");
+    let replayed = dir.join("replayed.mcap");
+    let replay_started = Instant::now();
+    let replay = navstack(&[
+        "replay",
+        out.join("run.mcap").to_str().unwrap(),
+        "--listen",
+        &replay_endpoint,
+        "--speed",
+        "3600",
+        "--wait",
+    ])
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
+    wait_for_port(port);
+    let record = navstack(&[
+        "record",
+        "--connect",
+        &replay_endpoint,
+        "--out",
+        replayed.to_str().unwrap(),
+    ])
+    .stderr(Stdio::piped())
+    .output()
+    .unwrap();
+    assert!(
+        record.status.success(),
+        "{}",
+        String::from_utf8_lossy(&record.stderr)
+    );
+    let replay = replay.wait_with_output().unwrap();
+    let replay_s = replay_started.elapsed().as_secs_f64();
+    assert!(
+        replay.status.success(),
+        "{}",
+        String::from_utf8_lossy(&replay.stderr)
+    );
+    let span_s = (raw.last().unwrap().0 - raw[0].0) as f64 / 1e9;
+    assert!(
+        replay_s >= span_s / 3600.0,
+        "replayed {span_s} s at 3600 times in {replay_s} s"
+    );
+    let again = raw_samples(&std::fs::read(&replayed).unwrap()).unwrap();
+    let again: Vec<&Sample> = again.iter().map(|(_, s)| s).collect();
+    let first: Vec<&Sample> = raw.iter().map(|(_, s)| s).collect();
+    assert_eq!(
+        again.len(),
+        first.len(),
+        "replayed {} of {}",
+        again.len(),
+        first.len()
+    );
+    assert!(again == first, "the replay differs from the recording");
 
     // From outside: a subset of the same samples, byte for byte (it connects a moment after the run).
     let outside = raw_samples(&std::fs::read(&outside).unwrap()).unwrap();

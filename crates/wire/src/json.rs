@@ -7,11 +7,11 @@
 //! the key; [`schemas`] gives the JSON Schema of each type's JSON, and of the [`Line`] around it.
 
 use schemars::JsonSchema;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::acoustic::AcousticFrame;
 use crate::channel::{ModemLink, Reception, Transmit};
-use crate::codec::{decode, DecodeError, Message};
+use crate::codec::{decode, encode, DecodeError, Message};
 use crate::keys::Key;
 use crate::nav::{Estimate, PlannedPath, PlannerState};
 use crate::node::NodeStatus;
@@ -21,7 +21,7 @@ use crate::vehicle::{BeaconCommand, DeadReckoning, NavFix, Truth};
 use crate::Header;
 
 /// A [`Transmit`] as JSON: the frame in hex and decoded.
-#[derive(Clone, Debug, PartialEq, Serialize, JsonSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct TransmitJson {
     /// The message header.
     pub header: Header,
@@ -36,7 +36,7 @@ pub struct TransmitJson {
 }
 
 /// A [`Reception`] as JSON: the frame in hex and decoded.
-#[derive(Clone, Debug, PartialEq, Serialize, JsonSchema)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, JsonSchema)]
 pub struct ReceptionJson {
     /// The message header (`t_ns`: when the channel delivered it).
     pub header: Header,
@@ -57,8 +57,8 @@ pub struct ReceptionJson {
 pub struct Line {
     /// The sample's key expression.
     pub key: String,
-    /// The message type (`Estimate`, `Transmit`, …), null for a payload that does not decode or a key
-    /// that is not navstack's.
+    /// The message type the key carries (`Estimate`, `Transmit`, …), a payload that does not decode
+    /// included; null for a key that is not navstack's.
     #[serde(rename = "type")]
     pub type_name: Option<String>,
     /// The message header's time (ns; simulated time since the mission start in simulation, Unix time in
@@ -146,6 +146,95 @@ pub enum JsonError {
     /// The payload does not decode as the key's message.
     #[error(transparent)]
     Decode(#[from] DecodeError),
+    /// The JSON is not the key's message (for [`encode_json`]).
+    #[error("not a {type_name}: {reason}")]
+    Json {
+        /// The message type the key carries.
+        type_name: &'static str,
+        /// What is wrong.
+        reason: String,
+    },
+}
+
+/// The bytes of lower-case or upper-case `hex`.
+pub fn unhex(hex: &str) -> Result<Vec<u8>, String> {
+    let digits = hex.as_bytes();
+    if digits.len() % 2 != 0 {
+        return Err(format!("odd number of hex digits ({})", digits.len()));
+    }
+    let value = |d: u8| char::from(d).to_digit(16);
+    digits
+        .chunks(2)
+        .enumerate()
+        .map(|(i, pair)| match (value(pair[0]), value(pair[1])) {
+            (Some(hi), Some(lo)) => Ok((hi * 16 + lo) as u8),
+            _ => Err(format!("byte {i} is not two hex digits")),
+        })
+        .collect()
+}
+
+fn from_json<T: Message + for<'de> Deserialize<'de>>(
+    json: &serde_json::Value,
+) -> Result<T, JsonError> {
+    T::deserialize(json).map_err(|e| JsonError::Json {
+        type_name: T::NAME,
+        reason: e.to_string(),
+    })
+}
+
+/// The payload of the message `key` carries, from its JSON form ([`decode_json`]'s): the inverse of
+/// [`decode_json`], exact to the byte (numbers are read back to the same `f64`; an acoustic frame is
+/// taken from its `frame_hex`, the decoded `frame` beside it being for people).
+pub fn encode_json(key: &str, json: &serde_json::Value) -> Result<Vec<u8>, JsonError> {
+    let unknown = || JsonError::UnknownKey(key.to_owned());
+    let mission = mission_of(key).ok_or_else(unknown)?;
+    let parsed = crate::keys::parse(mission, key).ok_or_else(unknown)?;
+    let frame_of = |type_name: &'static str, hex: &str| {
+        unhex(hex).map_err(|reason| JsonError::Json {
+            type_name,
+            reason: format!("frame_hex: {reason}"),
+        })
+    };
+    Ok(match parsed {
+        Key::AcousticTx(_) => {
+            let tx: TransmitJson =
+                TransmitJson::deserialize(json).map_err(|e| JsonError::Json {
+                    type_name: Transmit::NAME,
+                    reason: e.to_string(),
+                })?;
+            encode(&Transmit {
+                header: tx.header,
+                from: tx.from,
+                frame: frame_of(Transmit::NAME, &tx.frame_hex)?,
+            })
+        }
+        Key::AcousticRx(_) => {
+            let rx: ReceptionJson =
+                ReceptionJson::deserialize(json).map_err(|e| JsonError::Json {
+                    type_name: Reception::NAME,
+                    reason: e.to_string(),
+                })?;
+            encode(&Reception {
+                header: rx.header,
+                from: rx.from,
+                arrival_ns: rx.arrival_ns,
+                frame: frame_of(Reception::NAME, &rx.frame_hex)?,
+            })
+        }
+        Key::ModemLink(_) => encode(&from_json::<ModemLink>(json)?),
+        Key::DeadReckoning(_) => encode(&from_json::<DeadReckoning>(json)?),
+        Key::BeaconNav => encode(&from_json::<NavFix>(json)?),
+        Key::BeaconCommand => encode(&from_json::<BeaconCommand>(json)?),
+        Key::Truth(_) => encode(&from_json::<Truth>(json)?),
+        Key::Estimate(_) => encode(&from_json::<Estimate>(json)?),
+        Key::PlannerState => encode(&from_json::<PlannerState>(json)?),
+        Key::PlannedPath => encode(&from_json::<PlannedPath>(json)?),
+        Key::Status(_) => encode(&from_json::<NodeStatus>(json)?),
+        Key::SimGrant(_) => encode(&from_json::<Grant>(json)?),
+        Key::SimReady(_) => encode(&from_json::<Ready>(json)?),
+        Key::SimStop => encode(&from_json::<Stop>(json)?),
+        Key::Node(_) => return Err(unknown()),
+    })
 }
 
 /// The name of the message type that `key` carries (None for a key that is not one of navstack's, or
@@ -480,5 +569,71 @@ mod tests {
         assert_eq!(t.count("k", &restarted), (0, false));
         assert_eq!((t.received, t.duplicates, t.streams()), (7, 1, 3));
         assert_eq!(t.gaps(), vec![("k".into(), "world-sim".into(), 1)]);
+    }
+
+    #[test]
+    fn json_text_gives_back_the_exact_payload() {
+        // Floats whose shortest decimal form is long: printed and read back, each must be the same f64.
+        let awkward = [
+            0.1 + 0.2,
+            1.0 / 3.0,
+            -2.2250738585072014e-308,
+            5e-324,
+            1e308,
+            123456.78901234567,
+        ];
+        let e = Estimate {
+            header: Header {
+                t_ns: 94_025_896,
+                seq: 0,
+            },
+            position_m: [awkward[0], awkward[1]],
+            covariance_m2: [awkward[2], awkward[3], awkward[4]],
+            ranges_accepted: 1,
+            ranges_rejected: u32::MAX,
+        };
+        let ping = AcousticFrame::Ping(BeaconPing {
+            beacon: 0,
+            seq: u16::MAX,
+            tx_time_us: u64::MAX,
+            position_cm: [i32::MIN, i32::MAX],
+            velocity_cm_s: [-1, 1],
+        });
+        let rx = Reception {
+            header: Header { t_ns: 7, seq: 8 },
+            from: 0,
+            arrival_ns: 6,
+            frame: encode(&ping),
+        };
+        // A frame that does not decode travels as its hex all the same.
+        let odd = Transmit {
+            header: Header { t_ns: 1, seq: 2 },
+            from: 3,
+            frame: vec![0xde, 0xad],
+        };
+        for (key, payload) in [
+            ("navstack/m/auv/auv1/estimate", encode(&e)),
+            ("navstack/m/acoustic/rx/auv1", encode(&rx)),
+            ("navstack/m/acoustic/tx/auv1", encode(&odd)),
+        ] {
+            let text = serde_json::to_string(&decode_json(key, &payload).unwrap().json).unwrap();
+            let json: serde_json::Value = serde_json::from_str(&text).unwrap();
+            assert_eq!(encode_json(key, &json).unwrap(), payload, "{text}");
+        }
+        // What is not the key's message is refused, naming the type and the field.
+        let json = decode_json("navstack/m/auv/auv1/estimate", &encode(&e))
+            .unwrap()
+            .json;
+        let err = encode_json("navstack/m/vehicle/beacon/nav", &json).unwrap_err();
+        assert!(err.to_string().starts_with("not a NavFix"), "{err}");
+        let mut bad = decode_json("navstack/m/acoustic/rx/auv1", &encode(&rx))
+            .unwrap()
+            .json;
+        bad["frame_hex"] = "0g".into();
+        let err = encode_json("navstack/m/acoustic/rx/auv1", &bad).unwrap_err();
+        assert!(err.to_string().contains("frame_hex: byte 0"), "{err}");
+        assert_eq!(unhex("00fFa0").unwrap(), vec![0, 255, 160]);
+        assert!(unhex("abc").unwrap_err().contains("odd"));
+        assert!(unhex("é0").is_err());
     }
 }
