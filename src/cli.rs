@@ -37,6 +37,9 @@ pub enum Command {
     Replay(ReplayArgs),
     /// The report, tracks and plots of a run from its recording alone (run.mcap, or `navstack record`'s).
     Report(ReportArgs),
+    /// A live page of a mission in the browser: vehicles, estimates with their error ellipses, the
+    /// beacon's path, pings as they happen, each AUV's error over time.
+    View(ViewArgs),
     /// The world-sim process (the same as the `world-sim` binary).
     #[command(name = "world-sim")]
     WorldSim(navstack::processes::WorldSimArgs),
@@ -207,7 +210,7 @@ pub struct RehearseArgs {
     pub modem_endpoint: Option<navstack::modem_sim::Listen>,
 }
 
-/// How a tool outside the mission (`echo`, `record`) reaches its bus.
+/// How a tool outside the mission (`echo`, `record`, `view`) reaches its bus.
 #[derive(Debug, Args)]
 pub struct ObserverArgs {
     /// The bus to reach: a run's `--listen` endpoint, a router, a vehicle's router (repeatable).
@@ -250,6 +253,15 @@ pub struct EchoArgs {
     /// Stop after this many messages.
     #[arg(long, value_name = "N")]
     pub count: Option<u64>,
+}
+
+#[derive(Debug, Args)]
+pub struct ViewArgs {
+    #[command(flatten)]
+    pub observer: ObserverArgs,
+    /// Where the page is served (`127.0.0.1:0`: a free port, printed on stderr).
+    #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:8080")]
+    pub http: String,
 }
 
 #[derive(Debug, Args)]

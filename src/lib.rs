@@ -11,3 +11,4 @@ pub mod in_process;
 pub mod modem_sim;
 pub mod processes;
 pub mod recording;
+pub mod scene;

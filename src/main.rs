@@ -20,6 +20,7 @@ mod report_cmd;
 mod run_cmd;
 mod summary;
 mod sweep_cmd;
+mod view_cmd;
 
 fn main() -> ExitCode {
     let cli = cli::Cli::parse();
@@ -57,6 +58,7 @@ fn main() -> ExitCode {
         cli::Command::Record(args) => record_cmd::run(&args),
         cli::Command::Replay(args) => replay_cmd::run(&args),
         cli::Command::Report(args) => report_cmd::run(&args),
+        cli::Command::View(args) => view_cmd::run(&args),
         cli::Command::Plan(args) => plan_cmd::run(&args),
         cli::Command::Sweep(args) => sweep_cmd::run(&args),
         cli::Command::Experiment(cli::ExperimentCommand::Paper(args)) => {

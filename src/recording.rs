@@ -9,6 +9,10 @@
 //!   published and its attachment (the origin), for replay. A message's data is the attachment's length
 //!   (u32, little-endian), the attachment, then the payload.
 //!
+//! A third kind of channel, topic [`crate::scene::TOPIC`], holds the mission drawn for Foxglove's 3D
+//! panel in its own schema (`foxglove.SceneUpdate`): vehicles, estimates with their error ellipses, the
+//! beacon's path, pings ([`crate::scene`]).
+//!
 //! The file's metadata says what it holds: record `navstack.run` (what `navstack run` recorded: the
 //! mission file as run, the seed, the clock and time scale), written first, and `navstack.recording`
 //! (the recording's wall time), written last. `navstack report` scores a recording from them alone.
@@ -150,6 +154,8 @@ pub struct Writer<W: Write + Seek> {
     last_t_ns: u64,
     samples: u64,
     undecodable: u64,
+    scene: crate::scene::Scene,
+    scene_channel: Option<u16>,
 }
 
 impl<W: Write + Seek> Writer<W> {
@@ -177,6 +183,8 @@ impl<W: Write + Seek> Writer<W> {
             last_t_ns: 0,
             samples: 0,
             undecodable: 0,
+            scene: crate::scene::Scene::default(),
+            scene_channel: None,
         })
     }
 
@@ -241,6 +249,34 @@ impl<W: Write + Seek> Writer<W> {
         Ok(())
     }
 
+    /// Writes the scene update a message brings, if any.
+    fn draw(&mut self, key: &str, json: &serde_json::Value) -> anyhow::Result<()> {
+        let Some(parsed) = wire::json::mission_of(key).and_then(|m| wire::keys::parse(m, key))
+        else {
+            return Ok(());
+        };
+        let Some((t_ns, update)) = self.scene.on_message(&parsed, json) else {
+            return Ok(());
+        };
+        let channel = match self.scene_channel {
+            Some(c) => c,
+            None => {
+                let schema = self.mcap.add_schema(
+                    crate::scene::SCHEMA_NAME,
+                    "jsonschema",
+                    crate::scene::SCHEMA.as_bytes(),
+                )?;
+                let c =
+                    self.mcap
+                        .add_channel(schema, crate::scene::TOPIC, "json", &BTreeMap::new())?;
+                self.scene_channel = Some(c);
+                c
+            }
+        };
+        let text = serde_json::to_vec(&update).expect("a scene update's JSON");
+        self.write_on(channel, t_ns, &text)
+    }
+
     /// Records one sample.
     pub fn write(&mut self, sample: &Sample) -> anyhow::Result<()> {
         let decoded = wire::json::decode_json(&sample.key, &sample.payload);
@@ -258,6 +294,7 @@ impl<W: Write + Seek> Writer<W> {
             (Ok(d), Some(channel)) => {
                 let text = serde_json::to_vec(&d.json).expect("a message's JSON");
                 self.write_on(channel, t_ns, &text)?;
+                self.draw(&sample.key, &d.json)?;
             }
             _ => self.undecodable += 1,
         }
@@ -487,9 +524,11 @@ mod tests {
             .map(Result::unwrap)
             .filter(|m| m.channel.message_encoding == "json")
             .collect();
+        // The estimate's JSON, and the scene update it draws.
+        let topics: Vec<&str> = json.iter().map(|m| m.channel.topic.as_str()).collect();
         assert_eq!(
-            json.len(),
-            1,
+            topics,
+            vec!["navstack/m/auv/a1/estimate", crate::scene::TOPIC],
             "the undecodable one is on its raw channel only"
         );
         let channel = &json[0].channel;

@@ -38,11 +38,13 @@ pub fn run(args: &ReportArgs) -> anyhow::Result<()> {
         (Some(path), _) => missions::load(Some(path))?,
         (None, Some(info)) => Mission::parse(&info.mission_toml, &info.name)
             .map_err(|e| BadInput(format!("the mission recorded in `{shown}`: {e}")))?,
-        (None, None) => return Err(BadInput(format!(
+        (None, None) => {
+            return Err(BadInput(format!(
             "`{shown}` does not say what mission it holds (`navstack record` does not know it): \
                  give the mission file with --mission"
         ))
-        .into()),
+            .into())
+        }
     };
     if let Some(seed) = args.seed.or(info.as_ref().map(|i| i.seed)) {
         mission.seed = seed;

@@ -1449,21 +1449,29 @@ fn figure(mission: &Mission, obs: &Observations) -> Figure {
     }
 }
 
+/// Prints the summary table of a report. The report is on disk already: a reader that stopped early
+/// (`| head`) loses only its copy, and no error is made of it.
 pub(crate) fn print_summary(report: &Report, out: &Path) {
-    println!(
+    use std::fmt::Write as _;
+    let mut text = String::new();
+    let _ = writeln!(
+        text,
         "mission {} ({:?}, seed {}): {:.0} s simulated in {:.2} s of wall time (real-time factor {:.0}), {} clock steps",
         report.mission, report.mode, report.seed, report.sim_time_s, report.wall_time_s, report.real_time_factor, report.steps
     );
-    println!(
+    let _ = writeln!(
+        text,
         "{:<10} {:>18} {:>18} {:>18}",
         "AUV", "true error (m)", "EKF 1-sigma (m)", "model error (m)"
     );
-    println!(
+    let _ = writeln!(
+        text,
         "{:<10} {:>18} {:>18} {:>18}",
         "", "RMS / max", "RMS / max", "RMS / max"
     );
     for a in &report.auvs {
-        println!(
+        let _ = writeln!(
+            text,
             "{:<10} {:>18} {:>18} {:>18}",
             a.id,
             format!("{:.2} / {:.2}", a.true_error_m.rms, a.true_error_m.max),
@@ -1472,12 +1480,17 @@ pub(crate) fn print_summary(report: &Report, out: &Path) {
         );
     }
     for l in &report.links {
-        println!(
+        let _ = writeln!(
+            text,
             "link {} -> {}: {} sent, {} delivered, {} dropped",
             l.from, l.to, l.sent, l.delivered, l.dropped
         );
     }
-    println!("results in {}", out.display());
+    let _ = writeln!(text, "results in {}", out.display());
+    let mut stdout = std::io::stdout().lock();
+    let _ = stdout
+        .write_all(text.as_bytes())
+        .and_then(|()| stdout.flush());
 }
 
 /// UTC `YYYYmmdd-HHMMSS` for run directory names (the wall clock is used for naming only).

@@ -164,6 +164,39 @@ fn a_run_records_every_message_of_its_mission_and_record_from_outside_gets_the_s
         }
     }
 
+    // The scene channel, in Foxglove's own schema: every vehicle's truth, every estimate, every ping.
+    let mut drawn: BTreeMap<String, usize> = BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).unwrap() {
+        let m = m.unwrap();
+        if m.channel.topic != "/scene" {
+            continue;
+        }
+        let schema = m.channel.schema.as_ref().expect("the scene's schema");
+        assert_eq!(
+            (schema.name.as_str(), schema.encoding.as_str()),
+            ("foxglove.SceneUpdate", "jsonschema")
+        );
+        let update: Value = serde_json::from_slice(&m.data).unwrap();
+        for e in update["entities"].as_array().unwrap() {
+            let id = e["id"].as_str().unwrap();
+            assert_eq!(e["frame_id"], "map");
+            let kind = id.split('/').next().unwrap().to_owned();
+            *drawn.entry(kind).or_default() += 1;
+        }
+    }
+    let count = |key: &str| raw.iter().filter(|(_, s)| s.key == key).count();
+    let pings = raw
+        .iter()
+        .filter(|(_, s)| s.key == "navstack/default/acoustic/tx/beacon")
+        .count();
+    assert_eq!(drawn["estimate"], estimates);
+    assert_eq!(drawn["ping"], pings);
+    assert_eq!(
+        drawn["vehicle"],
+        count("navstack/default/truth/auv1") + count("navstack/default/truth/beacon")
+    );
+    assert!(drawn["beacon-path"] * 2 >= pings, "{drawn:?}");
+
     // The run's own report again, from run.mcap alone; and its tracks to the byte.
     let from_recording = dir.join("from-recording");
     let scored = navstack(&[

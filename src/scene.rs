@@ -1,0 +1,337 @@
+//! The recording's scene channel (issue 8, DESIGN 5.7): the mission as Foxglove's 3D panel draws it,
+//! in Foxglove's own schema (`foxglove.SceneUpdate`, JSON; `schemas/foxglove/SceneUpdate.json` is its
+//! JSON Schema, from the MIT-licensed `@foxglove/schemas` 2.1.0).
+//!
+//! Built from the messages as they are recorded, one small update per message that moves something, in
+//! frame `map` (the mission's local frame: x east, y north, metres):
+//! - `vehicle/<node>`: each vehicle's true position (the beacon orange, the AUVs blue), labelled;
+//! - `estimate/<auv>`: each localizer's estimate (green) and its 1-σ error ellipse, from the estimate's
+//!   covariance;
+//! - `beacon-path/<n>`: the beacon's path, one segment per truth after the first, kept for good;
+//! - `ping/<seq>`: each ping as rays from where the beacon sent it to every AUV's true position then,
+//!   shown for [`PING_SHOWN_S`] of mission time.
+
+use std::collections::BTreeMap;
+
+use serde_json::{json, Value};
+use wire::keys::Key;
+
+/// The scene channel's topic.
+pub const TOPIC: &str = "/scene";
+
+/// The schema's name (Foxglove recognises its own by name).
+pub const SCHEMA_NAME: &str = "foxglove.SceneUpdate";
+
+/// Foxglove's JSON Schema of a `SceneUpdate`.
+pub const SCHEMA: &str = include_str!("../schemas/foxglove/SceneUpdate.json");
+
+/// The frame every entity is in.
+pub const FRAME: &str = "map";
+
+/// How long (mission time) a ping's rays stay on the scene.
+pub const PING_SHOWN_S: f64 = 3.0;
+
+/// Points of an error ellipse.
+const ELLIPSE_POINTS: usize = 32;
+
+/// The scene so far: what later updates need of earlier messages.
+#[derive(Debug, Default)]
+pub struct Scene {
+    truths: BTreeMap<String, [f64; 2]>,
+    beacon_last: Option<[f64; 2]>,
+    path_segments: u64,
+}
+
+fn time(t_ns: u64) -> Value {
+    json!({"sec": t_ns / 1_000_000_000, "nsec": t_ns % 1_000_000_000})
+}
+
+/// Positions are drawn to the centimetre: enough for a picture, and a third of the file.
+fn cm(x: f64) -> f64 {
+    (x * 100.0).round() / 100.0
+}
+
+fn pose(p: [f64; 2]) -> Value {
+    json!({
+        "position": {"x": cm(p[0]), "y": cm(p[1]), "z": 0.0},
+        "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
+    })
+}
+
+fn color(r: f64, g: f64, b: f64, a: f64) -> Value {
+    json!({"r": r, "g": g, "b": b, "a": a})
+}
+
+fn point(p: [f64; 2]) -> Value {
+    json!({"x": cm(p[0]), "y": cm(p[1]), "z": 0.0})
+}
+
+/// An entity with no primitives yet.
+fn entity(t_ns: u64, id: &str, lifetime_s: f64) -> Value {
+    json!({
+        "timestamp": time(t_ns),
+        "frame_id": FRAME,
+        "id": id,
+        "lifetime": {
+            "sec": lifetime_s.trunc() as i64,
+            "nsec": (lifetime_s.fract() * 1e9).round() as i64
+        },
+        "frame_locked": false,
+        "metadata": [],
+        "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [],
+        "triangles": [], "texts": [], "models": []
+    })
+}
+
+fn sphere(p: [f64; 2], size_m: f64, c: Value) -> Value {
+    json!({"pose": pose(p), "size": {"x": size_m, "y": size_m, "z": size_m}, "color": c})
+}
+
+/// Line type 0 is a strip, 1 a loop, 2 a list of segments.
+fn line(kind: u8, points: &[[f64; 2]], thickness_px: f64, c: Value) -> Value {
+    json!({
+        "type": kind,
+        "pose": pose([0.0, 0.0]),
+        "thickness": thickness_px,
+        "scale_invariant": true,
+        "points": points.iter().map(|p| point(*p)).collect::<Vec<_>>(),
+        "color": c,
+        "colors": [],
+        "indices": []
+    })
+}
+
+fn label(p: [f64; 2], text: &str) -> Value {
+    json!({
+        "pose": pose([p[0], p[1] + 12.0]),
+        "billboard": true,
+        "font_size": 14.0,
+        "scale_invariant": true,
+        "color": color(1.0, 1.0, 1.0, 1.0),
+        "text": text
+    })
+}
+
+/// The 1-σ ellipse of the covariance `[xx, xy, yy]` around `centre`.
+pub fn ellipse(centre: [f64; 2], covariance: [f64; 3]) -> Vec<[f64; 2]> {
+    let [xx, xy, yy] = covariance;
+    let mean = (xx + yy) / 2.0;
+    let spread = (((xx - yy) / 2.0).powi(2) + xy * xy).sqrt();
+    let major = (mean + spread).max(0.0).sqrt();
+    let minor = (mean - spread).max(0.0).sqrt();
+    let angle = 0.5 * (2.0 * xy).atan2(xx - yy);
+    let (s, c) = angle.sin_cos();
+    (0..ELLIPSE_POINTS)
+        .map(|i| {
+            let t = i as f64 / ELLIPSE_POINTS as f64 * std::f64::consts::TAU;
+            let (u, v) = (major * t.cos(), minor * t.sin());
+            [centre[0] + u * c - v * s, centre[1] + u * s + v * c]
+        })
+        .collect()
+}
+
+fn update(entities: Vec<Value>) -> Value {
+    json!({"deletions": [], "entities": entities})
+}
+
+impl Scene {
+    /// The scene update (its time and JSON) that a message on `key` brings, if it moves anything.
+    /// `json` is the message's JSON form ([`wire::json::decode_json`]).
+    pub fn on_message(&mut self, key: &Key<'_>, json: &Value) -> Option<(u64, Value)> {
+        let t_ns = json["header"]["t_ns"].as_u64()?;
+        let xy = |v: &Value| -> Option<[f64; 2]> { Some([v[0].as_f64()?, v[1].as_f64()?]) };
+        match key {
+            Key::Truth(node) => {
+                let p = xy(&json["position_m"])?;
+                self.truths.insert((*node).to_owned(), p);
+                let beacon = *node == wire::table::BEACON;
+                let mut vehicle = entity(t_ns, &format!("vehicle/{node}"), 0.0);
+                vehicle["spheres"] = json!([sphere(
+                    p,
+                    if beacon { 10.0 } else { 8.0 },
+                    if beacon {
+                        color(1.0, 0.55, 0.0, 1.0)
+                    } else {
+                        color(0.2, 0.5, 1.0, 1.0)
+                    }
+                )]);
+                vehicle["texts"] = json!([label(p, node)]);
+                let mut entities = vec![vehicle];
+                if beacon {
+                    if let Some(last) = self.beacon_last.filter(|l| *l != p) {
+                        let mut segment =
+                            entity(t_ns, &format!("beacon-path/{}", self.path_segments), 0.0);
+                        segment["lines"] =
+                            json!([line(2, &[last, p], 2.0, color(1.0, 0.55, 0.0, 0.8))]);
+                        self.path_segments += 1;
+                        entities.push(segment);
+                    }
+                    self.beacon_last = Some(p);
+                }
+                Some((t_ns, update(entities)))
+            }
+            Key::Estimate(auv) => {
+                let p = xy(&json["position_m"])?;
+                let c = &json["covariance_m2"];
+                let covariance = [c[0].as_f64()?, c[1].as_f64()?, c[2].as_f64()?];
+                let mut e = entity(t_ns, &format!("estimate/{auv}"), 0.0);
+                e["spheres"] = json!([sphere(p, 4.0, color(0.1, 0.85, 0.3, 1.0))]);
+                e["lines"] = json!([line(
+                    1,
+                    &ellipse(p, covariance),
+                    2.0,
+                    color(0.1, 0.85, 0.3, 0.9)
+                )]);
+                Some((t_ns, update(vec![e])))
+            }
+            Key::AcousticTx(node) if *node == wire::table::BEACON => {
+                let ping = &json["frame"]["Ping"];
+                if ping.is_null() {
+                    return None;
+                }
+                let from = xy(&ping["position_cm"]).map(|p| [p[0] / 100.0, p[1] / 100.0])?;
+                let mut rays = Vec::new();
+                for (node, p) in &self.truths {
+                    if node != wire::table::BEACON {
+                        rays.extend([from, *p]);
+                    }
+                }
+                if rays.is_empty() {
+                    return None;
+                }
+                let mut e = entity(
+                    t_ns,
+                    &format!("ping/{}", ping["seq"].as_u64().unwrap_or(0)),
+                    PING_SHOWN_S,
+                );
+                e["lines"] = json!([line(2, &rays, 1.5, color(1.0, 0.9, 0.2, 0.9))]);
+                Some((t_ns, update(vec![e])))
+            }
+            _ => None,
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Checks `value` against the parts of JSON Schema that Foxglove's schema uses: types, required
+    /// properties, items, constants of a `oneOf`.
+    fn check(schema: &Value, value: &Value, at: &str) {
+        if let Some(options) = schema["oneOf"].as_array() {
+            assert!(
+                options.iter().any(|o| o["const"] == *value),
+                "{at}: {value} is none of {options:?}"
+            );
+            return;
+        }
+        match schema["type"].as_str() {
+            Some("object") => {
+                let object = value
+                    .as_object()
+                    .unwrap_or_else(|| panic!("{at}: not an object"));
+                for r in schema["required"].as_array().into_iter().flatten() {
+                    let r = r.as_str().unwrap();
+                    assert!(object.contains_key(r), "{at}: no `{r}`");
+                }
+                for (k, v) in object {
+                    let property = &schema["properties"][k];
+                    assert!(!property.is_null(), "{at}: `{k}` is not in the schema");
+                    check(property, v, &format!("{at}.{k}"));
+                }
+            }
+            Some("array") => {
+                for (i, v) in value
+                    .as_array()
+                    .unwrap_or_else(|| panic!("{at}: not an array"))
+                    .iter()
+                    .enumerate()
+                {
+                    check(&schema["items"], v, &format!("{at}[{i}]"));
+                }
+            }
+            Some("number") => assert!(value.is_number(), "{at}: not a number"),
+            Some("integer") => {
+                assert!(value.is_i64() || value.is_u64(), "{at}: not an integer")
+            }
+            Some("string") => assert!(value.is_string(), "{at}: not a string"),
+            Some("boolean") => assert!(value.is_boolean(), "{at}: not a boolean"),
+            other => panic!("{at}: schema type {other:?} not handled"),
+        }
+    }
+
+    #[test]
+    fn vehicles_estimates_path_and_pings_are_foxglove_scene_updates() {
+        let schema: Value = serde_json::from_str(SCHEMA).unwrap();
+        assert_eq!(schema["title"], SCHEMA_NAME);
+        let mut scene = Scene::default();
+        let truth = |t_ns: u64, x: f64| json!({"header": {"t_ns": t_ns, "seq": 0}, "position_m": [x, 2.0], "velocity_mps": [1.0, 0.0]});
+        let mut updates = vec![
+            scene.on_message(&Key::Truth("auv1"), &truth(0, 100.0)),
+            scene.on_message(&Key::Truth("beacon"), &truth(0, 0.0)),
+            scene.on_message(&Key::Truth("beacon"), &truth(10_000_000_000, 15.0)),
+            scene.on_message(
+                &Key::Estimate("auv1"),
+                &json!({"header": {"t_ns": 10_500_000_000u64, "seq": 1}, "position_m": [101.0, 3.0],
+                        "covariance_m2": [4.0, 0.0, 1.0], "ranges_accepted": 1, "ranges_rejected": 0}),
+            ),
+            scene.on_message(
+                &Key::AcousticTx("beacon"),
+                &json!({"header": {"t_ns": 10_000_000_000u64, "seq": 1}, "from": 0, "frame_hex": "",
+                        "frame": {"Ping": {"beacon": 0, "seq": 1, "tx_time_us": 10_000_000u64,
+                                           "position_cm": [1500, 200], "velocity_cm_s": [150, 0]}},
+                        "frame_error": null}),
+            ),
+        ];
+        // A localizer's frame is no ping: nothing to draw.
+        assert!(scene
+            .on_message(
+                &Key::AcousticTx("auv1"),
+                &json!({"header": {"t_ns": 1, "seq": 1}, "frame": {"Report": {}}})
+            )
+            .is_none());
+        let updates: Vec<(u64, Value)> = updates.drain(..).map(Option::unwrap).collect();
+        for (t, u) in &updates {
+            check(&schema, u, &format!("update at {t}"));
+        }
+        let ids: Vec<Vec<&str>> = updates
+            .iter()
+            .map(|(_, u)| {
+                u["entities"]
+                    .as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|e| e["id"].as_str().unwrap())
+                    .collect()
+            })
+            .collect();
+        assert_eq!(
+            ids,
+            vec![
+                vec!["vehicle/auv1"],
+                vec!["vehicle/beacon"],
+                vec!["vehicle/beacon", "beacon-path/0"],
+                vec!["estimate/auv1"],
+                vec!["ping/1"],
+            ]
+        );
+        // The ping's ray goes from where the beacon sent it to the AUV.
+        let ray = &updates[4].1["entities"][0]["lines"][0]["points"];
+        assert_eq!(ray[0]["x"], 15.0);
+        assert_eq!(ray[1]["x"], 100.0);
+        assert_eq!(updates[4].1["entities"][0]["lifetime"]["sec"], 3);
+    }
+
+    #[test]
+    fn an_error_ellipse_has_the_covariance_axes() {
+        // 2 m east-west, 1 m north-south.
+        let e = ellipse([10.0, 20.0], [4.0, 0.0, 1.0]);
+        assert!((e[0][0] - 12.0).abs() < 1e-12 && (e[0][1] - 20.0).abs() < 1e-12);
+        let quarter = e[ELLIPSE_POINTS / 4];
+        assert!((quarter[0] - 10.0).abs() < 1e-9 && (quarter[1] - 21.0).abs() < 1e-12);
+        // Rotated 45°: the major axis along x = y.
+        let e = ellipse([0.0, 0.0], [2.5, 1.5, 2.5]);
+        assert!((e[0][0] - 2f64.sqrt()).abs() < 1e-12 && (e[0][1] - 2f64.sqrt()).abs() < 1e-12);
+    }
+}
