@@ -210,7 +210,7 @@ pub struct RehearseArgs {
     pub modem_endpoint: Option<navstack::modem_sim::Listen>,
 }
 
-/// How a tool outside the mission (`echo`, `record`, `view`) reaches its bus.
+/// How a tool outside the mission (`echo`, `record`) reaches its bus.
 #[derive(Debug, Args)]
 pub struct ObserverArgs {
     /// The bus to reach: a run's `--listen` endpoint, a router, a vehicle's router (repeatable).
@@ -232,13 +232,24 @@ pub struct ObserverArgs {
 impl ObserverArgs {
     /// A client of the bus at `--connect`.
     pub fn bus(&self) -> bus::session::BusArgs {
-        bus::session::BusArgs {
-            connect: self.connect.clone(),
-            listen: Vec::new(),
-            mode: bus::session::Mode::Client,
-            zenoh_config: self.zenoh_config.clone(),
-            multicast_scouting: false,
-        }
+        observer_bus(&self.connect, &self.zenoh_config)
+    }
+}
+
+impl ViewArgs {
+    /// A client of the bus at `--connect`.
+    pub fn bus(&self) -> bus::session::BusArgs {
+        observer_bus(&self.connect, &self.zenoh_config)
+    }
+}
+
+fn observer_bus(connect: &[String], zenoh_config: &Option<PathBuf>) -> bus::session::BusArgs {
+    bus::session::BusArgs {
+        connect: connect.to_vec(),
+        listen: Vec::new(),
+        mode: bus::session::Mode::Client,
+        zenoh_config: zenoh_config.clone(),
+        multicast_scouting: false,
     }
 }
 
@@ -257,8 +268,21 @@ pub struct EchoArgs {
 
 #[derive(Debug, Args)]
 pub struct ViewArgs {
-    #[command(flatten)]
-    pub observer: ObserverArgs,
+    /// The bus to reach: a run's `--listen` endpoint, a router, a vehicle's router, a replay
+    /// (repeatable). The view waits for it.
+    #[arg(
+        long = "connect",
+        short = 'e',
+        value_name = "ENDPOINT",
+        default_value = "tcp/127.0.0.1:7447"
+    )]
+    pub connect: Vec<String>,
+    /// The mission's name (the mission file's `name`).
+    #[arg(long, default_value = "default")]
+    pub mission: String,
+    /// A Zenoh JSON5 configuration file; the flags above override it.
+    #[arg(long, value_name = "FILE", env = "ZENOH_CONFIG")]
+    pub zenoh_config: Option<PathBuf>,
     /// Where the page is served (`127.0.0.1:0`: a free port, printed on stderr).
     #[arg(long, value_name = "ADDR", default_value = "127.0.0.1:8080")]
     pub http: String,
@@ -287,8 +311,10 @@ fn parse_speed(s: &str) -> Result<Speed, String> {
         return Ok(Speed::Max);
     }
     match s.parse::<f64>() {
-        Ok(x) if x.is_finite() && x > 0.0 => Ok(Speed::Times(x)),
-        _ => Err(format!("expected a positive factor or `max`, got `{s}`")),
+        Ok(x) if x.is_finite() && x >= 1e-3 => Ok(Speed::Times(x)),
+        _ => Err(format!(
+            "expected a factor of at least 0.001 or `max`, got `{s}`"
+        )),
     }
 }
 

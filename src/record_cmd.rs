@@ -20,7 +20,8 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
         let session = bus::session::open(&bus)
             .await
             .with_context(|| format!("reaching the bus at {:?}", args.observer.connect))?;
-        // Recording first: a replay waiting for a subscriber (`replay --wait`) starts on the first.
+        // One subscriber, which also sees the mission's stop: a replay waiting for a subscriber
+        // (`replay --wait`) starts on it, and nothing it sends can come before the recording.
         let recording = navstack::recording::Recording::start(
             &session,
             &[wire::keys::all(&args.observer.mission)],
@@ -28,14 +29,6 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
             None,
         )
         .await?;
-        let (stopped_tx, mut stopped) = tokio::sync::mpsc::unbounded_channel::<()>();
-        let _stop = session
-            .declare_subscriber(wire::keys::sim_stop(&args.observer.mission))
-            .callback(move |_| {
-                let _ = stopped_tx.send(());
-            })
-            .await
-            .map_err(|e| anyhow::anyhow!("subscribing to the mission's stop: {e}"))?;
         eprintln!(
             "navstack record: recording `{}` into {} until the mission stops, or Ctrl-C",
             wire::keys::all(&args.observer.mission),
@@ -43,7 +36,7 @@ pub fn run(args: &RecordArgs) -> anyhow::Result<()> {
         );
         let mut shutdown = bus::process::Shutdown::on_signals();
         tokio::select! {
-            _ = stopped.recv() => tokio::time::sleep(AFTER_STOP).await,
+            () = recording.stopped() => tokio::time::sleep(AFTER_STOP).await,
             () = shutdown.requested() => {}
         }
         let summary = recording.finish()?;

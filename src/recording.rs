@@ -26,7 +26,8 @@
 use std::collections::BTreeMap;
 use std::io::{BufWriter, Seek, Write};
 use std::path::{Path, PathBuf};
-use std::sync::mpsc;
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::sync::{mpsc, Arc};
 
 use anyhow::Context;
 
@@ -393,6 +394,11 @@ pub struct Recording {
     tx: mpsc::Sender<Sample>,
     thread: std::thread::JoinHandle<anyhow::Result<Summary>>,
     path: PathBuf,
+    /// Notified when a mission's `sim/stop` is recorded.
+    stop: Arc<tokio::sync::Notify>,
+    /// When the latest sample came (ns after `started`).
+    latest_ns: Arc<AtomicU64>,
+    started: std::time::Instant,
 }
 
 impl Recording {
@@ -425,15 +431,24 @@ impl Recording {
             })
             .context("starting the recording's thread")?;
         let mut subscribers = Vec::new();
+        let stop = Arc::new(tokio::sync::Notify::new());
+        let latest_ns = Arc::new(AtomicU64::new(0));
         for key in key_exprs {
             let tx = tx.clone();
+            let stop = stop.clone();
+            let latest_ns = latest_ns.clone();
             subscribers.push(
                 session
                     .declare_subscriber(key.clone())
                     .callback(move |sample| {
+                        let key = sample.key_expr().as_str();
+                        latest_ns.store(started.elapsed().as_nanos() as u64, Ordering::Relaxed);
+                        if key.ends_with("/sim/stop") && wire::json::type_of_key(key).is_some() {
+                            stop.notify_one();
+                        }
                         // Fails only once the recording has ended.
                         let _ = tx.send(Sample {
-                            key: sample.key_expr().as_str().to_owned(),
+                            key: key.to_owned(),
                             payload: sample.payload().to_bytes().into_owned(),
                             attachment: sample.attachment().map(|a| a.to_bytes().into_owned()),
                         });
@@ -447,7 +462,29 @@ impl Recording {
             tx,
             thread,
             path: path.to_owned(),
+            stop,
+            latest_ns,
+            started,
         })
+    }
+
+    /// Returns once the recording has seen a mission's `sim/stop` (at once if it has already).
+    pub async fn stopped(&self) {
+        self.stop.notified().await;
+    }
+
+    /// Waits until no sample has come for `quiet`, at most `at_most`: what the publishers sent last
+    /// (their final statuses, as they exit) is still on its way when they are seen to have exited.
+    pub async fn settle(&self, quiet: std::time::Duration, at_most: std::time::Duration) {
+        let deadline = tokio::time::Instant::now() + at_most;
+        loop {
+            let latest = std::time::Duration::from_nanos(self.latest_ns.load(Ordering::Relaxed));
+            let since = self.started.elapsed().saturating_sub(latest);
+            if since >= quiet || tokio::time::Instant::now() >= deadline {
+                return;
+            }
+            tokio::time::sleep((quiet - since).min(quiet)).await;
+        }
     }
 
     /// Stops recording and ends the file.

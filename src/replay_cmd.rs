@@ -92,13 +92,26 @@ pub fn run(args: &ReplayArgs) -> anyhow::Result<()> {
             }
         }
         let started = Instant::now();
-        let first_ns = samples[0].0;
+        // The pace runs from the first message with a time of its own: one before it (that did not
+        // decode, say) is logged at 0, which in a field recording (Unix times) is decades earlier.
+        let first_ns = samples
+            .iter()
+            .find(|(_, s)| wire::peek_header(&s.payload).is_some())
+            .map_or(samples[0].0, |(t, _)| *t);
         let start = tokio::time::Instant::now();
         let mut sent = 0u64;
         for (log_ns, sample) in &samples {
             if let Speed::Times(speed) = args.speed {
-                let due = start
-                    + Duration::from_secs_f64(log_ns.saturating_sub(first_ns) as f64 / 1e9 / speed);
+                let after = log_ns.saturating_sub(first_ns) as f64 / 1e9 / speed;
+                let due = Duration::try_from_secs_f64(after)
+                    .ok()
+                    .and_then(|d| start.checked_add(d))
+                    .with_context(|| {
+                        format!(
+                            "`{}`: {after} s into the replay is beyond any clock",
+                            sample.key
+                        )
+                    })?;
                 tokio::select! {
                     () = tokio::time::sleep_until(due) => {}
                     () = shutdown.requested() => break,

@@ -120,10 +120,12 @@ pub(crate) fn score(mission: &Mission, samples: &[(u64, Sample)]) -> anyhow::Res
     let mut windows: BTreeMap<(String, String, u64), SeqWindow> = BTreeMap::new();
     let mut stop: Option<Stop> = None;
     let mut now_ns = 0u64;
+    let mut of_mission = 0usize;
     for (_, sample) in samples {
         let Some(parsed) = keys::parse(&mission.name, &sample.key) else {
             continue;
         };
+        of_mission += 1;
         let attachment = sample.attachment.as_deref();
         match parsed {
             Key::Truth(_)
@@ -190,6 +192,18 @@ pub(crate) fn score(mission: &Mission, samples: &[(u64, Sample)]) -> anyhow::Res
             }
             Err(why) => rejections.reject(&sample.key, &why),
         }
+    }
+    if of_mission == 0 && !samples.is_empty() {
+        let recorded: std::collections::BTreeSet<&str> = samples
+            .iter()
+            .filter_map(|(_, s)| wire::json::mission_of(&s.key))
+            .collect();
+        return Err(BadInput(format!(
+            "no message of mission `{}` in the recording (it holds {recorded:?}): is it the right \
+             mission file?",
+            mission.name
+        ))
+        .into());
     }
     Ok(Launched {
         obs: evaluator.observations(stop),

@@ -1106,6 +1106,10 @@ async fn launch(
     drop(relays);
     drop(vehicle_routers);
     if let Some(recording) = recording {
+        // The processes' last statuses, sent as they exited, may still be on their way.
+        recording
+            .settle(Duration::from_millis(100), Duration::from_secs(1))
+            .await;
         let summary = recording.finish()?;
         tracing::info!(
             samples = summary.samples,

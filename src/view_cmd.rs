@@ -225,9 +225,11 @@ impl Events {
 /// What every page shares: the events so far and the live feed, kept together so that a page that
 /// connects gets each event exactly once (the history up to now, then the feed from now).
 struct Hub {
-    history: Mutex<VecDeque<Arc<str>>>,
+    /// Said first on every connection.
+    hello: Arc<str>,
+    /// The events so far, and how many older ones were forgotten.
+    history: Mutex<(VecDeque<Arc<str>>, u64)>,
     live: broadcast::Sender<Arc<str>>,
-    forgotten: AtomicU64,
 }
 
 impl Hub {
@@ -236,37 +238,44 @@ impl Hub {
             .expect("an event is JSON")
             .into();
         let mut history = self.history.lock().unwrap_or_else(|e| e.into_inner());
-        if history.len() >= HISTORY {
-            history.pop_front();
-            self.forgotten.fetch_add(1, Ordering::Relaxed);
+        let (events, forgotten) = &mut *history;
+        if events.len() >= HISTORY {
+            events.pop_front();
+            *forgotten += 1;
         }
-        history.push_back(text.clone());
+        events.push_back(text.clone());
         // No page connected is no error.
         let _ = self.live.send(text);
     }
 
-    fn join(&self) -> (Vec<Arc<str>>, broadcast::Receiver<Arc<str>>) {
+    /// The events so far, how many older ones were forgotten, and the feed from now on.
+    fn join(&self) -> (Vec<Arc<str>>, u64, broadcast::Receiver<Arc<str>>) {
         let history = self.history.lock().unwrap_or_else(|e| e.into_inner());
-        (history.iter().cloned().collect(), self.live.subscribe())
+        let (events, forgotten) = &*history;
+        (
+            events.iter().cloned().collect(),
+            *forgotten,
+            self.live.subscribe(),
+        )
     }
 }
 
 pub fn run(args: &ViewArgs) -> anyhow::Result<()> {
-    let bus = args.observer.bus();
-    let mission = args.observer.mission.clone();
+    let bus = args.bus();
+    let mission = args.mission.clone();
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()?;
     runtime.block_on(async {
         let (live, _) = broadcast::channel(PER_PAGE);
-        let hub = Arc::new(Hub {
-            history: Mutex::new(VecDeque::new()),
-            live,
-            forgotten: AtomicU64::new(0),
-        });
-        hub.publish(&Event::Hello {
+        let hello = serde_json::to_string(&Event::Hello {
             mission: mission.clone(),
+        })?;
+        let hub = Arc::new(Hub {
+            hello: hello.into(),
+            history: Mutex::new((VecDeque::new(), 0)),
+            live,
         });
         // The page first: it is there while the bus is not yet (the view may start before the run).
         let listener = tokio::net::TcpListener::bind(&args.http)
@@ -322,7 +331,7 @@ async fn observe(
     let session = bus::session::open_waiting(&bus)
         .await
         .with_context(|| format!("reaching the bus at {:?}", bus.connect))?;
-    let (tx, mut rx) = tokio::sync::mpsc::channel::<(String, Vec<u8>)>(QUEUE);
+    let (tx, mut rx) = tokio::sync::mpsc::channel::<(String, Vec<u8>, Option<Vec<u8>>)>(QUEUE);
     let key = wire::keys::all(&mission);
     let _subscriber = session
         .declare_subscriber(key.clone())
@@ -330,6 +339,7 @@ async fn observe(
             let item = (
                 sample.key_expr().as_str().to_owned(),
                 sample.payload().to_bytes().into_owned(),
+                sample.attachment().map(|a| a.to_bytes().into_owned()),
             );
             if tx.try_send(item).is_err() {
                 dropped.fetch_add(1, Ordering::Relaxed);
@@ -338,10 +348,16 @@ async fn observe(
         .await
         .map_err(|e| anyhow::anyhow!("subscribing to `{key}`: {e}"))?;
     let mut events = Events::default();
-    while let Some((key, payload)) = rx.recv().await {
+    let mut tally = wire::json::Tally::default();
+    while let Some((key, payload, attachment)) = rx.recv().await {
         let Some(parsed) = wire::keys::parse(&mission, &key) else {
             continue;
         };
+        // What the lockstep clock sends again is drawn once.
+        let origin = attachment.and_then(|a| wire::decode::<wire::origin::Origin>(&a).ok());
+        if origin.is_some_and(|o| tally.count(&key, &o).1) {
+            continue;
+        }
         // What does not decode is not drawn (`navstack echo` shows it).
         let Ok(decoded) = wire::json::decode_json(&key, &payload) else {
             continue;
@@ -369,8 +385,14 @@ async fn socket(ws: WebSocketUpgrade, State(hub): State<Arc<Hub>>) -> impl IntoR
 
 /// Sends a page everything so far, then each event as it comes, until it goes away.
 async fn feed(mut socket: WebSocket, hub: Arc<Hub>) {
-    let (history, mut live) = hub.join();
-    let forgotten = hub.forgotten.load(Ordering::Relaxed);
+    let (history, forgotten, mut live) = hub.join();
+    if socket
+        .send(Message::text(hub.hello.to_string()))
+        .await
+        .is_err()
+    {
+        return;
+    }
     if forgotten > 0 {
         let missed = serde_json::to_string(&Event::Missed { n: forgotten }).expect("JSON");
         if socket.send(Message::text(missed)).await.is_err() {

@@ -8,6 +8,28 @@ use std::time::{Duration, Instant};
 use navstack::recording::{raw_samples, Sample};
 use serde_json::Value;
 
+/// The child's output, or a panic (and the child killed) if it takes longer than `limit`: a stuck
+/// process fails the test rather than hanging it.
+fn output_within(
+    mut child: std::process::Child,
+    limit: Duration,
+    what: &str,
+) -> std::process::Output {
+    let deadline = Instant::now() + limit;
+    while child.try_wait().unwrap().is_none() {
+        if Instant::now() >= deadline {
+            let _ = child.kill();
+            let out = child.wait_with_output().unwrap();
+            panic!(
+                "{what} still running after {limit:?}: {}",
+                String::from_utf8_lossy(&out.stderr)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    child.wait_with_output().unwrap()
+}
+
 fn wait_for_port(port: u16) {
     let deadline = Instant::now() + Duration::from_secs(30);
     while std::net::TcpStream::connect(("127.0.0.1", port)).is_err() {
@@ -66,14 +88,14 @@ fn a_run_records_every_message_of_its_mission_and_record_from_outside_gets_the_s
     .stderr(Stdio::piped())
     .spawn()
     .unwrap();
-    let run = run.wait_with_output().unwrap();
+    let run = output_within(run, Duration::from_secs(120), "the run");
     assert!(
         run.status.success(),
         "{}",
         String::from_utf8_lossy(&run.stderr)
     );
     // `record` ends by itself once the mission's stop has come.
-    let record = record.wait_with_output().unwrap();
+    let record = output_within(record, Duration::from_secs(30), "record");
     let record_stderr = String::from_utf8_lossy(&record.stderr);
     assert!(record.status.success(), "{record_stderr}");
     assert!(record_stderr.contains("sample(s) on"), "{record_stderr}");
@@ -268,14 +290,15 @@ fn a_run_records_every_message_of_its_mission_and_record_from_outside_gets_the_s
         replayed.to_str().unwrap(),
     ])
     .stderr(Stdio::piped())
-    .output()
+    .spawn()
     .unwrap();
+    let record = output_within(record, Duration::from_secs(60), "record of the replay");
     assert!(
         record.status.success(),
         "{}",
         String::from_utf8_lossy(&record.stderr)
     );
-    let replay = replay.wait_with_output().unwrap();
+    let replay = output_within(replay, Duration::from_secs(60), "the replay");
     let replay_s = replay_started.elapsed().as_secs_f64();
     assert!(
         replay.status.success(),
@@ -298,6 +321,107 @@ fn a_run_records_every_message_of_its_mission_and_record_from_outside_gets_the_s
         first.len()
     );
     assert!(again == first, "the replay differs from the recording");
+
+    // As fast as possible, through a router: the same again.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .unwrap()
+        .port();
+    let router_endpoint = format!("tcp/127.0.0.1:{port}");
+    let mut router = navstack(&["router", "--listen", &router_endpoint])
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    wait_for_port(port);
+    let fast = dir.join("fast.mcap");
+    let record = navstack(&[
+        "record",
+        "--connect",
+        &router_endpoint,
+        "--out",
+        fast.to_str().unwrap(),
+    ])
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
+    let replay = navstack(&[
+        "replay",
+        out.join("run.mcap").to_str().unwrap(),
+        "--connect",
+        &router_endpoint,
+        "--speed",
+        "max",
+        "--wait",
+    ])
+    .stderr(Stdio::piped())
+    .spawn()
+    .unwrap();
+    let replay = output_within(replay, Duration::from_secs(60), "the fast replay");
+    let record = output_within(record, Duration::from_secs(60), "record of the fast replay");
+    let _ = router.kill();
+    let _ = router.wait();
+    assert!(
+        replay.status.success() && record.status.success(),
+        "{}\n{}",
+        String::from_utf8_lossy(&replay.stderr),
+        String::from_utf8_lossy(&record.stderr)
+    );
+    eprintln!("{}", String::from_utf8_lossy(&replay.stderr).trim());
+    let fast = raw_samples(&std::fs::read(&fast).unwrap()).unwrap();
+    let fast: Vec<&Sample> = fast.iter().map(|(_, s)| s).collect();
+    assert!(
+        fast == first,
+        "the fast replay differs from the recording ({} of {} samples)",
+        fast.len(),
+        first.len()
+    );
+
+    // A recording scored with a mission it does not hold: refused, naming both.
+    let other = dir.join("other.toml");
+    std::fs::write(
+        &other,
+        std::fs::read_to_string(out.join("mission.toml"))
+            .unwrap()
+            .replacen("name = \"default\"", "name = \"elsewhere\"", 1),
+    )
+    .unwrap();
+    let wrong = navstack(&[
+        "report",
+        out.join("run.mcap").to_str().unwrap(),
+        "--mission",
+        other.to_str().unwrap(),
+        "--out",
+        dir.join("wrong").to_str().unwrap(),
+    ])
+    .output()
+    .unwrap();
+    let stderr = String::from_utf8_lossy(&wrong.stderr);
+    assert_eq!(wrong.status.code(), Some(2), "{stderr}");
+    assert!(
+        stderr.contains("`elsewhere`") && stderr.contains("default"),
+        "{stderr}"
+    );
+
+    // A recording cut short (its recorder killed) is scored up to where it ends, with a warning.
+    let whole = std::fs::read(out.join("run.mcap")).unwrap();
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &whole[..whole.len() * 3 / 4]).unwrap();
+    let scored_cut = navstack(&["report", cut.to_str().unwrap(), "--json"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&scored_cut.stderr);
+    eprintln!("{stderr}");
+    assert!(scored_cut.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("cut.mcap") && stderr.contains("ends early"),
+        "{stderr}"
+    );
+    let partial: Value = serde_json::from_slice(&scored_cut.stdout).unwrap();
+    assert_eq!(partial["completed"], false, "no stop in what is left");
+    assert!(
+        partial["sim_time_s"].as_f64().unwrap() > 1000.0,
+        "{partial}"
+    );
 
     // From outside: a subset of the same samples, byte for byte (it connects a moment after the run).
     let outside = raw_samples(&std::fs::read(&outside).unwrap()).unwrap();

@@ -227,6 +227,12 @@ fn the_live_view_shows_the_mission_in_a_real_browser() {
         "the run was over before the page saw it: {t_during} s"
     );
     assert_eq!(text_of(&during, "status"), "live", "{during}");
+    let estimates_during: u64 = {
+        let row = &during[during.find("data-auv=\"auv1\"").expect("auv1's row")..];
+        let cells: Vec<&str> = row.split("<td>").skip(1).take(4).collect();
+        cells[3][..cells[3].find('<').unwrap()].parse().unwrap()
+    };
+    assert!(estimates_during > 0, "no estimate yet at {t_during} s");
     assert_eq!(text_of(&during, "mission"), "default");
     let shot = dir.join("during.png");
     browse(
@@ -250,8 +256,19 @@ fn the_live_view_shows_the_mission_in_a_real_browser() {
     let after = browse(&chromium, &url, &profile, None, Duration::from_secs(3));
     let t_after: f64 = attribute(&after, "data-t").parse().unwrap();
     assert!(t_after >= 7190.0, "the page ends at {t_after} s");
+    // Every ping of the run (the view attached before the run started).
     let pings: u64 = text_of(&after, "pings").parse().unwrap();
-    assert!(pings > 600, "{pings} pings");
+    let report: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("report.json")).unwrap()).unwrap();
+    let sent = report["links"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|l| l["from"] == "beacon" && l["to"] == "auv1")
+        .unwrap()["sent"]
+        .as_u64()
+        .unwrap();
+    assert_eq!(pings, sent, "the page's pings, the run's");
     assert!(after.contains("data-vehicles=\"2\""), "{after}");
     assert!(after.contains("data-estimates=\"1\""), "{after}");
     assert!(after.contains("class=\"uplot"), "no chart drawn");

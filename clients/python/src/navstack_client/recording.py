@@ -61,9 +61,13 @@ def raw_samples(path: str | Path) -> Iterator[RawSample]:
 
 def samples_with_json(path: str | Path) -> Iterator[RawSample]:
     """The raw samples of a recording, each with the JSON the recorder wrote for it just before (the
-    Rust side's ``msg``), None for a payload that had no JSON form."""
+    Rust side's ``msg``), None for a payload that had no JSON form. Channels that are not a bus key's
+    (the scene, ``/scene``) are skipped."""
     pending: dict[str, Any] = {}
     for _schema, channel, message in _messages(path):
+        if channel.message_encoding == "json" and not channel.topic.startswith("navstack/"):
+            # Derived channels with no raw twin (the scene, `/scene`, in Foxglove's schema).
+            continue
         if channel.message_encoding == "json":
             if channel.topic in pending:
                 raise ValueError(f"two JSON messages on `{channel.topic}` without a raw one between")
