@@ -387,6 +387,25 @@ fn raw_sample(topic: &str, data: &[u8]) -> anyhow::Result<Sample> {
     })
 }
 
+/// Gives the calling thread the lowest CPU priority (nice 19): a recording decodes, draws and
+/// compresses everything the run sends, and on a busy machine that must not take the processes' CPU
+/// (measured: 0.25 s of a 2.5 s run on 2 cores). It catches up when they wait, from its queue, which
+/// has no bound; what is left when the run ends, it writes then.
+fn lower_priority() {
+    // SAFETY: plain system calls on this thread's own id. On Linux a thread is a task of its own, and
+    // PRIO_PROCESS with a thread id sets that thread's nice value alone.
+    let failed = unsafe {
+        let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+        libc::setpriority(libc::PRIO_PROCESS, tid, 19) != 0
+    };
+    if failed {
+        tracing::debug!(
+            "could not lower the recording thread's priority: {}",
+            std::io::Error::last_os_error()
+        );
+    }
+}
+
 /// A recording in progress of a session's samples on some key expressions, written to a file by a
 /// thread of its own.
 pub struct Recording {
@@ -421,6 +440,7 @@ impl Recording {
         let thread = std::thread::Builder::new()
             .name("recording".into())
             .spawn(move || {
+                lower_priority();
                 for sample in rx {
                     writer
                         .write(&sample)

@@ -1108,7 +1108,7 @@ async fn launch(
     if let Some(recording) = recording {
         // The processes' last statuses, sent as they exited, may still be on their way.
         recording
-            .settle(Duration::from_millis(100), Duration::from_secs(1))
+            .settle(Duration::from_millis(30), Duration::from_millis(500))
             .await;
         let summary = recording.finish()?;
         tracing::info!(

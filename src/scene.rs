@@ -31,6 +31,9 @@ pub const FRAME: &str = "map";
 /// How long (mission time) a ping's rays stay on the scene.
 pub const PING_SHOWN_S: f64 = 3.0;
 
+/// How far (m) a vehicle moves before it is drawn again.
+const MIN_MOVE_M: f64 = 1.0;
+
 /// Points of an error ellipse.
 const ELLIPSE_POINTS: usize = 32;
 
@@ -143,6 +146,15 @@ impl Scene {
         match key {
             Key::Truth(node) => {
                 let p = xy(&json["position_m"])?;
+                // A vehicle that moved less than a metre since it was last drawn is not drawn again
+                // (world-sim also publishes the beacon's truth at each ping, a moment after the step).
+                if self
+                    .truths
+                    .get(*node)
+                    .is_some_and(|q| (q[0] - p[0]).hypot(q[1] - p[1]) < MIN_MOVE_M)
+                {
+                    return None;
+                }
                 self.truths.insert((*node).to_owned(), p);
                 let beacon = *node == wire::table::BEACON;
                 let mut vehicle = entity(t_ns, &format!("vehicle/{node}"), 0.0);
@@ -284,6 +296,10 @@ mod tests {
                         "frame_error": null}),
             ),
         ];
+        // The beacon a moment later, 0.2 m on: not drawn again.
+        assert!(scene
+            .on_message(&Key::Truth("beacon"), &truth(10_100_000_000, 15.2))
+            .is_none());
         // A localizer's frame is no ping: nothing to draw.
         assert!(scene
             .on_message(

@@ -213,9 +213,12 @@ fn a_run_records_every_message_of_its_mission_and_record_from_outside_gets_the_s
         .count();
     assert_eq!(drawn["estimate"], estimates);
     assert_eq!(drawn["ping"], pings);
-    assert_eq!(
-        drawn["vehicle"],
-        count("navstack/default/truth/auv1") + count("navstack/default/truth/beacon")
+    // Each vehicle is drawn again once it has moved a metre: the AUV at every step, the beacon too
+    // (not again at its ping, a moment after the step).
+    let steps = count("navstack/default/truth/auv1");
+    assert!(
+        (2 * steps - 4..=2 * steps).contains(&drawn["vehicle"]),
+        "{drawn:?}, {steps} steps"
     );
     assert!(drawn["beacon-path"] * 2 >= pings, "{drawn:?}");
 
