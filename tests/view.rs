@@ -234,15 +234,23 @@ fn the_live_view_shows_the_mission_in_a_real_browser() {
     };
     assert!(estimates_during > 0, "no estimate yet at {t_during} s");
     assert_eq!(text_of(&during, "mission"), "default");
+    // Loaded until what the view has so far is drawn (at most 10 loads; see below).
     let shot = dir.join("during.png");
-    browse(
-        &chromium,
-        &url,
-        &profile,
-        Some(&shot),
-        Duration::from_secs(2),
-    );
-    let [orange, blue, green] = colours(&shot, &attribute(&during, "data-rect"));
+    let mut loads = 0;
+    let [orange, blue, green] = loop {
+        loads += 1;
+        browse(
+            &chromium,
+            &url,
+            &profile,
+            Some(&shot),
+            Duration::from_secs(2),
+        );
+        let counts = colours(&shot, &attribute(&during, "data-rect"));
+        if counts.iter().all(|&n| n > 100) || loads == 10 {
+            break counts;
+        }
+    };
     eprintln!("during: {orange} orange, {blue} blue, {green} green pixels on the map");
     assert!(orange > 100, "the beacon and its path: {orange} pixels");
     assert!(blue > 50, "the AUV: {blue} pixels");
@@ -252,10 +260,21 @@ fn the_live_view_shows_the_mission_in_a_real_browser() {
     let status = run.0.wait().unwrap();
     assert!(status.success(), "the run failed: see {}", out.display());
 
-    // After the run: the whole mission, and auv1's latest error is the run's own at that step.
-    let after = browse(&chromium, &url, &profile, None, Duration::from_secs(3));
-    let t_after: f64 = attribute(&after, "data-t").parse().unwrap();
-    assert!(t_after >= 7190.0, "the page ends at {t_after} s");
+    // After the run: the whole mission, and auv1's latest error is the run's own at that step. A
+    // page loaded now gets the mission's history in batches, which take real time that Chromium's
+    // virtual time does not wait for: load it until it has the mission's end.
+    let deadline = Instant::now() + Duration::from_secs(60);
+    let after = loop {
+        let dom = browse(&chromium, &url, &profile, None, Duration::from_secs(3));
+        let t: f64 = attribute(&dom, "data-t").parse().unwrap();
+        if t >= 7190.0 {
+            break dom;
+        }
+        assert!(
+            Instant::now() < deadline,
+            "the page is at {t} s, 60 s after the run"
+        );
+    };
     // Every ping of the run (the view attached before the run started).
     let pings: u64 = text_of(&after, "pings").parse().unwrap();
     let report: serde_json::Value =
@@ -298,15 +317,24 @@ fn the_live_view_shows_the_mission_in_a_real_browser() {
         vec!["auv1".to_owned(), expect(6), expect(7)],
         "{row:.300}"
     );
+    // The screenshot, likewise, until the whole beacon path is drawn (at most 10 loads).
     let shot = dir.join("view.png");
-    browse(
-        &chromium,
-        &url,
-        &profile,
-        Some(&shot),
-        Duration::from_secs(2),
-    );
-    let [orange_after, blue_after, green_after] = colours(&shot, &attribute(&after, "data-rect"));
+    let mut loads = 0;
+    let [orange_after, blue_after, green_after] = loop {
+        loads += 1;
+        browse(
+            &chromium,
+            &url,
+            &profile,
+            Some(&shot),
+            Duration::from_secs(3),
+        );
+        let counts = colours(&shot, &attribute(&after, "data-rect"));
+        if counts[0] > 3000 || loads == 10 {
+            break counts;
+        }
+    };
+    eprintln!("the whole mission drawn after {loads} load(s)");
     eprintln!(
         "after: {orange_after} orange, {blue_after} blue, {green_after} green pixels on the map; {}",
         shot.display()

@@ -180,8 +180,8 @@ pub const OBSERVERS_BEST_EFFORT: &str = r#"[{
     overwrite: { congestion_control: "drop" },
 }]"#;
 
-/// How long (µs) the run's router waits for room in a subscriber's queue before it drops a message
-/// for it (Zenoh's default: 1000).
+/// How long (µs) a lockstep run's router waits for room in a subscriber's queue before it drops a
+/// message for it (Zenoh's default, kept on the wall clock: 1000).
 pub const WAIT_BEFORE_DROP_US: &str = "0";
 
 /// Opens a router on a free loopback port, for the processes of one machine to connect to. Returns the
@@ -233,14 +233,19 @@ pub async fn open_loopback_router(
         config
             .insert_json5("qos/network", OBSERVERS_BEST_EFFORT)
             .map_err(|e| BusError::Config(format!("qos/network: {e}")))?;
-        // What it drops, it drops at once: Zenoh's default waits up to 1 ms for room in the queue of
-        // each message it is about to drop, holding up the reading of the publisher's link meanwhile.
-        config
-            .insert_json5(
-                "transport/link/tx/queue/congestion_control/drop/wait_before_drop",
-                WAIT_BEFORE_DROP_US,
-            )
-            .map_err(|e| BusError::Config(format!("wait_before_drop: {e}")))?;
+        if mesh {
+            // In lockstep, what it drops it drops at once: Zenoh's default waits up to 1 ms for room in
+            // the queue of each message it is about to drop, holding up the reading of the publisher's
+            // link meanwhile. (The members' traffic goes peer to peer, and what the router drops
+            // towards a member the clock's re-grant sends again; on the wall clock, where nothing
+            // sends again, the default stays.)
+            config
+                .insert_json5(
+                    "transport/link/tx/queue/congestion_control/drop/wait_before_drop",
+                    WAIT_BEFORE_DROP_US,
+                )
+                .map_err(|e| BusError::Config(format!("wait_before_drop: {e}")))?;
+        }
         match zenoh::open(config).await {
             Ok(session) => return Ok((session, endpoint)),
             Err(e) => last_error = Some(e),
