@@ -93,72 +93,85 @@ fn slow_observer(
     })
 }
 
-fn run_processes(
+/// One way of running a mission through separate processes.
+struct Variant {
     name: &'static str,
-    mission: Option<&str>,
-    runs: usize,
-    dir: &Path,
+    mission: Option<&'static str>,
+    extra: &'static [&'static str],
     target_s: f64,
-    observed: Option<&tokio::runtime::Runtime>,
-) -> Figure {
-    run_processes_with(name, mission, &[], runs, dir, target_s, observed)
+    /// A slow subscriber on every key, on this runtime.
+    observed: bool,
 }
 
-fn run_processes_with(
-    name: &'static str,
-    mission: Option<&str>,
-    extra: &[&str],
+/// Runs each variant `runs` times, interleaved (one of each in turn), so that their ratios compare runs
+/// of the same moments of the machine's load; a figure per variant.
+fn run_interleaved(
+    variants: &[Variant],
     runs: usize,
     dir: &Path,
-    target_s: f64,
-    observed: Option<&tokio::runtime::Runtime>,
-) -> Figure {
-    let (mut whole, mut reported) = (Vec::new(), Vec::new());
-    let mut sim_s = 0.0;
-    let mut digest = None;
+    runtime: &tokio::runtime::Runtime,
+) -> Vec<Figure> {
+    let mut whole = vec![Vec::new(); variants.len()];
+    let mut reported = vec![Vec::new(); variants.len()];
+    let mut sim_s = vec![0.0; variants.len()];
+    let mut digests: Vec<Option<String>> = vec![None; variants.len()];
     for i in 0..runs {
-        let out = dir.join(format!("{}-{i}", name.replace(' ', "-")));
-        let mut args = vec!["run".to_owned()];
-        if let Some(m) = mission {
-            args.push(m.to_owned());
+        for (v, variant) in variants.iter().enumerate() {
+            let (t, report) = run_once(
+                variant,
+                &dir.join(format!("{}-{i}", variant.name.replace(' ', "-"))),
+                runtime,
+            );
+            whole[v].push(t);
+            reported[v].push(report["wall_time_s"].as_f64().expect("wall_time_s"));
+            sim_s[v] = report["sim_time_s"].as_f64().expect("sim_time_s");
+            // Every repeat must give the same numbers, or the figure measures different runs.
+            let d = report["digest"].as_str().expect("digest").to_owned();
+            assert!(
+                digests[v].get_or_insert(d.clone()) == &d,
+                "{}: digest changed between runs",
+                variant.name
+            );
         }
-        args.extend(["--out".to_owned(), out.display().to_string()]);
-        args.extend(extra.iter().map(|a| a.to_string()));
-        let (t, report) = match observed {
-            None => navstack(&args),
-            Some(runtime) => {
-                let port = std::net::TcpListener::bind("127.0.0.1:0")
-                    .and_then(|l| l.local_addr())
-                    .expect("a free port")
-                    .port();
-                let endpoint = format!("tcp/127.0.0.1:{port}");
-                args.extend(["--listen".to_owned(), endpoint.clone()]);
-                let run = std::thread::spawn(move || navstack(&args));
-                let observer = slow_observer(runtime, &endpoint);
-                let result = run.join().expect("the run's thread");
-                drop(observer);
-                result
+    }
+    variants
+        .iter()
+        .enumerate()
+        .map(|(v, variant)| {
+            let median_s = median(whole[v].clone());
+            Figure {
+                name: variant.name,
+                runs,
+                median_s,
+                reported_s: Some(median(reported[v].clone())),
+                real_time_factor: Some(sim_s[v] / median_s),
+                target_s: variant.target_s,
             }
-        };
-        whole.push(t);
-        reported.push(report["wall_time_s"].as_f64().expect("wall_time_s"));
-        sim_s = report["sim_time_s"].as_f64().expect("sim_time_s");
-        // Every repeat must give the same numbers, or the figure measures different runs.
-        let d = report["digest"].as_str().expect("digest").to_owned();
-        assert!(
-            digest.get_or_insert(d.clone()) == &d,
-            "{name}: digest changed between runs"
-        );
+        })
+        .collect()
+}
+
+fn run_once(variant: &Variant, out: &Path, runtime: &tokio::runtime::Runtime) -> (f64, Value) {
+    let mut args = vec!["run".to_owned()];
+    if let Some(m) = variant.mission {
+        args.push(m.to_owned());
     }
-    let median_s = median(whole);
-    Figure {
-        name,
-        runs,
-        median_s,
-        reported_s: Some(median(reported)),
-        real_time_factor: Some(sim_s / median_s),
-        target_s,
+    args.extend(["--out".to_owned(), out.display().to_string()]);
+    args.extend(variant.extra.iter().map(|a| a.to_string()));
+    if !variant.observed {
+        return navstack(&args);
     }
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free port")
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    args.extend(["--listen".to_owned(), endpoint.clone()]);
+    let run = std::thread::spawn(move || navstack(&args));
+    let observer = slow_observer(runtime, &endpoint);
+    let result = run.join().expect("the run's thread");
+    drop(observer);
+    result
 }
 
 fn main() {
@@ -192,46 +205,54 @@ fn main() {
         target_s: 0.1,
     }];
 
-    figures.push(run_processes(
-        "default mission, separate processes",
-        None,
-        repeats(7),
-        &dir,
-        2.0,
-        None,
-    ));
-    // Issue 8's targets: recording `run.mcap` costs a run at most 10 %, and so does a subscriber
-    // taking 5 ms a sample on every key.
-    figures.push(run_processes_with(
-        "default mission, separate processes, --no-record",
-        None,
-        &["--no-record"],
-        repeats(7),
-        &dir,
-        2.0,
-        None,
-    ));
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(1)
         .enable_all()
         .build()
         .expect("a runtime for the observer");
-    let observed = run_processes(
-        "default mission, separate processes, a subscriber taking 5 ms a sample",
-        None,
+    // Issue 8's targets: recording `run.mcap` costs a run at most 10 %, and so does a subscriber
+    // taking 5 ms a sample on every key; the three are interleaved.
+    figures.extend(run_interleaved(
+        &[
+            Variant {
+                name: "default mission, separate processes",
+                mission: None,
+                extra: &[],
+                target_s: 2.0,
+                observed: false,
+            },
+            Variant {
+                name: "default mission, separate processes, --no-record",
+                mission: None,
+                extra: &["--no-record"],
+                target_s: 2.0,
+                observed: false,
+            },
+            Variant {
+                name: "default mission, separate processes, a subscriber taking 5 ms a sample",
+                mission: None,
+                extra: &[],
+                // Replaced below by 1.1 × the run without it.
+                target_s: f64::INFINITY,
+                observed: true,
+            },
+        ],
         repeats(7),
         &dir,
-        1.1 * figures[1].median_s,
-        Some(&runtime),
-    );
-    figures.push(observed);
-    figures.push(run_processes(
-        "ten AUVs, separate processes",
-        Some("config/ten-auvs.toml"),
+        &runtime,
+    ));
+    figures[3].target_s = 1.1 * figures[1].median_s;
+    figures.extend(run_interleaved(
+        &[Variant {
+            name: "ten AUVs, separate processes",
+            mission: Some("config/ten-auvs.toml"),
+            extra: &[],
+            target_s: 7.0,
+            observed: false,
+        }],
         repeats(3),
         &dir,
-        7.0,
-        None,
+        &runtime,
     ));
 
     let sweep_runs = repeats(3);

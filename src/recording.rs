@@ -166,6 +166,9 @@ impl<W: Write + Seek> Writer<W> {
             .profile("")
             .library(concat!("navstack ", env!("CARGO_PKG_VERSION")))
             .compression(Some(mcap::Compression::Zstd))
+            // In the recording's thread, at its low priority: not in a pool of threads (the mcap
+            // crate's default, one per core) that competes with the run's processes.
+            .compression_threads(0)
             .create(out)
             .context("starting the MCAP file")?;
         let schemas = wire::json::schemas()

@@ -13,7 +13,8 @@
 
 use std::collections::BTreeMap;
 
-use serde_json::{json, Value};
+use serde::Serialize;
+use serde_json::Value;
 use wire::keys::Key;
 
 /// The scene channel's topic.
@@ -37,6 +38,118 @@ const MIN_MOVE_M: f64 = 1.0;
 /// Points of an error ellipse.
 const ELLIPSE_POINTS: usize = 32;
 
+// Foxglove's types, as far as the scene uses them: typed, so that an update is written straight to
+// JSON text (a `json!` tree of the same cost half the recording's time, measured with `cargo bench
+// --bench recording`). Field names and order are the schema's.
+
+#[derive(Clone, Copy, Debug, Serialize)]
+struct Time {
+    sec: u64,
+    nsec: u64,
+}
+
+#[derive(Clone, Copy, Debug, Serialize)]
+struct Duration {
+    sec: i64,
+    nsec: i64,
+}
+
+#[derive(Clone, Copy, Debug, Serialize)]
+struct Vector3 {
+    x: f64,
+    y: f64,
+    z: f64,
+}
+
+#[derive(Clone, Copy, Debug, Serialize)]
+struct Quaternion {
+    x: f64,
+    y: f64,
+    z: f64,
+    w: f64,
+}
+
+#[derive(Clone, Copy, Debug, Serialize)]
+struct Pose {
+    position: Vector3,
+    orientation: Quaternion,
+}
+
+#[derive(Clone, Copy, Debug, Serialize)]
+struct Color {
+    r: f64,
+    g: f64,
+    b: f64,
+    a: f64,
+}
+
+#[derive(Clone, Debug, Serialize)]
+struct SpherePrimitive {
+    pose: Pose,
+    size: Vector3,
+    color: Color,
+}
+
+#[derive(Clone, Debug, Serialize)]
+struct LinePrimitive {
+    /// 0 a strip, 1 a loop, 2 a list of segments.
+    #[serde(rename = "type")]
+    kind: u8,
+    pose: Pose,
+    thickness: f64,
+    scale_invariant: bool,
+    points: Vec<Vector3>,
+    color: Color,
+    colors: [Color; 0],
+    indices: [u32; 0],
+}
+
+#[derive(Clone, Debug, Serialize)]
+struct TextPrimitive {
+    pose: Pose,
+    billboard: bool,
+    font_size: f64,
+    scale_invariant: bool,
+    color: Color,
+    text: String,
+}
+
+/// A primitive kind the scene does not draw: always empty.
+type Unused = [u8; 0];
+
+/// One thing on the scene (`foxglove.SceneEntity`).
+#[derive(Clone, Debug, Serialize)]
+pub struct SceneEntity {
+    timestamp: Time,
+    frame_id: &'static str,
+    id: String,
+    lifetime: Duration,
+    frame_locked: bool,
+    metadata: Unused,
+    arrows: Unused,
+    cubes: Unused,
+    spheres: Vec<SpherePrimitive>,
+    cylinders: Unused,
+    lines: Vec<LinePrimitive>,
+    triangles: Unused,
+    texts: Vec<TextPrimitive>,
+    models: Unused,
+}
+
+/// A message of the scene channel (`foxglove.SceneUpdate`).
+#[derive(Clone, Debug, Serialize)]
+pub struct SceneUpdate {
+    deletions: Unused,
+    entities: Vec<SceneEntity>,
+}
+
+impl SceneUpdate {
+    /// The ids of its entities.
+    pub fn ids(&self) -> impl Iterator<Item = &str> {
+        self.entities.iter().map(|e| e.id.as_str())
+    }
+}
+
 /// The scene so far: what later updates need of earlier messages.
 #[derive(Debug, Default)]
 pub struct Scene {
@@ -45,74 +158,108 @@ pub struct Scene {
     path_segments: u64,
 }
 
-fn time(t_ns: u64) -> Value {
-    json!({"sec": t_ns / 1_000_000_000, "nsec": t_ns % 1_000_000_000})
-}
-
 /// Positions are drawn to the centimetre: enough for a picture, and a third of the file.
 fn cm(x: f64) -> f64 {
     (x * 100.0).round() / 100.0
 }
 
-fn pose(p: [f64; 2]) -> Value {
-    json!({
-        "position": {"x": cm(p[0]), "y": cm(p[1]), "z": 0.0},
-        "orientation": {"x": 0.0, "y": 0.0, "z": 0.0, "w": 1.0}
-    })
+fn point(p: [f64; 2]) -> Vector3 {
+    Vector3 {
+        x: cm(p[0]),
+        y: cm(p[1]),
+        z: 0.0,
+    }
 }
 
-fn color(r: f64, g: f64, b: f64, a: f64) -> Value {
-    json!({"r": r, "g": g, "b": b, "a": a})
+fn pose(p: [f64; 2]) -> Pose {
+    Pose {
+        position: point(p),
+        orientation: Quaternion {
+            x: 0.0,
+            y: 0.0,
+            z: 0.0,
+            w: 1.0,
+        },
+    }
 }
 
-fn point(p: [f64; 2]) -> Value {
-    json!({"x": cm(p[0]), "y": cm(p[1]), "z": 0.0})
+const fn color(r: f64, g: f64, b: f64, a: f64) -> Color {
+    Color { r, g, b, a }
 }
+
+const BEACON_COLOR: Color = color(1.0, 0.55, 0.0, 1.0);
+const AUV_COLOR: Color = color(0.2, 0.5, 1.0, 1.0);
+const ESTIMATE_COLOR: Color = color(0.1, 0.85, 0.3, 1.0);
+const ELLIPSE_COLOR: Color = color(0.1, 0.85, 0.3, 0.9);
+const PATH_COLOR: Color = color(1.0, 0.55, 0.0, 0.8);
+const RAY_COLOR: Color = color(1.0, 0.9, 0.2, 0.9);
+const LABEL_COLOR: Color = color(1.0, 1.0, 1.0, 1.0);
 
 /// An entity with no primitives yet.
-fn entity(t_ns: u64, id: &str, lifetime_s: f64) -> Value {
-    json!({
-        "timestamp": time(t_ns),
-        "frame_id": FRAME,
-        "id": id,
-        "lifetime": {
-            "sec": lifetime_s.trunc() as i64,
-            "nsec": (lifetime_s.fract() * 1e9).round() as i64
+fn entity(t_ns: u64, id: String, lifetime_s: f64) -> SceneEntity {
+    SceneEntity {
+        timestamp: Time {
+            sec: t_ns / 1_000_000_000,
+            nsec: t_ns % 1_000_000_000,
         },
-        "frame_locked": false,
-        "metadata": [],
-        "arrows": [], "cubes": [], "spheres": [], "cylinders": [], "lines": [],
-        "triangles": [], "texts": [], "models": []
-    })
+        frame_id: FRAME,
+        id,
+        lifetime: Duration {
+            sec: lifetime_s.trunc() as i64,
+            nsec: (lifetime_s.fract() * 1e9).round() as i64,
+        },
+        frame_locked: false,
+        metadata: [],
+        arrows: [],
+        cubes: [],
+        spheres: Vec::new(),
+        cylinders: [],
+        lines: Vec::new(),
+        triangles: [],
+        texts: Vec::new(),
+        models: [],
+    }
 }
 
-fn sphere(p: [f64; 2], size_m: f64, c: Value) -> Value {
-    json!({"pose": pose(p), "size": {"x": size_m, "y": size_m, "z": size_m}, "color": c})
+fn sphere(p: [f64; 2], size_m: f64, color: Color) -> SpherePrimitive {
+    SpherePrimitive {
+        pose: pose(p),
+        size: Vector3 {
+            x: size_m,
+            y: size_m,
+            z: size_m,
+        },
+        color,
+    }
 }
 
-/// Line type 0 is a strip, 1 a loop, 2 a list of segments.
-fn line(kind: u8, points: &[[f64; 2]], thickness_px: f64, c: Value) -> Value {
-    json!({
-        "type": kind,
-        "pose": pose([0.0, 0.0]),
-        "thickness": thickness_px,
-        "scale_invariant": true,
-        "points": points.iter().map(|p| point(*p)).collect::<Vec<_>>(),
-        "color": c,
-        "colors": [],
-        "indices": []
-    })
+fn line(
+    kind: u8,
+    points: impl IntoIterator<Item = [f64; 2]>,
+    thickness_px: f64,
+    color: Color,
+) -> LinePrimitive {
+    LinePrimitive {
+        kind,
+        pose: pose([0.0, 0.0]),
+        thickness: thickness_px,
+        scale_invariant: true,
+        points: points.into_iter().map(point).collect(),
+        color,
+        colors: [],
+        indices: [],
+    }
 }
 
-fn label(p: [f64; 2], text: &str) -> Value {
-    json!({
-        "pose": pose([p[0], p[1] + 12.0]),
-        "billboard": true,
-        "font_size": 14.0,
-        "scale_invariant": true,
-        "color": color(1.0, 1.0, 1.0, 1.0),
-        "text": text
-    })
+fn label(p: [f64; 2], text: &str) -> TextPrimitive {
+    TextPrimitive {
+        pose: pose([p[0], p[1] + 12.0]),
+        billboard: true,
+        font_size: 14.0,
+        scale_invariant: true,
+        color: LABEL_COLOR,
+        text: text.to_owned(),
+    }
 }
 
 /// The 1-σ ellipse of the covariance `[xx, xy, yy]` around `centre`.
@@ -133,14 +280,17 @@ pub fn ellipse(centre: [f64; 2], covariance: [f64; 3]) -> Vec<[f64; 2]> {
         .collect()
 }
 
-fn update(entities: Vec<Value>) -> Value {
-    json!({"deletions": [], "entities": entities})
+fn update(entities: Vec<SceneEntity>) -> SceneUpdate {
+    SceneUpdate {
+        deletions: [],
+        entities,
+    }
 }
 
 impl Scene {
-    /// The scene update (its time and JSON) that a message on `key` brings, if it moves anything.
-    /// `json` is the message's JSON form ([`wire::json::decode_json`]).
-    pub fn on_message(&mut self, key: &Key<'_>, json: &Value) -> Option<(u64, Value)> {
+    /// The scene update (its time and the update) that a message on `key` brings, if it moves
+    /// anything. `json` is the message's JSON form ([`wire::json::decode_json`]).
+    pub fn on_message(&mut self, key: &Key<'_>, json: &Value) -> Option<(u64, SceneUpdate)> {
         let t_ns = json["header"]["t_ns"].as_u64()?;
         let xy = |v: &Value| -> Option<[f64; 2]> { Some([v[0].as_f64()?, v[1].as_f64()?]) };
         match key {
@@ -157,24 +307,19 @@ impl Scene {
                 }
                 self.truths.insert((*node).to_owned(), p);
                 let beacon = *node == wire::table::BEACON;
-                let mut vehicle = entity(t_ns, &format!("vehicle/{node}"), 0.0);
-                vehicle["spheres"] = json!([sphere(
-                    p,
-                    if beacon { 10.0 } else { 8.0 },
-                    if beacon {
-                        color(1.0, 0.55, 0.0, 1.0)
-                    } else {
-                        color(0.2, 0.5, 1.0, 1.0)
-                    }
-                )]);
-                vehicle["texts"] = json!([label(p, node)]);
+                let mut vehicle = entity(t_ns, format!("vehicle/{node}"), 0.0);
+                vehicle.spheres.push(if beacon {
+                    sphere(p, 10.0, BEACON_COLOR)
+                } else {
+                    sphere(p, 8.0, AUV_COLOR)
+                });
+                vehicle.texts.push(label(p, node));
                 let mut entities = vec![vehicle];
                 if beacon {
                     if let Some(last) = self.beacon_last.filter(|l| *l != p) {
                         let mut segment =
-                            entity(t_ns, &format!("beacon-path/{}", self.path_segments), 0.0);
-                        segment["lines"] =
-                            json!([line(2, &[last, p], 2.0, color(1.0, 0.55, 0.0, 0.8))]);
+                            entity(t_ns, format!("beacon-path/{}", self.path_segments), 0.0);
+                        segment.lines.push(line(2, [last, p], 2.0, PATH_COLOR));
                         self.path_segments += 1;
                         entities.push(segment);
                     }
@@ -186,14 +331,10 @@ impl Scene {
                 let p = xy(&json["position_m"])?;
                 let c = &json["covariance_m2"];
                 let covariance = [c[0].as_f64()?, c[1].as_f64()?, c[2].as_f64()?];
-                let mut e = entity(t_ns, &format!("estimate/{auv}"), 0.0);
-                e["spheres"] = json!([sphere(p, 4.0, color(0.1, 0.85, 0.3, 1.0))]);
-                e["lines"] = json!([line(
-                    1,
-                    &ellipse(p, covariance),
-                    2.0,
-                    color(0.1, 0.85, 0.3, 0.9)
-                )]);
+                let mut e = entity(t_ns, format!("estimate/{auv}"), 0.0);
+                e.spheres.push(sphere(p, 4.0, ESTIMATE_COLOR));
+                e.lines
+                    .push(line(1, ellipse(p, covariance), 2.0, ELLIPSE_COLOR));
                 Some((t_ns, update(vec![e])))
             }
             Key::AcousticTx(node) if *node == wire::table::BEACON => {
@@ -213,10 +354,10 @@ impl Scene {
                 }
                 let mut e = entity(
                     t_ns,
-                    &format!("ping/{}", ping["seq"].as_u64().unwrap_or(0)),
+                    format!("ping/{}", ping["seq"].as_u64().unwrap_or(0)),
                     PING_SHOWN_S,
                 );
-                e["lines"] = json!([line(2, &rays, 1.5, color(1.0, 0.9, 0.2, 0.9))]);
+                e.lines.push(line(2, rays, 1.5, RAY_COLOR));
                 Some((t_ns, update(vec![e])))
             }
             _ => None,
@@ -227,6 +368,7 @@ impl Scene {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use serde_json::json;
 
     /// Checks `value` against the parts of JSON Schema that Foxglove's schema uses: types, required
     /// properties, items, constants of a `oneOf`.
@@ -307,7 +449,13 @@ mod tests {
                 &json!({"header": {"t_ns": 1, "seq": 1}, "frame": {"Report": {}}})
             )
             .is_none());
-        let updates: Vec<(u64, Value)> = updates.drain(..).map(Option::unwrap).collect();
+        let updates: Vec<(u64, Value)> = updates
+            .drain(..)
+            .map(|u| {
+                let (t, u) = u.unwrap();
+                (t, serde_json::to_value(&u).unwrap())
+            })
+            .collect();
         for (t, u) in &updates {
             check(&schema, u, &format!("update at {t}"));
         }
