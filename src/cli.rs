@@ -66,6 +66,17 @@ pub enum Command {
     /// Reproduce published experiments.
     #[command(subcommand)]
     Experiment(ExperimentCommand),
+    /// Write a new frame key (256 random bits, 64 hexadecimal digits, mode 0600) for a mission's
+    /// `[security] frame_key_file`.
+    Keygen(KeygenArgs),
+}
+
+/// `navstack keygen`'s command line.
+#[derive(Debug, clap::Args)]
+pub struct KeygenArgs {
+    /// Where to write the key; it must not exist yet.
+    #[arg(long, value_name = "FILE")]
+    pub out: std::path::PathBuf,
 }
 
 #[derive(Debug, Subcommand)]

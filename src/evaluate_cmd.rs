@@ -228,6 +228,8 @@ impl Statuses {
                     restarts,
                     rejected_inputs: by_key.values().sum(),
                     rejected_by_key: by_key,
+                    // Not in a process's status message: only `navstack run` has them.
+                    frames_rejected: BTreeMap::new(),
                     input_lateness_ms: None,
                 })
             })

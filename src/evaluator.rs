@@ -10,12 +10,12 @@ use navcore::mission::Mission;
 use serde::Serialize;
 use wire::acoustic::AcousticFrame;
 use wire::channel::{Reception, Transmit};
+use wire::keys;
 use wire::nav::{Estimate, PlannerState};
 use wire::node::{decode_checked, Node, NodeError, Outbox, Refusal};
 use wire::sim::Stop;
 use wire::table::{members, NodeTable, BEACON};
 use wire::vehicle::Truth;
-use wire::{decode, keys};
 
 /// One AUV at one step t_k = kτ, k = 1..=T.
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
@@ -273,7 +273,8 @@ impl Node for Evaluator {
             Some(keys::Key::PlannerState) => decode_checked(payload).map(Input::State),
             Some(keys::Key::AcousticTx(node)) => {
                 let tx: Transmit = decode_checked(payload)?;
-                let frame = decode::<AcousticFrame>(&tx.frame)?;
+                // Sealed or not (`[security]`): what was sent is counted; its receivers judge it.
+                let (frame, _) = wire::acoustic::decode_frame(&tx.frame)?;
                 Ok(Input::Transmit(node.to_owned(), frame))
             }
             Some(keys::Key::AcousticRx(node)) => {

@@ -22,6 +22,31 @@ mod summary;
 mod sweep_cmd;
 mod view_cmd;
 
+/// `navstack keygen`: a new frame key from the system's entropy, created private (0600), never over
+/// an existing file.
+fn keygen(args: &cli::KeygenArgs) -> anyhow::Result<()> {
+    use anyhow::Context;
+    use std::io::{Read, Write};
+    use std::os::unix::fs::OpenOptionsExt;
+    let mut key = [0u8; wire::auth::KEY_BYTES];
+    std::fs::File::open("/dev/urandom")
+        .and_then(|mut f| f.read_exact(&mut key))
+        .context("reading /dev/urandom")?;
+    let mut file = std::fs::OpenOptions::new()
+        .write(true)
+        .create_new(true)
+        .mode(0o600)
+        .open(&args.out)
+        .with_context(|| format!("creating `{}` (it must not exist yet)", args.out.display()))?;
+    file.write_all(wire::auth::FrameKey::text(&key).as_bytes())
+        .with_context(|| format!("writing `{}`", args.out.display()))?;
+    eprintln!(
+        "navstack: wrote a frame key to `{}`; give it to every vehicle of the mission, and nobody else",
+        args.out.display()
+    );
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = cli::Cli::parse();
     if matches!(
@@ -64,6 +89,7 @@ fn main() -> ExitCode {
         cli::Command::Experiment(cli::ExperimentCommand::Paper(args)) => {
             experiment::run_paper(&args)
         }
+        cli::Command::Keygen(args) => keygen(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -43,6 +43,8 @@ struct Process {
     restarts: u32,
     /// Payloads refused by earlier incarnations (restarted processes), per key.
     carried: BTreeMap<String, u64>,
+    /// Frames refused by earlier incarnations, per kind.
+    carried_frames: BTreeMap<String, u64>,
     /// The network namespace it runs in (`rehearse --netns`), or the launcher's.
     netns: Option<String>,
     /// A vehicle's bus: it runs until the other processes have stopped, and is then asked to stop.
@@ -113,6 +115,12 @@ pub(crate) struct ProcessReport {
     pub rejected_inputs: u64,
     /// The same, per key.
     pub rejected_by_key: BTreeMap<String, u64>,
+    /// Of those, the acoustic frames refused for their tag or freshness (`[security]
+    /// frame_key_file`), per kind: `unauthenticated` (no tag, or a wrong one: forged, altered, from
+    /// another address), `replayed` (a sequence number already accepted), `out_of_window` (a time too
+    /// far from the receiver's clock). Absent when none were.
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub frames_rejected: BTreeMap<String, u64>,
     /// Wall clock: how late its inputs arrived after the time in their header (ms; the last
     /// incarnation's): for a localizer's dead reckoning and receptions, one bus hop plus the
     /// publisher's waking.
@@ -295,6 +303,7 @@ pub(crate) fn run_layout(args: &RunArgs, rehearsal: Option<&Rehearsal>) -> anyho
         (None, None) => std::fs::write(&mission_file, missions::DEFAULT_MISSION),
     }
     .with_context(|| format!("writing `{}`", mission_file.display()))?;
+    copy_frame_key(args.mission.as_deref(), &mission, &out)?;
 
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
@@ -954,6 +963,7 @@ async fn launch(
             status_file,
             restarts: 0,
             carried: BTreeMap::new(),
+            carried_frames: BTreeMap::new(),
             outlives: spec.bus.is_none(),
             netns: spec.netns,
         });
@@ -1146,8 +1156,12 @@ async fn restart(
     mission: &Mission,
     out: &Path,
 ) -> anyhow::Result<()> {
-    for (key, n) in read_status(&p.status_file).1 {
+    let (by_key, frames) = read_status(&p.status_file);
+    for (key, n) in by_key {
         *p.carried.entry(key).or_insert(0) += n;
+    }
+    for (kind, n) in frames {
+        *p.carried_frames.entry(kind).or_insert(0) += n;
     }
     let _ = std::fs::remove_file(&p.status_file);
     let mut args = p.args.clone();
@@ -1180,20 +1194,69 @@ fn status_json(path: &Path) -> Option<serde_json::Value> {
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
 }
 
-/// A status file's refusal counts: the total and per key (none if it is missing or unreadable).
-fn read_status(path: &Path) -> (u64, BTreeMap<String, u64>) {
-    let Some(json) = status_json(path) else {
-        return (0, BTreeMap::new());
+/// The mission's frame key file (`[security] frame_key_file`), relative to the mission file, copied to
+/// the same place relative to the run's copy of it (mode 0600), so that the processes find it there.
+fn copy_frame_key(
+    mission_path: Option<&Path>,
+    mission: &Mission,
+    out: &Path,
+) -> anyhow::Result<()> {
+    let Some(file) = &mission.security.frame_key_file else {
+        return Ok(());
     };
-    let by_key: BTreeMap<String, u64> = json["rejected_by_key"]
-        .as_object()
-        .map(|o| {
-            o.iter()
-                .map(|(k, v)| (k.clone(), v.as_u64().unwrap_or(0)))
-                .collect()
-        })
-        .unwrap_or_default();
-    (by_key.values().sum(), by_key)
+    let relative = Path::new(file);
+    if relative.is_absolute() {
+        return Ok(());
+    }
+    if !relative.components().all(|c| {
+        matches!(
+            c,
+            std::path::Component::Normal(_) | std::path::Component::CurDir
+        )
+    }) {
+        return Err(missions::BadInput(format!(
+            "[security] frame_key_file `{file}`: give a path inside the mission file's directory, or an absolute one (the run copies the mission file to its own directory)"
+        ))
+        .into());
+    }
+    let from = mission_path
+        .and_then(Path::parent)
+        .unwrap_or(Path::new("."))
+        .join(relative);
+    let to = out.join(relative);
+    if let Some(dir) = to.parent() {
+        std::fs::create_dir_all(dir).with_context(|| format!("creating `{}`", dir.display()))?;
+    }
+    std::fs::copy(&from, &to).with_context(|| {
+        format!(
+            "copying the frame key `{}` to `{}`",
+            from.display(),
+            to.display()
+        )
+    })?;
+    use std::os::unix::fs::PermissionsExt;
+    std::fs::set_permissions(&to, std::fs::Permissions::from_mode(0o600))
+        .with_context(|| format!("making `{}` private", to.display()))?;
+    Ok(())
+}
+
+/// A status file's refusal counts: per key, and the acoustic frames refused for their tag or
+/// freshness per kind (none if it is missing or unreadable).
+fn read_status(path: &Path) -> (BTreeMap<String, u64>, BTreeMap<String, u64>) {
+    let Some(json) = status_json(path) else {
+        return (BTreeMap::new(), BTreeMap::new());
+    };
+    let counts = |field: &str| -> BTreeMap<String, u64> {
+        json[field]
+            .as_object()
+            .map(|o| {
+                o.iter()
+                    .map(|(k, v)| (k.clone(), v.as_u64().unwrap_or(0)))
+                    .collect()
+            })
+            .unwrap_or_default()
+    };
+    (counts("rejected_by_key"), counts("frames_rejected"))
 }
 
 /// Waits until some process exits unsuccessfully (never resolves while all run or exit cleanly);
@@ -1267,9 +1330,12 @@ async fn finish(processes: &mut [Process], ended: bool, wall: bool) -> Vec<Proce
     let mut reports = Vec::new();
     for (i, p) in processes.iter_mut().enumerate() {
         let (pid, status) = statuses.remove(&i).unwrap_or_default();
-        let (_, mut by_key) = read_status(&p.status_file);
+        let (mut by_key, mut frames_rejected) = read_status(&p.status_file);
         for (key, n) in &p.carried {
             *by_key.entry(key.clone()).or_insert(0) += n;
+        }
+        for (kind, n) in &p.carried_frames {
+            *frames_rejected.entry(kind.clone()).or_insert(0) += n;
         }
         reports.push(ProcessReport {
             name: p.name.clone(),
@@ -1278,6 +1344,7 @@ async fn finish(processes: &mut [Process], ended: bool, wall: bool) -> Vec<Proce
             restarts: p.restarts,
             rejected_inputs: by_key.values().sum(),
             rejected_by_key: by_key,
+            frames_rejected,
             input_lateness_ms: wall
                 .then(|| status_json(&p.status_file).map(|j| j["input_lateness_ms"].clone()))
                 .flatten(),

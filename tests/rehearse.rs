@@ -676,3 +676,42 @@ fn the_gateways_are_back_within_5_s_of_modems_gone_for_30_s() {
     assert!(rehearsed[0] < 2.0 * lockstep[0] + 3.0);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+#[cfg_attr(
+    not(feature = "slow-tests"),
+    ignore = "slow: a 40 s rehearsal; run with --features slow-tests"
+)]
+fn sealed_frames_pass_through_the_modem_gateways_and_modem_sim() {
+    let dir = tempfile_dir("rehearse-sealed");
+    let key = dir.join("frame.key");
+    let keygen = Command::new(NAVSTACK)
+        .args(["keygen", "--out"])
+        .arg(&key)
+        .output()
+        .expect("navstack keygen");
+    assert!(keygen.status.success());
+    let m = dir.join("sealed.toml");
+    std::fs::write(
+        &m,
+        std::fs::read_to_string(mission(TWO_AUVS)).unwrap()
+            + "\n[security]\nframe_key_file = \"frame.key\"\n",
+    )
+    .unwrap();
+    let (run, _, stdout, stderr) = start_rehearsal(&m, "micromodem", SCALE, &[], &dir);
+    let report = report_of(run, &stdout, &stderr, Duration::from_secs(180));
+    assert_eq!(report["completed"], true);
+    // Every ping and report was sealed by its sender, carried by the gateways and modem-sim (a
+    // 26-byte ping in one 32-byte rate-0 frame), and its tag and freshness passed at the receiver.
+    for p in report["processes"].as_array().expect("processes") {
+        assert!(p.get("frames_rejected").is_none(), "{p}");
+    }
+    for link in report["links"].as_array().expect("links") {
+        assert!(link["delivered"].as_u64().unwrap() > 10, "{link}");
+    }
+    let lockstep = lockstep_rms(&m, &dir.join("lockstep"));
+    for (r, l) in rms(&report).iter().zip(&lockstep) {
+        assert!(*r < 2.0 * l + 1.0, "rehearsed {r} m against lockstep {l} m");
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}

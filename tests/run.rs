@@ -599,3 +599,75 @@ fn a_process_stopped_by_sigterm_in_lockstep_ends_the_run_at_once_naming_it() {
     );
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// `[security] frame_key_file`: every ping and report crosses the emulator sealed and is checked by its
+/// receiver. Nothing is refused, and the run's errors and link counts are those of the same mission
+/// without a key (the channel's draws do not depend on a frame's length); only the digest differs, as
+/// the emulator's folds in the frames' bytes. A missing or malformed key file is refused up front,
+/// naming it.
+#[test]
+fn with_a_frame_key_every_frame_is_sealed_checked_and_nothing_else_changes() {
+    let dir = out_dir("sealed");
+    std::fs::create_dir_all(&dir).unwrap();
+    let key = dir.join("frame.key");
+    let keygen = navstack(&["keygen", "--out", key.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(keygen.status.success(), "{keygen:?}");
+    use std::os::unix::fs::PermissionsExt;
+    assert_eq!(
+        std::fs::metadata(&key).unwrap().permissions().mode() & 0o777,
+        0o600
+    );
+    // keygen never writes over a key.
+    assert!(!navstack(&["keygen", "--out", key.to_str().unwrap()])
+        .output()
+        .unwrap()
+        .status
+        .success());
+    let text = std::fs::read_to_string("config/default.toml").unwrap()
+        + "\n[security]\nframe_key_file = \"frame.key\"\n";
+    let mission = dir.join("sealed.toml");
+    std::fs::write(&mission, text).unwrap();
+    let sealed = run_mission(Some(mission.to_str().unwrap()), &dir.join("run"), &[]);
+    let plain_dir = out_dir("sealed-plain");
+    let plain = run_mission(None, &plain_dir, &[]);
+    assert_eq!(sealed["auvs"], plain["auvs"]);
+    assert_eq!(sealed["links"], plain["links"]);
+    assert_eq!(sealed["mission"], plain["mission"]);
+    for p in sealed["processes"].as_array().unwrap() {
+        assert_eq!(p["rejected_inputs"], 0, "{p}");
+        assert!(p.get("frames_rejected").is_none(), "{p}");
+    }
+    // The frames on the bus were sealed: the recording's pings are 8 bytes longer than the plain run's.
+    let ping_len = |run: &Path| {
+        let bytes = std::fs::read(run.join("run.mcap")).unwrap();
+        let samples = navstack::recording::raw_samples(&bytes).unwrap();
+        let (_, tx) = samples
+            .iter()
+            .find(|(_, s)| s.key.ends_with("/acoustic/tx/beacon"))
+            .expect("a ping");
+        let tx: wire::channel::Transmit = wire::decode(&tx.payload).unwrap();
+        tx.frame.len()
+    };
+    assert_eq!(
+        ping_len(&dir.join("run")),
+        ping_len(&plain_dir) + wire::auth::TAG_BYTES
+    );
+
+    // A key file that is missing, or not a key: exit 2, naming the file.
+    std::fs::write(&key, "not a key\n").unwrap();
+    for case in ["malformed", "missing"] {
+        let output = navstack(&["run", mission.to_str().unwrap(), "--out"])
+            .arg(dir.join(format!("run-{case}")))
+            .output()
+            .unwrap();
+        assert_eq!(output.status.code(), Some(2), "{case}");
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(
+            stderr.contains("frame_key_file") && stderr.contains("frame.key"),
+            "{case}: {stderr}"
+        );
+        std::fs::remove_file(&key).unwrap_or_default();
+    }
+}

@@ -157,3 +157,23 @@ def test_the_readmes_real_frame_decodes_as_echo_showed_it():
     frame = decode_frame(bytes.fromhex(line["msg"]["frame_hex"]))
     assert frame.json() == line["msg"]["frame"]
     assert frame.value == BeaconPing(0, 2, 20_000_000, (11402, 12445), (-76, 129))
+
+
+# The sealed vectors of crates/wire/tests/golden.rs (`sealed_frames`): key 00 01 … 1f, the ping sealed by
+# address 0, the report by address 2.
+GOLDEN_SEALED_PING = "040000cf0580e3bae41af2c001896aac0203c323e3ae142ab1ac"
+GOLDEN_SEALED_REPORT = "040102ac0280bcc1960b9f8d0680dc0b649c03808001d7f1313d722a6623"
+
+
+def test_sealed_frames_decode_as_the_frame_and_their_tags_check():
+    from navstack_client.messages import decode_frame, frame_tag_ok
+
+    key = bytes(range(32))
+    for sender, plain, sealed in [(0, GOLDEN_PING, GOLDEN_SEALED_PING), (2, GOLDEN_REPORT, GOLDEN_SEALED_REPORT)]:
+        sealed_bytes = bytes.fromhex(sealed)
+        assert decode_frame(sealed_bytes) == decode_frame(bytes.fromhex(plain))
+        assert frame_tag_ok(key, sender, sealed_bytes)
+        assert not frame_tag_ok(key, sender + 1, sealed_bytes)
+        altered = bytearray(sealed_bytes)
+        altered[3] ^= 1
+        assert not frame_tag_ok(key, sender, bytes(altered))

@@ -304,8 +304,9 @@ impl GatewayNode {
                 self.set_state(now_ns, LinkState::Configuring);
             }
             ModemEvent::Received(r) => {
-                let ping = match wire::decode::<AcousticFrame>(&r.payload) {
-                    Ok(AcousticFrame::Ping(p)) => Some(p.seq),
+                // Sealed or not: the gateway carries frames, the localizer judges them.
+                let ping = match wire::acoustic::decode_frame(&r.payload) {
+                    Ok((AcousticFrame::Ping(p), _)) => Some(p.seq),
                     _ => None,
                 };
                 let is_ping = ping.is_some();

@@ -17,6 +17,7 @@ use navcore::scenario::Scenario;
 use navcore::Vec2;
 
 use wire::acoustic::{self, AcousticFrame, BeaconPing, ErrorReport};
+use wire::auth::{FrameKey, Freshness};
 use wire::channel::{Reception, Transmit};
 use wire::nav::{ModelEllipse, PlannedPath, PlannerState};
 use wire::node::{decode_checked, Digest, Node, NodeError, Outbox, Refusal};
@@ -79,6 +80,8 @@ pub struct BeaconPlanner {
     speed_mps: f64,
     /// The last step decided.
     last_step: Option<usize>,
+    /// With the mission's frame key, pings go out sealed ([`wire::auth`]).
+    frame_key: Option<FrameKey>,
 }
 
 impl BeaconPlanner {
@@ -106,7 +109,17 @@ impl BeaconPlanner {
             speed_mps: mission.beacon.speed_mps,
             mission: mission.clone(),
             last_step: None,
+            frame_key: mission
+                .security
+                .frame_key
+                .as_ref()
+                .map(|k| FrameKey::new(&k.0)),
         }
+    }
+
+    /// The frame key pings are sealed with and reports opened with, if the mission has one.
+    pub fn frame_key(&self) -> Option<&FrameKey> {
+        self.frame_key.as_ref()
     }
 
     /// An AUV's error report, received at `t_s`: it replaces the model of that AUV.
@@ -233,22 +246,35 @@ impl BeaconPlanner {
         let velocity = heading * self.speed_mps;
         let at = position + velocity * delay_s;
         let t_ns = nav.header.t_ns + wire::ns_from_s(delay_s);
+        let frame = encode(&AcousticFrame::Ping(BeaconPing {
+            beacon: BEACON_ADDRESS,
+            seq: k as u16,
+            tx_time_us: t_ns / 1000,
+            position_cm: [acoustic::cm_from_m(at.x), acoustic::cm_from_m(at.y)],
+            velocity_cm_s: [
+                acoustic::cm_s_from_m_s(velocity.x),
+                acoustic::cm_s_from_m_s(velocity.y),
+            ],
+        }));
+        let frame = match &self.frame_key {
+            None => frame,
+            Some(key) => key.seal(BEACON_ADDRESS, frame),
+        };
+        if frame.len() > acoustic::MAX_PING_BYTES {
+            // Only with a frame key, beyond ±167 km or 51 days (`wire::auth`): the modem refuses it.
+            tracing::error!(
+                bytes = frame.len(),
+                "ping {k} is longer than a Micro-Modem rate-0 frame ({} bytes)",
+                acoustic::MAX_PING_BYTES
+            );
+        }
         Transmit {
             header: Header {
                 t_ns,
                 seq: k as u64,
             },
             from: BEACON_ADDRESS,
-            frame: encode(&AcousticFrame::Ping(BeaconPing {
-                beacon: BEACON_ADDRESS,
-                seq: k as u16,
-                tx_time_us: t_ns / 1000,
-                position_cm: [acoustic::cm_from_m(at.x), acoustic::cm_from_m(at.y)],
-                velocity_cm_s: [
-                    acoustic::cm_s_from_m_s(velocity.x),
-                    acoustic::cm_s_from_m_s(velocity.y),
-                ],
-            })),
+            frame,
         }
     }
 
@@ -282,8 +308,8 @@ impl BeaconPlanner {
 /// One input of the planner.
 #[derive(Clone, Debug, PartialEq)]
 pub enum Input {
-    /// An AUV's error report, from the beacon's modem.
-    Report(ErrorReport),
+    /// An AUV's error report, from the beacon's modem, and when it arrived (ns).
+    Report(ErrorReport, u64),
     /// The beacon's navigation fix.
     Nav(NavFix),
 }
@@ -300,6 +326,8 @@ pub struct PlannerNode {
     state_key: String,
     plan_key: String,
     plan_published: bool,
+    /// With a frame key: which reports are fresh.
+    freshness: Option<Freshness>,
 }
 
 impl PlannerNode {
@@ -315,6 +343,11 @@ impl PlannerNode {
             state_key: keys::planner_state(name),
             plan_key: keys::planned_path(name),
             plan_published: false,
+            freshness: mission
+                .security
+                .frame_key
+                .is_some()
+                .then(|| Freshness::new(wire::ns_from_s(mission.security.freshness_window_s))),
         }
     }
 }
@@ -345,8 +378,12 @@ impl Node for PlannerNode {
     fn decode(&self, key: &str, payload: &[u8]) -> Result<Input, Refusal> {
         if key == self.rx_key {
             let reception: Reception = decode_checked(payload)?;
-            match decode::<AcousticFrame>(&reception.frame)? {
-                AcousticFrame::Report(report) => Ok(Input::Report(report)),
+            let frame = match self.planner.frame_key() {
+                None => &reception.frame[..],
+                Some(key) => key.open(reception.from, &reception.frame)?,
+            };
+            match decode::<AcousticFrame>(frame)? {
+                AcousticFrame::Report(report) => Ok(Input::Report(report, reception.arrival_ns)),
                 AcousticFrame::Ping(ping) => Err(Refusal::Unexpected(format!(
                     "a ping (from modem address {}) on the beacon's receptions",
                     ping.beacon
@@ -383,10 +420,19 @@ impl Node for PlannerNode {
         }
         let (reports, fixes): (Vec<Input>, Vec<Input>) = inputs
             .into_iter()
-            .partition(|i| matches!(i, Input::Report(_)));
+            .partition(|i| matches!(i, Input::Report(..)));
         for input in reports.into_iter().chain(fixes) {
             match input {
-                Input::Report(report) => {
+                Input::Report(report, arrival_ns) => {
+                    if let Some(freshness) = &mut self.freshness {
+                        let time_ns = report.time_us.saturating_mul(1000);
+                        if let Err(e) =
+                            freshness.accept(report.auv, report.seq, time_ns, arrival_ns)
+                        {
+                            out.reject_frame(self.rx_key.clone(), &e);
+                            continue;
+                        }
+                    }
                     if let Err(e) = self.planner.on_report(&report) {
                         out.reject(self.rx_key.clone(), e);
                     }
@@ -562,5 +608,92 @@ mod tests {
         for (cm, m) in ping.position_cm.iter().zip(expected) {
             assert_eq!(*cm, acoustic::cm_from_m(m));
         }
+    }
+
+    #[test]
+    fn with_a_frame_key_pings_go_out_sealed_and_only_genuine_fresh_reports_count() {
+        use wire::auth::FrameKey;
+        use wire::channel::Reception;
+        let bytes = [7u8; 32];
+        let key = FrameKey::new(&bytes);
+        let text = include_str!("../../../config/paper-1auv.toml").to_owned()
+            + "\n[security]\nframe_key_file = \"frame.key\"\n";
+        let mut m = Mission::parse(&text, "t").expect("valid");
+        m.security.frame_key = Some(navcore::mission::FrameKeyBytes(bytes));
+        let mut node = PlannerNode::new(&m);
+        let b = m.beacon_start();
+
+        // The ping is sealed by the beacon (address 0), and fits a Micro-Modem rate-0 frame.
+        let mut out = Outbox::default();
+        node.step(
+            10_000_000_000,
+            vec![Input::Nav(nav(1, b.position_m, 0.0))],
+            &mut out,
+        )
+        .unwrap();
+        let ping = out
+            .publications
+            .iter()
+            .find(|p| p.key == node.tx_key)
+            .unwrap();
+        let tx: Transmit = decode(&ping.payload).unwrap();
+        assert!(
+            tx.frame.len() <= acoustic::MAX_PING_BYTES,
+            "{} bytes",
+            tx.frame.len()
+        );
+        assert!(matches!(
+            decode::<AcousticFrame>(key.open(0, &tx.frame).unwrap()).unwrap(),
+            AcousticFrame::Ping(p) if p.seq == 1
+        ));
+
+        let report = |seq: u16, time_s: f64, arrival_s: f64, with: &FrameKey| {
+            let frame = encode(&AcousticFrame::Report(ErrorReport {
+                auv: 1,
+                seq,
+                time_us: (time_s * 1e6) as u64,
+                position_cm: [0, 0],
+                minor_sigma_cm: 100,
+                major_sigma_cm: 200,
+                minor_axis_angle: 0,
+            }));
+            encode(&Reception {
+                header: Header {
+                    t_ns: (arrival_s * 1e9) as u64,
+                    seq: u64::from(seq),
+                },
+                from: 1,
+                arrival_ns: (arrival_s * 1e9) as u64,
+                frame: with.seal(1, frame),
+            })
+        };
+        // A report sealed with another key is refused before the node sees it.
+        let refusal = node
+            .decode(
+                &node.rx_key.clone(),
+                &report(1, 10.2, 10.4, &FrameKey::new(&[8; 32])),
+            )
+            .unwrap_err();
+        assert_eq!(refusal.frame_kind(), Some("unauthenticated"));
+        // A genuine one counts; the same again, and a genuine one 30 s late, do not.
+        let rx_key = node.rx_key.clone();
+        let inputs = [
+            report(1, 10.2, 10.4, &key),
+            report(1, 10.2, 10.4, &key),
+            report(2, 20.2, 50.4, &key),
+        ]
+        .iter()
+        .map(|payload| node.decode(&rx_key, payload).unwrap())
+        .collect();
+        let before = node.digest();
+        let mut out = Outbox::default();
+        node.step(60_000_000_000, inputs, &mut out).unwrap();
+        let kinds: Vec<_> = out.rejections.iter().map(|r| r.frame_kind).collect();
+        assert_eq!(kinds, vec![Some("replayed"), Some("out_of_window")]);
+        assert_ne!(
+            node.digest(),
+            before,
+            "the genuine report replaced the model"
+        );
     }
 }

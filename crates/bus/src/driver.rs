@@ -209,6 +209,7 @@ fn write_status(path: &std::path::Path, status: &NodeStatus, rejections: &Reject
         "accepted": status.accepted,
         "rejected_inputs": status.rejected_total(),
         "rejected_by_key": rejected,
+        "frames_rejected": rejections.frames_rejected(),
         "stopped": status.stopped,
     });
     let tmp = path.with_extension("json.tmp");
@@ -241,13 +242,14 @@ fn decode_for<N: Node>(
 /// Counts what the node refused itself.
 fn count_node_rejections(out: &Outbox, rejections: &Rejections) {
     for r in &out.rejections {
-        rejections.reject(
-            &r.key,
-            &Refusal::Invalid {
-                message: "input",
-                reason: r.reason.clone(),
-            },
-        );
+        let why = Refusal::Invalid {
+            message: "input",
+            reason: r.reason.clone(),
+        };
+        match r.frame_kind {
+            None => rejections.reject(&r.key, &why),
+            Some(kind) => rejections.reject_frame(&r.key, kind, &why),
+        }
     }
 }
 

@@ -24,6 +24,8 @@ const LOG_EVERY: Duration = Duration::from_secs(5);
 struct Counts {
     accepted: u64,
     rejected: BTreeMap<String, u64>,
+    /// Acoustic frames refused for their tag or freshness, per kind (also counted in `rejected`).
+    frames: BTreeMap<&'static str, u64>,
     last_log: Option<Instant>,
     unlogged: u64,
     /// How late inputs arrived after the time in their header (wall-clock ms), the latest
@@ -69,6 +71,9 @@ impl Rejections {
             OTHER_KEYS
         };
         *c.rejected.entry(entry.to_owned()).or_insert(0) += 1;
+        if let Some(kind) = why.frame_kind() {
+            *c.frames.entry(kind).or_insert(0) += 1;
+        }
         let now = Instant::now();
         if c.last_log
             .is_none_or(|t| now.duration_since(t) >= LOG_EVERY)
@@ -80,6 +85,13 @@ impl Rejections {
         } else {
             c.unlogged += 1;
         }
+    }
+
+    /// Counts an acoustic frame the node refused for its tag or freshness (counter `kind`), as
+    /// [`Self::reject`] counts any refusal.
+    pub fn reject_frame(&self, key: &str, kind: &'static str, why: &Refusal) {
+        self.reject(key, why);
+        *self.lock().frames.entry(kind).or_insert(0) += 1;
     }
 
     /// Counts a payload delivered to the node.
@@ -124,6 +136,12 @@ impl Rejections {
             .iter()
             .map(|(k, n)| (k.clone(), *n))
             .collect()
+    }
+
+    /// Acoustic frames refused for their tag or freshness so far, per kind
+    /// ([`wire::auth::FrameRejection::kind`]), in kind order.
+    pub fn frames_rejected(&self) -> BTreeMap<&'static str, u64> {
+        self.lock().frames.clone()
     }
 
     /// Refusals so far, on every key.

@@ -225,8 +225,27 @@ pub fn load_mission(path: &Path) -> Result<Mission, ProcessError> {
         .file_stem()
         .and_then(|s| s.to_str())
         .unwrap_or("mission");
-    Mission::parse(&text, stem)
-        .map_err(|e| ProcessError::BadInput(format!("mission file `{}`: {e}", path.display())))
+    let mut mission = Mission::parse(&text, stem)
+        .map_err(|e| ProcessError::BadInput(format!("mission file `{}`: {e}", path.display())))?;
+    if let Some(file) = &mission.security.frame_key_file {
+        let key_path = path.parent().unwrap_or(Path::new(".")).join(file);
+        let text = std::fs::read_to_string(&key_path).map_err(|e| {
+            ProcessError::BadInput(format!(
+                "mission file `{}`: [security] frame_key_file `{}`: cannot read it: {e}",
+                path.display(),
+                key_path.display()
+            ))
+        })?;
+        let key = wire::auth::parse_key(&text).map_err(|e| {
+            ProcessError::BadInput(format!(
+                "mission file `{}`: [security] frame_key_file `{}`: {e}",
+                path.display(),
+                key_path.display()
+            ))
+        })?;
+        mission.security.frame_key = Some(navcore::mission::FrameKeyBytes(key));
+    }
+    Ok(mission)
 }
 
 /// The end of a mission (ns): one period after its last step, when every process of a wall-clock run

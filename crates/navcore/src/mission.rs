@@ -198,6 +198,28 @@ pub struct ModemParams {
     pub command_timeout_s: f64,
 }
 
+/// A mission's frame key (256 bits), once read from its file. Its `Debug` does not show it.
+#[derive(Clone, PartialEq, Eq)]
+pub struct FrameKeyBytes(pub [u8; 32]);
+
+impl std::fmt::Debug for FrameKeyBytes {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("FrameKeyBytes(..)")
+    }
+}
+
+/// The `[security]` table: authenticated acoustic frames (DESIGN 5.8).
+#[derive(Clone, Debug, PartialEq)]
+pub struct SecurityParams {
+    /// The frame key's file, as the mission file gives it (relative to the mission file's directory):
+    /// with one, pings and reports are sealed and checked (`wire::auth`).
+    pub frame_key_file: Option<String>,
+    /// How far (s) a frame's own time may be from its receiver's clock (default: τ).
+    pub freshness_window_s: f64,
+    /// The key itself: read by whoever reads the mission file from disk (parsing text reads no file).
+    pub frame_key: Option<FrameKeyBytes>,
+}
+
 /// One survey AUV.
 #[derive(Clone, Debug, PartialEq)]
 pub struct AuvSpec {
@@ -226,6 +248,8 @@ pub struct Mission {
     pub ranging: RangingParams,
     /// The modems of the field and of rehearsals.
     pub modem: ModemParams,
+    /// Authenticated acoustic frames.
+    pub security: SecurityParams,
     /// The survey AUVs, at least one.
     pub auvs: Vec<AuvSpec>,
 }
@@ -320,7 +344,16 @@ struct RawMission {
     #[serde(default)]
     modem: RawModem,
     #[serde(default)]
+    security: RawSecurity,
+    #[serde(default)]
     auv: Vec<RawAuv>,
+}
+
+#[derive(Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+struct RawSecurity {
+    frame_key_file: Option<String>,
+    freshness_window_s: Option<f64>,
 }
 
 #[derive(Deserialize)]
@@ -721,6 +754,31 @@ impl RawMission {
                 "seconds",
             )?,
         };
+        let security = SecurityParams {
+            frame_key_file: match &self.security.frame_key_file {
+                Some(f) if f.trim().is_empty() => {
+                    return Err(invalid("security.frame_key_file", "expected a file's path"))
+                }
+                f => f.clone(),
+            },
+            freshness_window_s: match self.security.freshness_window_s {
+                None => model.tau_s,
+                Some(w) => positive("security.freshness_window_s", w, "seconds")?,
+            },
+            frame_key: None,
+        };
+        // A genuine frame from the edge of the channel's range must be fresh where it arrives.
+        let slowest_s = channel.max_range_m / channel.sound_speed_mps + channel.latency_s;
+        if security.frame_key_file.is_some() && security.freshness_window_s < slowest_s {
+            return Err(invalid(
+                "security.freshness_window_s",
+                format!(
+                    "expected at least {slowest_s} s, the longest a frame takes to arrive \
+                     (channel.max_range_m / channel.sound_speed_mps + channel.latency_s), got {}",
+                    security.freshness_window_s
+                ),
+            ));
+        }
         if self.auv.is_empty() {
             return Err(invalid("auv", "expected at least one [[auv]] table"));
         }
@@ -796,6 +854,7 @@ impl RawMission {
             channel,
             ranging,
             modem,
+            security,
             auvs,
         })
     }

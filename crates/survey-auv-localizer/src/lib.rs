@@ -34,7 +34,9 @@ use navcore::ekf::{EkfError, RangeEkf, RangeOutcome};
 use navcore::mission::{Mission, RangingMode};
 use navcore::Vec2;
 use wire::acoustic::{self, AcousticFrame, BeaconPing, ErrorReport, RangeRequest, TwoWayRange};
+use wire::auth::{FrameKey, FrameRejection, Freshness};
 use wire::channel::{Reception, Transmit};
+use wire::codec::Message as _;
 use wire::nav::Estimate;
 use wire::node::{decode_checked, Digest, Node, NodeError, Outbox, Refusal};
 use wire::table::members;
@@ -101,6 +103,9 @@ pub enum LocalizerError {
         /// Where the previous interval ended (s; 0 before the first).
         previous_end_s: f64,
     },
+    /// A ping refused for its tag or its freshness ([`wire::auth`]).
+    #[error("{0}")]
+    FrameRejected(#[from] FrameRejection),
     /// A two-way range that does not answer this AUV's last interrogation (another AUV's, or for a
     /// ping this AUV did not interrogate after, or repeated).
     #[error(
@@ -260,6 +265,9 @@ pub struct Localizer {
     /// With two-way travel time, the ping of the interrogation waiting for its answer, and when it
     /// arrived (ns, this AUV's clock).
     pending: Option<(BeaconPing, u64)>,
+    /// With the mission's frame key: reports go out sealed, and pings are believed only with a right
+    /// tag and fresh ([`wire::auth`]).
+    frames: Option<(FrameKey, Freshness)>,
 }
 
 /// The beacon's position in a ping (m).
@@ -313,6 +321,12 @@ impl Localizer {
             turns: mission.range_turns(),
             requests: 0,
             pending: None,
+            frames: mission.security.frame_key.as_ref().map(|k| {
+                (
+                    FrameKey::new(&k.0),
+                    Freshness::new(wire::ns_from_s(mission.security.freshness_window_s)),
+                )
+            }),
         })
     }
 
@@ -488,12 +502,39 @@ impl Localizer {
     /// seen from where the AUV is now.
     pub fn on_reception(&mut self, rx: &Reception) -> Result<Option<Heard>, LocalizerError> {
         let arrival_s = s_from_ns(rx.arrival_ns);
-        let frame =
-            wire::decode::<AcousticFrame>(&rx.frame).map_err(|source| LocalizerError::Frame {
-                from: rx.from,
-                arrival_s,
-                source,
-            })?;
+        let frame_error = |source| LocalizerError::Frame {
+            from: rx.from,
+            arrival_s,
+            source,
+        };
+        let frame = match &mut self.frames {
+            None => wire::decode::<AcousticFrame>(&rx.frame).map_err(frame_error)?,
+            Some((key, freshness)) => {
+                let (frame, tagged) = acoustic::decode_frame(&rx.frame).map_err(frame_error)?;
+                match frame {
+                    // Other AUVs' reports are not for us.
+                    AcousticFrame::Report(_) => return Ok(None),
+                    AcousticFrame::Ping(ping) => {
+                        key.open(rx.from, &rx.frame)?;
+                        freshness.accept(
+                            ping.beacon,
+                            ping.seq,
+                            ping.tx_time_us.saturating_mul(1000),
+                            rx.arrival_ns,
+                        )?;
+                    }
+                    // From the AUV's own modem, over no water: never sealed.
+                    AcousticFrame::Range(_) | AcousticFrame::RangeRequest(_) if tagged => {
+                        return Err(frame_error(wire::DecodeError::Trailing {
+                            message: AcousticFrame::NAME,
+                            extra: wire::auth::TAG_BYTES,
+                        }))
+                    }
+                    AcousticFrame::Range(_) | AcousticFrame::RangeRequest(_) => {}
+                }
+                frame
+            }
+        };
         match (frame, self.mode) {
             (AcousticFrame::Ping(ping), RangingMode::Owtt) => {
                 // Signed: noise or an outlier may put the arrival before the transmission; the gate
@@ -630,7 +671,12 @@ impl Localizer {
                 seq: self.reports,
             },
             from: self.address,
-            frame: wire::encode(&AcousticFrame::Report(report)),
+            frame: match &self.frames {
+                None => wire::encode(&AcousticFrame::Report(report)),
+                Some((key, _)) => {
+                    key.seal(self.address, wire::encode(&AcousticFrame::Report(report)))
+                }
+            },
         };
         debug_assert!(transmit.frame.len() <= acoustic::MAX_REPORT_BYTES);
         self.reports += 1;
@@ -820,6 +866,9 @@ impl Node for LocalizerNode {
                         out.publish(self.tx_key.clone(), &transmit);
                     }
                     Ok(None) => {}
+                    Err(LocalizerError::FrameRejected(e)) => {
+                        out.reject_frame(self.rx_key.clone(), &e)
+                    }
                     Err(e) => out.reject(self.rx_key.clone(), e),
                 },
             }

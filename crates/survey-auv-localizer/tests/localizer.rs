@@ -803,3 +803,113 @@ fn with_two_way_travel_time_the_range_pulls_the_estimate_to_the_true_position() 
     let p = loc.ekf().position_m();
     assert!((p - truth).norm() < 0.2, "estimate {p:?}, truth {truth:?}");
 }
+
+/// The test mission with a frame key (`[security]`; the key's bytes as a loader would have read them).
+fn sealed_mission(key: [u8; 32]) -> Mission {
+    let text = format!("{MISSION}\n[security]\nframe_key_file = \"frame.key\"\n");
+    let mut m = Mission::parse(&text, "loc-test").expect("the sealed test mission is valid");
+    m.security.frame_key = Some(navcore::mission::FrameKeyBytes(key));
+    m
+}
+
+fn sealed(key: &wire::auth::FrameKey, mut rx: Reception) -> Reception {
+    rx.frame = key.seal(rx.from, rx.frame);
+    rx
+}
+
+#[test]
+fn with_a_frame_key_only_genuine_fresh_pings_are_fused_and_reports_go_out_sealed() {
+    use wire::auth::{FrameKey, FrameRejection};
+    let bytes = [3u8; 32];
+    let key = FrameKey::new(&bytes);
+    let mut loc = Localizer::new(&sealed_mission(bytes), "auv2").unwrap();
+    loc.on_dead_reckoning(&dr(1, Vec2::new(1.5, 0.0))).unwrap();
+    let beacon = Vec2::new(205.0, 261.0);
+    let refused = |loc: &mut Localizer, rx: &Reception| match loc.on_reception(rx) {
+        Err(LocalizerError::FrameRejected(why)) => why,
+        other => panic!("expected a refused frame, got {other:?}"),
+    };
+
+    // Genuine: fused, and the report that answers it is sealed by auv2 (address 2).
+    let genuine = sealed(&key, ping(1, 10.0, beacon, 10.2));
+    let out = loc
+        .on_reception(&genuine)
+        .unwrap()
+        .unwrap()
+        .fused()
+        .unwrap();
+    let report = key.open(2, &out.transmit.frame).expect("a sealed report");
+    assert!(matches!(
+        wire::decode::<AcousticFrame>(report).unwrap(),
+        AcousticFrame::Report(r) if r == out.report
+    ));
+    let estimates = loc.digest();
+
+    // The same frame again (recorded and played back): replayed.
+    assert!(matches!(
+        refused(&mut loc, &genuine),
+        FrameRejection::Replayed { seq: 1, .. }
+    ));
+    // No tag at all (a modem without the key), an altered position, another key, another sender's
+    // address: unauthenticated.
+    let next = ping(2, 20.0, beacon, 20.2);
+    let mut altered = sealed(&key, next.clone());
+    altered.frame[8] ^= 0x01;
+    let mut readdressed = sealed(&key, next.clone());
+    readdressed.from = 1;
+    for forged in [
+        next.clone(),
+        altered,
+        sealed(&FrameKey::new(&[4; 32]), next.clone()),
+        readdressed,
+    ] {
+        assert_eq!(refused(&mut loc, &forged).kind(), "unauthenticated");
+    }
+    // Genuine but played 30 s late (τ = 10 s, the default window): out of the window.
+    let late = sealed(&key, ping(2, 20.0, beacon, 50.2));
+    let why = refused(&mut loc, &late);
+    assert_eq!(why.kind(), "out_of_window");
+    assert!(why.to_string().contains("freshness window"), "{why}");
+    // None of them moved the filter, and the genuine ping 2 still passes.
+    assert_eq!(loc.digest(), estimates);
+    assert!(loc
+        .on_reception(&sealed(&key, next))
+        .unwrap()
+        .unwrap()
+        .fused()
+        .is_some());
+
+    // Without a key, a sealed ping is refused as a malformed frame (8 trailing bytes).
+    assert!(matches!(
+        auv2().on_reception(&genuine),
+        Err(LocalizerError::Frame { .. })
+    ));
+}
+
+#[test]
+fn the_node_counts_refused_frames_by_kind() {
+    use wire::node::{Node, Outbox};
+    let bytes = [5u8; 32];
+    let key = wire::auth::FrameKey::new(&bytes);
+    let mut node =
+        survey_auv_localizer::LocalizerNode::new(&sealed_mission(bytes), "auv2").unwrap();
+    let genuine = sealed(&key, ping(1, 10.0, Vec2::new(205.0, 261.0), 10.2));
+    let mut out = Outbox::default();
+    node.step(
+        ns_from_s(10.2),
+        vec![
+            Input::DeadReckoning(dr(1, Vec2::new(1.5, 0.0))),
+            Input::Reception(genuine.clone()),
+            Input::Reception(genuine),
+            Input::Reception(ping(2, 10.0, Vec2::new(205.0, 261.0), 10.3)),
+        ],
+        &mut out,
+    )
+    .unwrap();
+    let kinds: Vec<_> = out.rejections.iter().map(|r| r.frame_kind).collect();
+    assert_eq!(kinds, vec![Some("replayed"), Some("unauthenticated")]);
+    assert!(out
+        .publications
+        .iter()
+        .any(|p| p.key.ends_with("acoustic/tx/auv2")));
+}

@@ -302,9 +302,11 @@ fn to_value<T: Serialize>(value: &T) -> serde_json::Value {
     serde_json::to_value(value).expect("every wire type has a JSON form")
 }
 
+/// A frame's hex, and the frame decoded (a sealed one's tag is the last 16 hex digits: shown, not
+/// checked, since checking needs the mission's key).
 fn frame(bytes: &[u8]) -> (String, Option<AcousticFrame>, Option<String>) {
-    match decode::<AcousticFrame>(bytes) {
-        Ok(f) => (hex(bytes), Some(f), None),
+    match crate::acoustic::decode_frame(bytes) {
+        Ok((f, _)) => (hex(bytes), Some(f), None),
         Err(e) => (hex(bytes), None, Some(e.to_string())),
     }
 }

@@ -5,7 +5,8 @@
 //!   then postcard 1.x. `decode` rejects another version, a malformed body and trailing bytes, naming the
 //!   message type.
 //! - [`acoustic`]: what a real modem carries: a [`acoustic::BeaconPing`] (≤ 32 bytes, one WHOI Micro-Modem
-//!   rate-0 frame) and an [`acoustic::ErrorReport`] (≤ 64 bytes), with quantised fields.
+//!   rate-0 frame) and an [`acoustic::ErrorReport`] (≤ 64 bytes), with quantised fields; [`auth`]: their
+//!   tags and freshness rule when a mission has a frame key.
 //! - One module per direction on the bus: [`channel`] (nodes ↔ the acoustic channel), [`vehicle`]
 //!   (world-sim ↔ the vehicles' sensors and actuators), [`nav`] (localizers and the planner → everyone),
 //!   [`sim`] (the lockstep clock).
@@ -21,6 +22,7 @@
 //! router may rewrite them.
 
 pub mod acoustic;
+pub mod auth;
 pub mod channel;
 pub mod codec;
 pub mod json;

@@ -45,6 +45,19 @@ pub enum Refusal {
     /// Not for this node (a key it does not read, a frame for another receiver).
     #[error("{0}")]
     Unexpected(String),
+    /// An acoustic frame whose tag or freshness is wrong ([`crate::auth`]).
+    #[error(transparent)]
+    Frame(#[from] crate::auth::FrameRejection),
+}
+
+impl Refusal {
+    /// The frame counter it goes in ([`crate::auth::FrameRejection::kind`]), if it is a frame's.
+    pub fn frame_kind(&self) -> Option<&'static str> {
+        match self {
+            Refusal::Frame(f) => Some(f.kind()),
+            _ => None,
+        }
+    }
 }
 
 /// Decodes a `T` and checks its values ([`Message::check`]): what a node's [`Node::decode`] calls.
@@ -74,6 +87,9 @@ pub struct Rejection {
     pub key: String,
     /// Why.
     pub reason: String,
+    /// The frame counter it goes in, if it is an acoustic frame refused for its tag or freshness
+    /// ([`crate::auth::FrameRejection::kind`]).
+    pub frame_kind: Option<&'static str>,
 }
 
 /// What a node produces in one step.
@@ -99,6 +115,16 @@ impl Outbox {
         self.rejections.push(Rejection {
             key: key.into(),
             reason: reason.to_string(),
+            frame_kind: None,
+        });
+    }
+
+    /// Records that the acoustic frame on `key` was refused for its tag or freshness.
+    pub fn reject_frame(&mut self, key: impl Into<String>, why: &crate::auth::FrameRejection) {
+        self.rejections.push(Rejection {
+            key: key.into(),
+            reason: why.to_string(),
+            frame_kind: Some(why.kind()),
         });
     }
 }

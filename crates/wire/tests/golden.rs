@@ -267,3 +267,31 @@ const GOLDEN_STOP: &str = "040104646f6e65802dedfd03";
 // Origin: 0e and the 14 bytes of "localizer-auv1", the incarnation as a 9-byte varint, 300 as ac02.
 const GOLDEN_ORIGIN: &str = "040e6c6f63616c697a65722d61757631ef9bafcdf8acd19101ac02";
 const GOLDEN_STATUS: &str = "048080c58bc6d101cf05016107e80701016b0301";
+
+/// The authenticated format (`wire::auth`): the golden ping and report sealed under the key 00 01 …
+/// 1f, from addresses 0 and 2. The tags were computed independently, with Python's `hmac` and
+/// `hashlib`: HMAC-SHA-256(key, b"navstack acoustic frame v1" + address + frame)[:8].
+#[test]
+fn sealed_frames() {
+    use wire::auth::FrameKey;
+    let key = FrameKey::new(&std::array::from_fn(|i| i as u8));
+    for (from, frame, sealed) in [
+        (0, GOLDEN_PING, GOLDEN_SEALED_PING),
+        (2, GOLDEN_REPORT, GOLDEN_SEALED_REPORT),
+    ] {
+        let bytes: Vec<u8> = (0..frame.len())
+            .step_by(2)
+            .map(|i| u8::from_str_radix(&frame[i..i + 2], 16).unwrap())
+            .collect();
+        let out = key.seal(from, bytes.clone());
+        assert_eq!(hex(&out), sealed, "the sealed format changed");
+        assert_eq!(key.open(from, &out).unwrap(), &bytes[..]);
+        let (decoded, tagged) = wire::acoustic::decode_frame(&out).unwrap();
+        assert!(tagged);
+        assert_eq!(decoded, decode::<AcousticFrame>(&bytes).unwrap());
+    }
+    assert!(GOLDEN_SEALED_PING.len() / 2 <= wire::acoustic::MAX_PING_BYTES);
+}
+
+const GOLDEN_SEALED_PING: &str = "040000cf0580e3bae41af2c001896aac0203c323e3ae142ab1ac";
+const GOLDEN_SEALED_REPORT: &str = "040102ac0280bcc1960b9f8d0680dc0b649c03808001d7f1313d722a6623";

@@ -249,9 +249,36 @@ class AcousticFrame(_Message):
         return MAX_PING_BYTES if isinstance(self.value, BeaconPing) else MAX_REPORT_BYTES
 
 
+TAG_BYTES = 8
+"""Bytes of a sealed frame's tag (``[security] frame_key_file``; ``wire::auth``): the first 64 bits of
+HMAC-SHA-256(key, b"navstack acoustic frame v1" + sender address + frame), after the frame."""
+
+
 def decode_frame(data: bytes) -> AcousticFrame:
-    """Decodes an acoustic frame (a ``Transmit``'s or ``Reception``'s ``frame``)."""
-    return decode(AcousticFrame, data)
+    """Decodes an acoustic frame (a ``Transmit``'s or ``Reception``'s ``frame``), sealed or not: a
+    sealed frame's tag (the last ``TAG_BYTES``) is skipped, not checked, as ``wire::acoustic::
+    decode_frame`` does; checking it needs the mission's key (``frame_tag_ok``)."""
+    from .codec import TrailingBytes
+
+    try:
+        return decode(AcousticFrame, data)
+    except TrailingBytes as e:
+        if e.extra != TAG_BYTES:
+            raise
+        return decode(AcousticFrame, data[:-TAG_BYTES])
+
+
+def frame_tag_ok(key: bytes, sender: int, sealed: bytes) -> bool:
+    """Whether ``sealed`` (a frame and its tag) was sealed with ``key`` (32 bytes) by modem address
+    ``sender``."""
+    import hashlib
+    import hmac
+
+    if len(sealed) <= TAG_BYTES:
+        return False
+    frame, tag = sealed[:-TAG_BYTES], sealed[-TAG_BYTES:]
+    mac = hmac.new(key, b"navstack acoustic frame v1" + bytes([sender]) + frame, hashlib.sha256)
+    return hmac.compare_digest(mac.digest()[:TAG_BYTES], tag)
 
 
 def _frame_json(frame: bytes) -> tuple[str, Any, str | None]:
