@@ -802,6 +802,12 @@ impl MicroModemDriver {
         } else {
             s.fields.join(",")
         };
+        // `$CAERR,` alone (found by fuzz/'s `micromodem_driver`): a failure must still say something.
+        let text = if text.trim().is_empty() {
+            "the modem reported an error ($CAERR) without saying which".to_owned()
+        } else {
+            text
+        };
         let answers_setup = self
             .setup_step()
             .is_some_and(|(setup, _)| setup.deadline.is_some())

@@ -261,7 +261,7 @@ impl BeaconPlanner {
             Some(key) => key.seal(BEACON_ADDRESS, frame),
         };
         if frame.len() > acoustic::MAX_PING_BYTES {
-            // Only with a frame key, beyond ±167 km or 51 days (`wire::auth`): the modem refuses it.
+            // Only with a frame key, beyond ±167 km, 81 m/s or 51 days (`wire::auth`): the modem refuses it.
             tracing::error!(
                 bytes = frame.len(),
                 "ping {k} is longer than a Micro-Modem rate-0 frame ({} bytes)",

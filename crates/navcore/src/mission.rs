@@ -144,6 +144,10 @@ pub struct RangingParams {
 /// wall-clock driver refuses messages stamped more than 2 s of wall time ahead of its own clock.
 pub const MAX_PING_DELAY_S: f64 = 1.0;
 
+/// The most legs a lawn-mower may have (a survey of 10 000 legs is beyond any AUV's battery; more is a
+/// typo, and would take memory without bound: found by fuzz/'s `mission`).
+pub const MAX_LEGS: usize = 10_000;
+
 /// Which acoustic modem a vehicle's gateway drives (and modem-sim simulates).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Deserialize, serde::Serialize)]
 pub enum ModemKind {
@@ -829,7 +833,15 @@ impl RawMission {
                         origin_m: point(&key("origin_m"), l.origin_m)?,
                         leg_m: positive(&key("leg_m"), l.leg_m, "metres")?,
                         spacing_m: non_negative(&key("spacing_m"), l.spacing_m, "metres")?,
-                        legs: count(&key("legs"), l.legs, "legs")?,
+                        legs: match count(&key("legs"), l.legs, "legs")? {
+                            legs if legs > MAX_LEGS => {
+                                return Err(invalid(
+                                    key("legs"),
+                                    format!("expected at most {MAX_LEGS} legs, got {legs}"),
+                                ))
+                            }
+                            legs => legs,
+                        },
                         leg_heading_rad: finite(
                             &key("leg_heading_rad"),
                             l.leg_heading_rad,
@@ -840,10 +852,24 @@ impl RawMission {
                     .waypoints()
                 }
             };
-            auvs.push(AuvSpec {
-                id,
-                path: SurveyPath::new(waypoints, speed_mps),
-            });
+            // Finite numbers can still add up to infinity (a leg of 1e308 m from 1e308).
+            let path = SurveyPath::new(waypoints, speed_mps);
+            let finite = path
+                .waypoints_m()
+                .iter()
+                .all(|p| p.x.is_finite() && p.y.is_finite());
+            if !finite || !path.length_m().is_finite() {
+                let field = if a.lawnmower.is_some() {
+                    "lawnmower"
+                } else {
+                    "waypoints_m"
+                };
+                return Err(invalid(
+                    key(field),
+                    "expected a path of finite length: its waypoints add up to infinity",
+                ));
+            }
+            auvs.push(AuvSpec { id, path });
         }
         Ok(Mission {
             name,

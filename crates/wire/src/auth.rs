@@ -7,7 +7,8 @@
 //! the first 64 bits of HMAC-SHA-256 under the mission's 256-bit key over [`DOMAIN`], the sender's
 //! modem address (one byte) and the frame's bytes. A frame cannot be altered, nor attributed to another
 //! address, without the key. A sealed ping is at most [`crate::acoustic::MAX_PING_BYTES`] (32) for any
-//! mission within ±167 km of its origin and 51 days long ([`crate::acoustic::sealed_ping_fits`]).
+//! mission within ±167 km of its origin, under 81 m/s and 51 days long (`tests/codec.rs` checks the
+//! bound); beyond, the beacon logs an error for each ping too long for a Micro-Modem rate-0 frame.
 //!
 //! **Freshness** ([`Freshness`]). A tag does not stop a recorded frame from being played again later. A
 //! receiver keeps, per sender, the newest sequence number it accepted, and accepts a frame only if its

@@ -238,13 +238,13 @@ fn quantisation_round_trips_within_half_a_unit() {
     );
 }
 
-/// The bound `wire::auth` states: within ±167 km of the origin (2^24 cm), under 40 m/s and 51 days
+/// The bound `wire::auth` states: within ±167 km of the origin (2^24 cm), under 81 m/s and 51 days
 /// (2^42 µs), a sealed ping fits a Micro-Modem rate-0 frame, whatever the sequence number.
 #[test]
 fn a_sealed_ping_fits_a_micro_modem_frame_within_the_stated_bounds() {
     let key = wire::auth::FrameKey::new(&[9; wire::auth::KEY_BYTES]);
     let p = (1 << 24) - 1;
-    let v = 4000;
+    let v = 8191;
     let ping = AcousticFrame::Ping(BeaconPing {
         beacon: u8::MAX,
         seq: u16::MAX,

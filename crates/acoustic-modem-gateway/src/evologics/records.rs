@@ -235,6 +235,11 @@ fn parse_recv(body: &[u8]) -> Option<Notice> {
     if burst {
         return Some(Notice::Ignored);
     }
+    // An instant message is at most 64 bytes: a longer one is garbage, not a frame (found by
+    // fuzz/'s `evologics_driver`).
+    if frame.payload.len() > super::MAX_PAYLOAD {
+        return None;
+    }
     Some(Notice::Recv(frame))
 }
 
