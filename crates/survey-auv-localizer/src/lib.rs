@@ -354,6 +354,11 @@ impl Localizer {
         localizer.t_ns = estimate.header.t_ns;
         localizer.dr_end_ns = estimate.header.t_ns;
         localizer.resumed = true;
+        // Its reports' sequence numbers must stay newer than those it sent before it stopped: a beacon
+        // with a frame key refuses older ones as replays ([`wire::auth::Freshness`]). It sent at most
+        // one report a ping, after ping k at time ≥ kτ, each with an estimate no later than this one:
+        // none numbered beyond t / τ.
+        localizer.reports = estimate.header.t_ns / localizer.tau_ns.max(1) + 1;
         Ok(localizer)
     }
 

@@ -913,3 +913,42 @@ fn the_node_counts_refused_frames_by_kind() {
         .iter()
         .any(|p| p.key.ends_with("acoustic/tx/auv2")));
 }
+
+/// A localizer restarted mid-mission (field mode) numbers its reports beyond every one it sent before:
+/// a beacon with a frame key would refuse a lower number as a replay, for as many reports as it had
+/// sent.
+#[test]
+fn a_resumed_localizer_numbers_its_reports_beyond_those_it_sent_before() {
+    let m = mission();
+    let mut first = auv2();
+    let mut last = None;
+    for k in 1..=30u64 {
+        first
+            .on_dead_reckoning(&dr(k, Vec2::new(1.5, 0.0)))
+            .unwrap();
+        let t = k as f64 * TAU_S;
+        last = first
+            .on_reception(&ping(k as u16, t, Vec2::new(300.0, 40.0), t + 0.1))
+            .unwrap()
+            .unwrap()
+            .fused();
+    }
+    let last = last.unwrap();
+    assert_eq!(last.report.seq, 29, "one report a ping, from 0");
+    let mut resumed = Localizer::resume(&m, "auv2", &last.estimate).unwrap();
+    resumed
+        .on_dead_reckoning(&dr(31, Vec2::new(1.5, 0.0)))
+        .unwrap();
+    let next = resumed
+        .on_reception(&ping(31, 310.0, Vec2::new(300.0, 40.0), 310.1))
+        .unwrap()
+        .unwrap()
+        .fused()
+        .unwrap();
+    assert!(
+        next.report.seq > last.report.seq,
+        "{} after {}",
+        next.report.seq,
+        last.report.seq
+    );
+}
