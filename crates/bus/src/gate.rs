@@ -63,6 +63,16 @@ impl Rejections {
     /// Counts a refused payload on `key`, logging it unless a refusal was logged less than 5 s ago
     /// (then the next log line says how many went unlogged).
     pub fn reject(&self, key: &str, why: &Refusal) {
+        self.count(key, why, why.frame_kind());
+    }
+
+    /// Counts an acoustic frame the node refused for its tag or freshness (counter `kind`), as
+    /// [`Self::reject`] counts any refusal.
+    pub fn reject_frame(&self, key: &str, kind: &'static str, why: &Refusal) {
+        self.count(key, why, Some(kind));
+    }
+
+    fn count(&self, key: &str, why: &Refusal, frame_kind: Option<&'static str>) {
         let mut c = self.lock();
         // Keys are chosen by whoever sends: past MAX_KEYS distinct ones, count the rest together.
         let entry = if c.rejected.contains_key(key) || c.rejected.len() < MAX_KEYS {
@@ -71,7 +81,7 @@ impl Rejections {
             OTHER_KEYS
         };
         *c.rejected.entry(entry.to_owned()).or_insert(0) += 1;
-        if let Some(kind) = why.frame_kind() {
+        if let Some(kind) = frame_kind {
             *c.frames.entry(kind).or_insert(0) += 1;
         }
         let now = Instant::now();
@@ -85,13 +95,6 @@ impl Rejections {
         } else {
             c.unlogged += 1;
         }
-    }
-
-    /// Counts an acoustic frame the node refused for its tag or freshness (counter `kind`), as
-    /// [`Self::reject`] counts any refusal.
-    pub fn reject_frame(&self, key: &str, kind: &'static str, why: &Refusal) {
-        self.reject(key, why);
-        *self.lock().frames.entry(kind).or_insert(0) += 1;
     }
 
     /// Counts a payload delivered to the node.

@@ -109,24 +109,6 @@ impl AcousticFrame {
     }
 }
 
-impl AcousticFrame {
-    /// Whether the frame crosses the water (a ping, a report), and so is sealed when the mission has a
-    /// frame key ([`crate::auth`]); the others pass between a vehicle and its own modem.
-    pub fn crosses_water(&self) -> bool {
-        matches!(self, AcousticFrame::Ping(_) | AcousticFrame::Report(_))
-    }
-
-    /// What the freshness rule ([`crate::auth::Freshness`]) judges a frame that crosses the water by:
-    /// its sender's address, sequence number and time (ns since the mission epoch).
-    pub fn freshness(&self) -> Option<(u8, u16, u64)> {
-        match self {
-            AcousticFrame::Ping(p) => Some((p.beacon, p.seq, p.tx_time_us.saturating_mul(1000))),
-            AcousticFrame::Report(r) => Some((r.auv, r.seq, r.time_us.saturating_mul(1000))),
-            AcousticFrame::RangeRequest(_) | AcousticFrame::Range(_) => None,
-        }
-    }
-}
-
 /// Decodes a frame that may carry a tag ([`crate::auth`]): the frame, and whether a tag's
 /// [`crate::auth::TAG_BYTES`] follow it. For what carries or shows frames without believing them (the
 /// channel, a modem gateway, `navstack echo`); a receiver that acts on a frame opens it with the
