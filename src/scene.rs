@@ -143,13 +143,6 @@ pub struct SceneUpdate {
     entities: Vec<SceneEntity>,
 }
 
-impl SceneUpdate {
-    /// The ids of its entities.
-    pub fn ids(&self) -> impl Iterator<Item = &str> {
-        self.entities.iter().map(|e| e.id.as_str())
-    }
-}
-
 /// The scene so far: what later updates need of earlier messages.
 #[derive(Debug, Default)]
 pub struct Scene {
