@@ -191,6 +191,13 @@ pub struct RunArgs {
     /// Do not record the run's bus into `run.mcap`.
     #[arg(long)]
     pub no_record: bool,
+    /// A secure bus (DESIGN 5.8): every session logs in with its own user and password, and the
+    /// router lets each process publish only its own keys and subscribe only to what it reads. The
+    /// credentials (`credentials.txt`, with the subscribe-only `observer`) and every Zenoh
+    /// configuration are written to `<out>/zenoh/`. The processes are clients of the router, with no
+    /// peer mesh (which would bypass the access list).
+    #[arg(long, conflicts_with = "in_process")]
+    pub secure: bool,
 }
 
 #[derive(Debug, Args)]

@@ -12,3 +12,4 @@ pub mod modem_sim;
 pub mod processes;
 pub mod recording;
 pub mod scene;
+pub mod secure;

@@ -14,6 +14,7 @@ use bus::clock::Timing;
 use bus::driver::{drive, ClockMode, DriverConfig, WallClock};
 use bus::gate::Rejections;
 use bus::process::{members, Clock, Shutdown};
+use bus::secure::SecureBus;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use navcore::mission::{Mission, Mode};
 use serde::Serialize;
@@ -394,6 +395,7 @@ pub fn rehearse(args: &crate::cli::RehearseArgs) -> anyhow::Result<()> {
         partition_grace_s: 60.0,
         in_process: false,
         no_record: false,
+        secure: false,
     };
     // Made here, before any thread starts (this thread then moves into the water's namespace), and
     // removed when the rehearsal returns, however it ends.
@@ -587,14 +589,22 @@ fn common_args(
         // are the run's critical path (default mission 2.5 s → 2.2 s, ten AUVs 13.2 s → 11.3 s). A
         // message lost while peers connect is recovered by the clock's re-grants; on the wall clock,
         // where nothing is re-sent, every process stays a client of the router.
-        None => common.extend([
-            "--partition-grace-s".to_owned(),
-            args.partition_grace_s.to_string(),
-            "--mode".to_owned(),
-            "peer".to_owned(),
-            "--listen".to_owned(),
-            "tcp/127.0.0.1:0".to_owned(),
-        ]),
+        None => {
+            common.extend([
+                "--partition-grace-s".to_owned(),
+                args.partition_grace_s.to_string(),
+            ]);
+            // A secure bus has no mesh: peers' links to one another would bypass the router's
+            // access list.
+            if !args.secure {
+                common.extend([
+                    "--mode".to_owned(),
+                    "peer".to_owned(),
+                    "--listen".to_owned(),
+                    "tcp/127.0.0.1:0".to_owned(),
+                ]);
+            }
+        }
     }
     common
 }
@@ -717,11 +727,40 @@ async fn launch(
     if netns.is_some() {
         listen.push(format!("tcp/0.0.0.0:{}", crate::netns::ROUTER_PORT));
     }
+    // A secure bus: its users' credentials are written before the router opens (it reads them then),
+    // their client configurations once its endpoint is known.
+    let secure = if args.secure {
+        if rehearsal.is_some() {
+            bail!("a secure rehearsal is not built yet: drop --secure");
+        }
+        let users = navstack::secure::run_users(mission, args.clock == Clock::Lockstep)?;
+        let secure = SecureBus::new(&out.join("zenoh"), &mission.name, users);
+        secure
+            .write_credentials()
+            .with_context(|| format!("writing `{}`", secure.credentials_file().display()))?;
+        Some(secure)
+    } else {
+        None
+    };
     let (router, endpoint) = bus::session::open_loopback_router(
         &listen,
-        args.clock == Clock::Lockstep && rehearsal.is_none(),
+        args.clock == Clock::Lockstep && rehearsal.is_none() && secure.is_none(),
+        secure.as_ref().map(SecureBus::router).as_ref(),
     )
     .await?;
+    if let Some(secure) = &secure {
+        let listening: Vec<String> = std::iter::once(endpoint.clone())
+            .chain(listen.iter().cloned())
+            .collect();
+        secure
+            .write_configs(&endpoint, &listening)
+            .with_context(|| {
+                format!(
+                    "writing the Zenoh configurations to `{}`",
+                    out.join("zenoh").display()
+                )
+            })?;
+    }
     // Everything of the mission that reaches the router (in a rehearsal, what the vehicles' buses
     // relay to the water: a topside station's view), from before the first process starts.
     let recording = if args.no_record {
@@ -846,7 +885,7 @@ async fn launch(
                     }
                     None => {
                         let (bus, bus_endpoint) =
-                            bus::session::open_loopback_router(&[], false).await?;
+                            bus::session::open_loopback_router(&[], false, None).await?;
                         relays.extend(relay_vehicle(&router, &bus, &mission.name, node).await?);
                         vehicle_routers.push(bus);
                         bus_endpoint
@@ -942,6 +981,12 @@ async fn launch(
                 args,
                 epoch,
             ));
+            if let Some(secure) = &secure {
+                process_args.extend([
+                    "--zenoh-config".to_owned(),
+                    secure.client_file(&spec.name).display().to_string(),
+                ]);
+            }
         }
         process_args.extend([
             "--status-file".to_owned(),

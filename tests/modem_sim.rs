@@ -514,7 +514,7 @@ async fn bind_listens_on_base_plus_address_and_names_a_busy_port() {
 async fn run_takes_truths_from_the_bus() {
     let (router, endpoint) = within(
         "opening the router",
-        bus::session::open_loopback_router(&[], false),
+        bus::session::open_loopback_router(&[], false, None),
     )
     .await
     .expect("router");

@@ -14,6 +14,7 @@
 //!   was refused.
 //! - [`driver`]: runs any [`wire::node::Node`] on the lockstep clock or on the wall clock;
 //!   [`memory`]: the same lockstep steps in memory, every node in one process (the test driver).
+//! - [`secure`]: the secure bus's users, passwords and access-control list (DESIGN 5.8).
 //! - [`process`]: what every process's `main` does around its node: [`process::ProcessArgs`] (including
 //!   `--clock`, `--time-scale`, `--epoch`), the mission file, logging, Ctrl-C and SIGTERM, exit statuses.
 
@@ -22,6 +23,7 @@ pub mod driver;
 pub mod gate;
 pub mod memory;
 pub mod process;
+pub mod secure;
 pub mod session;
 
 pub use zenoh::Session;

@@ -199,10 +199,19 @@ pub const WAIT_BEFORE_DROP_US: &str = "0";
 /// taking 5 ms a sample on `navstack/<mission>/**` took the default mission from 3.7 s to 21 s). In the
 /// mesh the members' messages to one another go peer to peer, not through the router, and what reaches
 /// a member through it (while the mesh forms) and is dropped, the clock's re-grant sends again.
+///
+/// With `security`, the router admits only the users of its dictionary and enforces their access
+/// list ([`crate::secure`]); a mesh would bypass the list, so ask for none with it.
 pub async fn open_loopback_router(
     also_listen: &[String],
     mesh: bool,
+    security: Option<&crate::secure::RouterSecurity>,
 ) -> Result<(Session, String), BusError> {
+    if mesh && security.is_some() {
+        return Err(BusError::Config(
+            "a secure router cannot have a peer mesh: peers' links to one another bypass its access list".into(),
+        ));
+    }
     // Zenoh reads a listener's port back only through an unstable API, so pick a free port first. Another
     // process may take it in between: then listening fails, and we try another port.
     let mut last_error = None;
@@ -233,6 +242,9 @@ pub async fn open_loopback_router(
         config
             .insert_json5("qos/network", OBSERVERS_BEST_EFFORT)
             .map_err(|e| BusError::Config(format!("qos/network: {e}")))?;
+        if let Some(security) = security {
+            security.apply(&mut config)?;
+        }
         if mesh {
             // In lockstep, what it drops it drops at once: Zenoh's default waits up to 1 ms for room in
             // the queue of each message it is about to drop, holding up the reading of the publisher's

@@ -53,7 +53,7 @@ async fn client(endpoint: &str) -> Session {
 async fn router() -> (Session, String) {
     within(
         "opening the router",
-        session::open_loopback_router(&[], false),
+        session::open_loopback_router(&[], false, None),
     )
     .await
     .expect("router")
