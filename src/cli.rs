@@ -69,6 +69,36 @@ pub enum Command {
     /// Write a new frame key (256 random bits, 64 hexadecimal digits, mode 0600) for a mission's
     /// `[security] frame_key_file`.
     Keygen(KeygenArgs),
+    /// Write the field's Zenoh configurations for a mission (DESIGN 5.8): per vehicle, its router's
+    /// and one per user of its bus, with mutual TLS and the access list (`config/zenoh/` holds the
+    /// default mission's).
+    FieldConfig(FieldConfigArgs),
+    /// Issue the field's TLS certificates for a mission: a new CA, one per vehicle's router, one per
+    /// user (private keys mode 0600; never over an existing file).
+    FieldCerts(FieldCertsArgs),
+}
+
+/// `navstack field-config`'s command line.
+#[derive(Debug, clap::Args)]
+pub struct FieldConfigArgs {
+    /// Mission file (TOML). Without one, the built-in default mission.
+    pub mission: Option<std::path::PathBuf>,
+    /// The directory to write `<node>/*.json5` to.
+    #[arg(long, value_name = "DIR")]
+    pub out: std::path::PathBuf,
+}
+
+/// `navstack field-certs`'s command line.
+#[derive(Debug, clap::Args)]
+pub struct FieldCertsArgs {
+    /// Mission file (TOML). Without one, the built-in default mission.
+    pub mission: Option<std::path::PathBuf>,
+    /// The directory to write `certs/` to (the processes' working directory in the field).
+    #[arg(long, value_name = "DIR")]
+    pub out: std::path::PathBuf,
+    /// How long the certificates are valid, from yesterday (days).
+    #[arg(long, value_name = "DAYS", default_value_t = 400)]
+    pub days: u32,
 }
 
 /// `navstack keygen`'s command line.
@@ -118,13 +148,8 @@ pub struct PlanArgs {
 
 #[derive(Debug, Args)]
 pub struct RouterArgs {
-    /// Endpoint to listen on (repeatable).
-    #[arg(
-        long = "listen",
-        short = 'l',
-        value_name = "ENDPOINT",
-        default_value = "tcp/0.0.0.0:7447"
-    )]
+    /// Endpoint to listen on (repeatable; default tcp/0.0.0.0:7447, or the --zenoh-config file's).
+    #[arg(long = "listen", short = 'l', value_name = "ENDPOINT")]
     pub listen: Vec<String>,
     /// Another router to connect to, e.g. on the ship's network (repeatable).
     #[arg(long = "connect", short = 'e', value_name = "ENDPOINT")]
@@ -236,7 +261,7 @@ pub struct ObserverArgs {
         long = "connect",
         short = 'e',
         value_name = "ENDPOINT",
-        required = true
+        required_unless_present = "zenoh_config"
     )]
     pub connect: Vec<String>,
     /// The mission's name (the mission file's `name`).

@@ -47,6 +47,39 @@ fn keygen(args: &cli::KeygenArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+fn field_config(args: &cli::FieldConfigArgs) -> anyhow::Result<()> {
+    use anyhow::Context;
+    let mission = missions::load(args.mission.as_deref())?;
+    let files = navstack::secure::field_configs(&mission)?;
+    for (relative, text) in &files {
+        let path = args.out.join(relative);
+        if let Some(parent) = path.parent() {
+            std::fs::create_dir_all(parent)
+                .with_context(|| format!("creating `{}`", parent.display()))?;
+        }
+        std::fs::write(&path, text).with_context(|| format!("writing `{}`", path.display()))?;
+    }
+    eprintln!(
+        "navstack: wrote {} Zenoh configurations for mission `{}` to `{}`",
+        files.len(),
+        mission.name,
+        args.out.display()
+    );
+    Ok(())
+}
+
+fn field_certs(args: &cli::FieldCertsArgs) -> anyhow::Result<()> {
+    let mission = missions::load(args.mission.as_deref())?;
+    let written = navstack::secure::field_certs(&mission, &args.out, args.days)?;
+    eprintln!(
+        "navstack: issued {} files for mission `{}` under `{}`; keep certs/ca-key.pem offline, and give each host only its own keys",
+        written.len(),
+        mission.name,
+        args.out.join("certs").display()
+    );
+    Ok(())
+}
+
 fn main() -> ExitCode {
     let cli = cli::Cli::parse();
     if matches!(
@@ -90,6 +123,8 @@ fn main() -> ExitCode {
             experiment::run_paper(&args)
         }
         cli::Command::Keygen(args) => keygen(&args),
+        cli::Command::FieldConfig(args) => field_config(&args),
+        cli::Command::FieldCerts(args) => field_certs(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

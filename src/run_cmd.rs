@@ -455,9 +455,13 @@ fn check_two_way_airtime(mission: &Mission) -> anyhow::Result<()> {
 
 /// `navstack router`: a Zenoh router until Ctrl-C or SIGTERM.
 pub fn router(args: &crate::cli::RouterArgs) -> anyhow::Result<()> {
+    let mut listen = args.listen.clone();
+    if listen.is_empty() && args.zenoh_config.is_none() {
+        listen.push("tcp/0.0.0.0:7447".to_owned());
+    }
     let bus_args = bus::session::BusArgs {
         connect: args.connect.clone(),
-        listen: args.listen.clone(),
+        listen: listen.clone(),
         mode: bus::session::Mode::Router,
         zenoh_config: args.zenoh_config.clone(),
         multicast_scouting: false,
@@ -468,10 +472,13 @@ pub fn router(args: &crate::cli::RouterArgs) -> anyhow::Result<()> {
         .build()?;
     runtime.block_on(async {
         let session = bus::session::open(&bus_args).await?;
-        eprintln!(
-            "navstack router listening on {:?}; Ctrl-C to stop",
-            args.listen
-        );
+        match &args.zenoh_config {
+            Some(file) if listen.is_empty() => eprintln!(
+                "navstack router listening as `{}` says; Ctrl-C to stop",
+                file.display()
+            ),
+            _ => eprintln!("navstack router listening on {listen:?}; Ctrl-C to stop"),
+        }
         Shutdown::on_signals().requested().await;
         session
             .close()

@@ -130,6 +130,8 @@ struct Lab {
     /// The third byte of its addresses.
     net: u8,
     namespaces: Vec<String>,
+    /// `/etc/netns/<namespace>/` directories it made (files `ip netns exec` mounts over `/etc`).
+    etc: Vec<PathBuf>,
     /// Logs, status files, reports. Removed if the test passes.
     out: PathBuf,
     procs: Vec<Proc>,
@@ -156,6 +158,7 @@ impl Lab {
             id,
             net: (n % 250 + 1) as u8,
             namespaces: Vec::new(),
+            etc: Vec::new(),
             out,
             procs: Vec::new(),
         };
@@ -201,6 +204,25 @@ impl Lab {
         format!("{}-{host}", self.id)
     }
 
+    /// The address of `host` (one of [`HOSTS`]).
+    fn addr(&self, host: &str) -> String {
+        let last = HOSTS
+            .iter()
+            .find(|(h, _)| *h == host)
+            .map(|(_, last)| *last)
+            .unwrap_or_else(|| panic!("no host {host}"));
+        format!("10.231.{}.{last}", self.net)
+    }
+
+    /// Gives `host` its own `/etc/hosts` (what `ip netns exec` mounts from `/etc/netns/<ns>/hosts`),
+    /// removed with the lab.
+    fn hosts_file(&mut self, host: &str, text: &str) {
+        let dir = Path::new("/etc/netns").join(self.ns(host));
+        std::fs::create_dir_all(&dir).expect("creating /etc/netns/<ns>");
+        self.etc.push(dir.clone());
+        std::fs::write(dir.join("hosts"), text).expect("writing the namespace's hosts file");
+    }
+
     /// The router's endpoint.
     fn endpoint(&self) -> String {
         format!("tcp/10.231.{}.1:7447", self.net)
@@ -222,11 +244,32 @@ impl Lab {
 
     /// Starts `exe args…` on `host` as process `name`, stderr to `<name>.log`, stdout to `<name>.out`.
     fn spawn(&mut self, name: &str, host: &str, exe: &str, args: &[String], env: &[(&str, &str)]) {
+        self.spawn_in(
+            name,
+            host,
+            exe,
+            args,
+            env,
+            Path::new(env!("CARGO_MANIFEST_DIR")),
+        );
+    }
+
+    /// [`Lab::spawn`], in the working directory `cwd`.
+    fn spawn_in(
+        &mut self,
+        name: &str,
+        host: &str,
+        exe: &str,
+        args: &[String],
+        env: &[(&str, &str)],
+        cwd: &Path,
+    ) {
         let log = self.out.join(format!("{name}.log"));
         let stdout = self.out.join(format!("{name}.out"));
         let child = Command::new("ip")
             .args(["netns", "exec", &self.ns(host), exe])
             .args(args)
+            .current_dir(cwd)
             // Plain logs (tracing colours them even into a file).
             .env("NO_COLOR", "1")
             .envs(env.iter().copied())
@@ -508,6 +551,11 @@ impl Drop for Lab {
         for ns in self.namespaces.iter().rev() {
             if let Err(e) = ip(&["netns", "del", ns]) {
                 note(&format!("cleaning up: {e}"));
+            }
+        }
+        for dir in &self.etc {
+            if let Err(e) = std::fs::remove_dir_all(dir) {
+                note(&format!("cleaning up {}: {e}", dir.display()));
             }
         }
         if std::thread::panicking() {
@@ -996,4 +1044,172 @@ fn a_process_started_before_its_router_waits_for_it() {
         ended.duration_since(started).as_secs_f64()
     ));
     assert_same_results(&report, &single_host(SHORT), "localizer before its router");
+}
+
+/// The field's secure bus across two hosts, with `config/zenoh/`'s files as they are and certificates
+/// issued now by `navstack field-certs`: the beacon's router and its navigation adapter (world-sim) on
+/// the vehicle's host, a topside `navstack echo` as the observer on another host, reaching the router by
+/// the name `beacon.local` over mutual TLS. The observer sees the beacon's navigation and nothing else
+/// the adapter tried to publish (its truth and dead reckoning, which the list denies it); a client
+/// without the CA, or with a certificate of another CA, is refused.
+#[test]
+#[cfg_attr(
+    not(feature = "slow-tests"),
+    ignore = "slow: network namespaces; run with --features slow-tests"
+)]
+fn the_field_bus_is_mutual_tls_between_hosts_with_the_access_list() {
+    let Some(mut lab) = Lab::new("tls") else {
+        return;
+    };
+    let root = Path::new(env!("CARGO_MANIFEST_DIR"));
+    let zenoh = root.join("config/zenoh/beacon");
+    let work = lab.out.join("field");
+    let other = lab.out.join("other");
+    for dir in [&work, &other] {
+        let issued = Command::new(NAVSTACK)
+            .args(["field-certs", "--out"])
+            .arg(dir)
+            .output()
+            .unwrap();
+        assert!(issued.status.success(), "{issued:?}");
+    }
+    let router_addr = lab.addr("router");
+    lab.hosts_file(
+        "evaluator",
+        &format!("127.0.0.1 localhost\n{router_addr} beacon.local\n"),
+    );
+    let config = |file: &str| zenoh.join(file).display().to_string();
+    lab.spawn_in(
+        "router",
+        "router",
+        NAVSTACK,
+        &[
+            "router".into(),
+            "--zenoh-config".into(),
+            config("router.json5"),
+        ],
+        &[],
+        &work,
+    );
+    let deadline = Instant::now() + Duration::from_secs(15);
+    while !lab.log("router").contains("listening") {
+        assert!(
+            lab.running("router") && Instant::now() < deadline,
+            "the router did not come up\n{}",
+            lab.logs()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // The beacon's navigation, with world-sim standing for the vehicle's GPS (it also publishes truth
+    // and dead reckoning, which `vehicle-beacon` may not).
+    let epoch = bus::process::format_epoch(SystemTime::now() + Duration::from_secs(1));
+    let world_args: Vec<String> = [
+        "--mission",
+        &root.join("config/default.toml").display().to_string(),
+        "--clock",
+        "wall",
+        "--time-scale",
+        "50",
+        "--epoch",
+        &epoch,
+        "--zenoh-config",
+        &config("vehicle-beacon.json5"),
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    lab.spawn_in("world-sim", "router", WORLD_SIM, &world_args, &[], &work);
+    let echo = |lab: &mut Lab, name: &str, config: &str| -> ExitStatus {
+        let args: Vec<String> = [
+            "echo",
+            "--mission",
+            "default",
+            "--zenoh-config",
+            config,
+            "--count",
+            "8",
+        ]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+        lab.spawn_in(name, "evaluator", NAVSTACK, &args, &[], &work);
+        let deadline = Instant::now() + Duration::from_secs(60);
+        loop {
+            lab.poll();
+            if let Some(status) = lab.proc(name).status {
+                return status;
+            }
+            assert!(
+                Instant::now() < deadline,
+                "{name} did not end\n{}",
+                lab.logs()
+            );
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    };
+    let status = echo(&mut lab, "topside", &config("observer.json5"));
+    assert!(status.success(), "the observer failed\n{}", lab.logs());
+    let lines = std::fs::read_to_string(&lab.proc("topside").stdout).unwrap();
+    let keys: Vec<String> = lines
+        .lines()
+        .map(|l| {
+            serde_json::from_str::<Value>(l).unwrap()["key"]
+                .as_str()
+                .unwrap()
+                .to_owned()
+        })
+        .collect();
+    assert_eq!(keys.len(), 8, "{lines}");
+    assert!(
+        keys.iter()
+            .all(|k| k == "navstack/default/vehicle/beacon/nav"),
+        "the observer saw what vehicle-beacon may not publish: {keys:?}"
+    );
+
+    // Without the CA the client cannot verify the router; with another CA's certificate the router
+    // refuses it.
+    let mut observer: Value = {
+        let text = std::fs::read_to_string(zenoh.join("observer.json5")).unwrap();
+        let json = text
+            .lines()
+            .filter(|l| !l.starts_with("//"))
+            .collect::<Vec<_>>()
+            .join("\n");
+        serde_json::from_str(&json).unwrap()
+    };
+    fn tls(v: &mut Value) -> &mut serde_json::Map<String, Value> {
+        v["transport"]["link"]["tls"].as_object_mut().unwrap()
+    }
+    tls(&mut observer).remove("root_ca_certificate");
+    let no_ca = lab.out.join("no-ca.json5");
+    std::fs::write(&no_ca, observer.to_string()).unwrap();
+    let mut foreign = observer.clone();
+    tls(&mut foreign).insert(
+        "root_ca_certificate".into(),
+        Value::from(work.join("certs/ca.pem").display().to_string()),
+    );
+    for (key, file) in [
+        ("connect_certificate", "observer.pem"),
+        ("connect_private_key", "observer-key.pem"),
+    ] {
+        tls(&mut foreign).insert(
+            key.into(),
+            Value::from(other.join("certs").join(file).display().to_string()),
+        );
+    }
+    let foreign_file = lab.out.join("foreign.json5");
+    std::fs::write(&foreign_file, foreign.to_string()).unwrap();
+    for (name, file) in [("no-ca", &no_ca), ("foreign", &foreign_file)] {
+        let status = echo(&mut lab, name, &file.display().to_string());
+        assert!(!status.success(), "{name} was let in\n{}", lab.logs());
+        let out = std::fs::read_to_string(&lab.proc(name).stdout).unwrap();
+        assert!(out.is_empty(), "{name} received {out}");
+        assert!(
+            lab.log(name).contains("reaching the bus"),
+            "{name}: {}",
+            lab.log(name)
+        );
+    }
+    assert!(lab.running("router"), "{}", lab.logs());
+    note("mutual TLS across hosts: the observer saw 8 navigation fixes and nothing else; no CA and a foreign certificate were refused");
 }

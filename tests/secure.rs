@@ -325,3 +325,53 @@ fn the_secure_bus_refuses_strangers_and_keeps_each_process_to_its_own_keys() {
         assert!(rms < 10.0, "{auv}");
     }
 }
+
+/// `config/zenoh/` is what `navstack field-config` writes for the default mission, every file a Zenoh
+/// configuration as it is; and a mission's field set-up gives each vehicle its own users only.
+#[test]
+fn config_zenoh_holds_what_field_config_writes_for_the_default_mission() {
+    let dir = out_dir("field-config");
+    let output = navstack(&["field-config", "--out", dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(output.status.success(), "{output:?}");
+    let committed = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/zenoh");
+    let mut files = Vec::new();
+    for vehicle in std::fs::read_dir(&dir).unwrap() {
+        for file in std::fs::read_dir(vehicle.unwrap().path()).unwrap() {
+            files.push(file.unwrap().path());
+        }
+    }
+    files.sort();
+    assert_eq!(files.len(), 10, "{files:?}");
+    for file in &files {
+        let relative = file.strip_prefix(&dir).unwrap();
+        let ours = std::fs::read_to_string(file).unwrap();
+        let theirs = std::fs::read_to_string(committed.join(relative)).unwrap_or_default();
+        assert!(
+            ours == theirs,
+            "config/zenoh/{} is not what `navstack field-config` writes: run `navstack field-config --out config/zenoh`",
+            relative.display()
+        );
+        zenoh::Config::from_file(file).unwrap_or_else(|e| panic!("{}: {e}", relative.display()));
+    }
+    let router = std::fs::read_to_string(committed.join("auv1/router.json5")).unwrap();
+    assert!(router.contains("\"localizer-auv1\""));
+    assert!(
+        !router.contains("\"beacon-planner\""),
+        "the beacon's planner is no user of auv1's bus"
+    );
+    // A mission that is not valid is refused, named.
+    let bad = dir.join("bad.toml");
+    let text =
+        std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/default.toml"))
+            .unwrap()
+            .replace("tau_s = 10.0", "tau_s = -1.0");
+    std::fs::write(&bad, text).unwrap();
+    let output = navstack(&["field-config", bad.to_str().unwrap(), "--out"])
+        .arg(dir.join("bad"))
+        .output()
+        .unwrap();
+    assert_eq!(output.status.code(), Some(2), "{output:?}");
+    assert!(String::from_utf8_lossy(&output.stderr).contains("tau_s"));
+}

@@ -34,6 +34,12 @@ pub mod members {
     pub fn gateway(node: &str) -> String {
         format!("{GATEWAY_PREFIX}{node}")
     }
+
+    /// The field's adapter of `node`'s own navigation (the beacon's GPS and autopilot, an AUV's DVL
+    /// and compass), which world-sim stands for in simulation.
+    pub fn vehicle(node: &str) -> String {
+        format!("vehicle-{node}")
+    }
 }
 
 /// The modem address of the mission's AUV number `index` (0-based): `index + 1`, if it fits a byte.
@@ -139,7 +145,7 @@ impl NodeTable {
 /// that publishes a vehicle's sensors); the emulator or the node's own gateway carries acoustic
 /// receptions.
 pub fn publisher_allowed(key: &Key<'_>, sender: &str) -> bool {
-    let vehicle = |node: &str| sender == members::WORLD_SIM || sender == format!("vehicle-{node}");
+    let vehicle = |node: &str| sender == members::WORLD_SIM || sender == members::vehicle(node);
     match *key {
         Key::AcousticTx(node) if node == BEACON => sender == members::BEACON_PLANNER,
         Key::AcousticTx(node) => sender == members::localizer(node),
