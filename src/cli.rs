@@ -173,6 +173,12 @@ pub struct VehicleBusArgs {
     /// The water's router, e.g. tcp/10.77.1.1:7447.
     #[arg(long, value_name = "ENDPOINT")]
     pub water: String,
+    /// A secure rehearsal: the vehicle's router's Zenoh configuration (its users and access list).
+    #[arg(long, value_name = "FILE", requires = "water_config")]
+    pub router_config: Option<PathBuf>,
+    /// A secure rehearsal: this bus's client configuration on the water's router.
+    #[arg(long, value_name = "FILE", requires = "router_config")]
+    pub water_config: Option<PathBuf>,
     /// Write every key seen on the vehicle's bus, with its count, to FILE as JSON, every second and
     /// when it stops.
     #[arg(long, value_name = "FILE")]
@@ -251,6 +257,11 @@ pub struct RehearseArgs {
     /// on BASE + 1) instead of starting modem-sim.
     #[arg(long, value_name = "tcp:HOST:BASE")]
     pub modem_endpoint: Option<navstack::modem_sim::Listen>,
+    /// Secure buses (DESIGN 5.8), as `navstack run --secure`: on the water's and on every vehicle's,
+    /// each process logs in as itself and may publish and read only its own keys. Credentials and
+    /// configurations in `<out>/zenoh/` (the water's) and `<out>/zenoh/<node>/` (each vehicle's).
+    #[arg(long)]
+    pub secure: bool,
 }
 
 /// How a tool outside the mission (`echo`, `record`) reaches its bus.

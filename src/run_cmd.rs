@@ -395,7 +395,7 @@ pub fn rehearse(args: &crate::cli::RehearseArgs) -> anyhow::Result<()> {
         partition_grace_s: 60.0,
         in_process: false,
         no_record: false,
-        secure: false,
+        secure: args.secure,
     };
     // Made here, before any thread starts (this thread then moves into the water's namespace), and
     // removed when the rehearsal returns, however it ends.
@@ -514,11 +514,15 @@ pub fn vehicle_bus(args: &crate::cli::VehicleBusArgs) -> anyhow::Result<()> {
             connect: Vec::new(),
             listen: vec![args.listen.clone()],
             mode: bus::session::Mode::Router,
-            zenoh_config: None,
+            zenoh_config: args.router_config.clone(),
             multicast_scouting: false,
         })
         .await?;
-        let water = bus::session::open_waiting(&bus::session::BusArgs::client(&args.water)).await?;
+        let water = bus::session::open_waiting(&bus::session::BusArgs {
+            zenoh_config: args.water_config.clone(),
+            ..bus::session::BusArgs::client(&args.water)
+        })
+        .await?;
         let relays = relay_vehicle(&water, &router, &mission.name, &args.node).await?;
         let census = Arc::new(Mutex::new(BTreeMap::<String, u64>::new()));
         let counts = census.clone();
@@ -704,6 +708,8 @@ struct Spec {
     bus: Option<String>,
     /// Its network namespace (`rehearse --netns`).
     netns: Option<String>,
+    /// Its Zenoh configuration (a secure bus's user: `--zenoh-config`).
+    zenoh_config: Option<PathBuf>,
 }
 
 impl Spec {
@@ -715,6 +721,7 @@ impl Spec {
             own,
             bus: Some(endpoint.to_owned()),
             netns: None,
+            zenoh_config: None,
         }
     }
 }
@@ -737,10 +744,26 @@ async fn launch(
     // A secure bus: its users' credentials are written before the router opens (it reads them then),
     // their client configurations once its endpoint is known.
     let secure = if args.secure {
-        if rehearsal.is_some() {
-            bail!("a secure rehearsal is not built yet: drop --secure");
-        }
-        let users = navstack::secure::run_users(mission, args.clock == Clock::Lockstep)?;
+        let users = match rehearsal {
+            None => navstack::secure::run_users(mission, args.clock == Clock::Lockstep)?,
+            Some(_) => {
+                // With --netns each vehicle's bus is a process, a client of the water's router.
+                let relays = match netns {
+                    None => Vec::new(),
+                    Some(_) => {
+                        wire::table::NodeTable::new(mission.auvs.iter().map(|a| a.id.as_str()))?
+                            .nodes()
+                            .iter()
+                            .map(|node| {
+                                let (onto, off) = relayed_keys(&mission.name, node);
+                                (node.clone(), onto, off)
+                            })
+                            .collect()
+                    }
+                };
+                navstack::secure::water_users(mission, &relays)?
+            }
+        };
         let secure = SecureBus::new(&out.join("zenoh"), &mission.name, users);
         secure
             .write_credentials()
@@ -868,31 +891,72 @@ async fn launch(
             };
             for (n, node) in table.nodes().iter().enumerate() {
                 let vehicle = netns.map(|layout| &layout.vehicles[n]);
+                // A secure rehearsal: each vehicle's bus has its own users (its processes and the
+                // observer), in `<out>/zenoh/<node>/`.
+                let vehicle_secure = match &secure {
+                    None => None,
+                    Some(_) => {
+                        let users = navstack::secure::vehicle_users(mission, node)?;
+                        let bus =
+                            SecureBus::new(&out.join("zenoh").join(node), &mission.name, users);
+                        bus.write_credentials().with_context(|| {
+                            format!("writing `{}`", bus.credentials_file().display())
+                        })?;
+                        Some(bus)
+                    }
+                };
                 let bus_endpoint = match vehicle {
                     // The vehicle's router is a process of its namespace, on its own loopback.
                     Some(v) => {
                         let bus_endpoint = format!("tcp/127.0.0.1:{}", crate::netns::ROUTER_PORT);
+                        let mut own = vec![
+                            "--mission".into(),
+                            mission_file.display().to_string(),
+                            "--node".into(),
+                            node.clone(),
+                            "--listen".into(),
+                            bus_endpoint.clone(),
+                            "--water".into(),
+                            format!("tcp/{}:{}", v.water_addr, crate::netns::ROUTER_PORT),
+                        ];
+                        if let (Some(water), Some(mine)) = (&secure, &vehicle_secure) {
+                            mine.write_configs(&bus_endpoint, std::slice::from_ref(&bus_endpoint))
+                                .with_context(|| {
+                                    format!("writing `{node}`'s Zenoh configurations")
+                                })?;
+                            own.extend([
+                                "--router-config".into(),
+                                mine.router_file().display().to_string(),
+                                "--water-config".into(),
+                                water
+                                    .client_file(&navstack::secure::vehicle_bus(node))
+                                    .display()
+                                    .to_string(),
+                            ]);
+                        }
                         specs.push(Spec {
                             name: format!("vehicle-bus-{node}"),
                             subcommand: "vehicle-bus",
-                            own: vec![
-                                "--mission".into(),
-                                mission_file.display().to_string(),
-                                "--node".into(),
-                                node.clone(),
-                                "--listen".into(),
-                                bus_endpoint.clone(),
-                                "--water".into(),
-                                format!("tcp/{}:{}", v.water_addr, crate::netns::ROUTER_PORT),
-                            ],
+                            own,
                             bus: None,
                             netns: Some(v.netns.clone()),
+                            zenoh_config: None,
                         });
                         bus_endpoint
                     }
                     None => {
-                        let (bus, bus_endpoint) =
-                            bus::session::open_loopback_router(&[], false, None).await?;
+                        let (bus, bus_endpoint) = bus::session::open_loopback_router(
+                            &[],
+                            false,
+                            vehicle_secure.as_ref().map(SecureBus::router).as_ref(),
+                        )
+                        .await?;
+                        if let Some(mine) = &vehicle_secure {
+                            mine.write_configs(&bus_endpoint, std::slice::from_ref(&bus_endpoint))
+                                .with_context(|| {
+                                    format!("writing `{node}`'s Zenoh configurations")
+                                })?;
+                        }
                         relays.extend(relay_vehicle(&router, &bus, &mission.name, node).await?);
                         vehicle_routers.push(bus);
                         bus_endpoint
@@ -916,6 +980,7 @@ async fn launch(
                     .with_context(|| format!("no modem port for node `{node}`"))?;
                 let in_vehicle = |mut spec: Spec| {
                     spec.netns = vehicle.map(|v| v.netns.clone());
+                    spec.zenoh_config = vehicle_secure.as_ref().map(|b| b.client_file(&spec.name));
                     spec
                 };
                 if n == 0 {
@@ -988,11 +1053,14 @@ async fn launch(
                 args,
                 epoch,
             ));
-            if let Some(secure) = &secure {
-                process_args.extend([
-                    "--zenoh-config".to_owned(),
-                    secure.client_file(&spec.name).display().to_string(),
-                ]);
+            // A secure bus's user: a vehicle's process has its own bus's configuration, the others the
+            // water's (or the run's).
+            let config = spec
+                .zenoh_config
+                .clone()
+                .or_else(|| secure.as_ref().map(|b| b.client_file(&spec.name)));
+            if let Some(config) = config {
+                process_args.extend(["--zenoh-config".to_owned(), config.display().to_string()]);
             }
         }
         process_args.extend([

@@ -57,6 +57,50 @@ pub fn run_users(mission: &Mission, lockstep: bool) -> anyhow::Result<Vec<User>>
     Ok(users)
 }
 
+/// The users of a rehearsal's water bus (DESIGN 1.1): world-sim, modem-sim (which reads the truth),
+/// the observer, and for each `(node, onto, off)` of `relays` (`rehearse --netns`: each vehicle's bus
+/// is a process of its own) `vehicle-bus-<node>`, which reads `onto` and publishes `off`.
+pub fn water_users(
+    mission: &Mission,
+    relays: &[(String, Vec<String>, Vec<String>)],
+) -> anyhow::Result<Vec<User>> {
+    let m = &mission.name;
+    let mut users = vec![
+        User::new(
+            members::WORLD_SIM,
+            grants_of(mission, &WorldNode::new(mission), false),
+        )?,
+        User::new(
+            MODEM_SIM,
+            Grants::member(m, MODEM_SIM, [keys::truth(m, "*")], [], false),
+        )?,
+        User::new(bus::secure::OBSERVER, Grants::observer(m))?,
+    ];
+    for (node, onto, off) in relays {
+        users.push(User::new(
+            &vehicle_bus(node),
+            Grants::relay(off.iter().cloned(), onto.iter().cloned()),
+        )?);
+    }
+    Ok(users)
+}
+
+/// modem-sim's user name.
+pub const MODEM_SIM: &str = "modem-sim";
+
+/// The user name of `node`'s bus process on the water's bus (`rehearse --netns`).
+pub fn vehicle_bus(node: &str) -> String {
+    format!("vehicle-bus-{node}")
+}
+
+/// The users of `node`'s own bus ([`vehicle_roles`]), each with a fresh password.
+pub fn vehicle_users(mission: &Mission, node: &str) -> anyhow::Result<Vec<User>> {
+    vehicle_roles(mission, node)?
+        .into_iter()
+        .map(|(name, grants)| Ok(User::new(&name, grants)?))
+        .collect()
+}
+
 /// The port of every vehicle's router in the field.
 pub const FIELD_PORT: u16 = 7447;
 

@@ -338,13 +338,15 @@ fn processes_in(netns: &str) -> BTreeSet<String> {
 
 /// With `netns`, every vehicle and the water in a namespace of its own: the bus census of each
 /// vehicle's router (its status file) then stands for the observers, which cannot reach inside.
+/// With `netns`, also `--secure`: the vehicles' buses are processes of their namespaces, each with its
+/// own users and access list, clients of the water's secure router.
 fn checks_two_auvs(modem: &str, scale: &str, netns: bool) {
     let dir = tempfile_dir(&format!(
         "rehearse-{modem}{}",
         if netns { "-netns" } else { "" }
     ));
     let m = mission(TWO_AUVS);
-    let extra: &[&str] = if netns { &["--netns"] } else { &[] };
+    let extra: &[&str] = if netns { &["--netns", "--secure"] } else { &[] };
     let (run, out, stdout, stderr) = start_rehearsal(&m, modem, scale, extra, &dir);
     let pid = run.0.id();
     let layout = wait_for("buses.json", Duration::from_secs(30), || {
@@ -372,6 +374,7 @@ fn checks_two_auvs(modem: &str, scale: &str, netns: bool) {
     assert_eq!(report["clock"], "wall");
     if netns {
         assert_eq!(namespaces_of(pid), Vec::<String>::new(), "left behind");
+        assert_secure_buses(&out);
     }
 
     // The AUVs stay localised: within twice the lockstep run's error, plus a metre.
@@ -433,6 +436,38 @@ fn checks_two_auvs(modem: &str, scale: &str, netns: bool) {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A secure rehearsal's users: the water's (world-sim, modem-sim, the observer, and with --netns each
+/// vehicle's bus process) and each vehicle's own (its process, its gateway, its navigation, the
+/// observer), each with its own password.
+fn assert_secure_buses(out: &Path) {
+    let users = |path: PathBuf| -> BTreeSet<String> {
+        std::fs::read_to_string(&path)
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+            .lines()
+            .map(|l| l.split(':').next().unwrap().to_owned())
+            .collect()
+    };
+    let zenoh = out.join("zenoh");
+    let water = users(zenoh.join("credentials.txt"));
+    for user in ["world-sim", "modem-sim", "observer"] {
+        assert!(water.contains(user), "{water:?}");
+    }
+    for node in NODES {
+        let own = users(zenoh.join(node).join("credentials.txt"));
+        assert!(
+            own.contains(&format!("acoustic-modem-gateway-{node}")),
+            "{own:?}"
+        );
+        assert!(own.contains("observer"), "{own:?}");
+        let process = if node == "beacon" {
+            "beacon-planner".to_owned()
+        } else {
+            format!("localizer-{node}")
+        };
+        assert!(own.contains(&process), "{own:?}");
+    }
+}
+
 fn tempfile_dir(tag: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("navstack-{tag}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -488,7 +523,7 @@ fn a_two_way_rehearsal_ranges_in_turn_and_stays_localised() {
     not(feature = "slow-tests"),
     ignore = "slow: a 40 s rehearsal; run with --features slow-tests"
 )]
-fn with_netns_each_vehicle_is_a_namespace_that_reaches_only_the_water() {
+fn with_netns_and_secure_buses_each_vehicle_is_a_namespace_that_reaches_only_the_water() {
     if can_make_namespaces("netns rehearsal") {
         checks_two_auvs("micromodem", SCALE, true);
     }
@@ -682,7 +717,7 @@ fn the_gateways_are_back_within_5_s_of_modems_gone_for_30_s() {
     not(feature = "slow-tests"),
     ignore = "slow: a 40 s rehearsal; run with --features slow-tests"
 )]
-fn sealed_frames_pass_through_the_modem_gateways_and_modem_sim() {
+fn sealed_frames_over_secure_buses_pass_through_the_modem_gateways_and_modem_sim() {
     let dir = tempfile_dir("rehearse-sealed");
     let key = dir.join("frame.key");
     let keygen = Command::new(NAVSTACK)
@@ -698,9 +733,10 @@ fn sealed_frames_pass_through_the_modem_gateways_and_modem_sim() {
             + "\n[security]\nframe_key_file = \"frame.key\"\n",
     )
     .unwrap();
-    let (run, _, stdout, stderr) = start_rehearsal(&m, "micromodem", SCALE, &[], &dir);
+    let (run, out, stdout, stderr) = start_rehearsal(&m, "micromodem", SCALE, &["--secure"], &dir);
     let report = report_of(run, &stdout, &stderr, Duration::from_secs(180));
     assert_eq!(report["completed"], true);
+    assert_secure_buses(&out);
     // Every ping and report was sealed by its sender, carried by the gateways and modem-sim (a
     // 26-byte ping in one 32-byte rate-0 frame), and its tag and freshness passed at the receiver.
     for p in report["processes"].as_array().expect("processes") {

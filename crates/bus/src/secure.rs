@@ -292,6 +292,11 @@ impl SecureBus {
         self.dir.join(format!("{user}.json5"))
     }
 
+    /// The router's configuration, as [`SecureBus::write_configs`] writes it.
+    pub fn router_file(&self) -> PathBuf {
+        self.dir.join("router.json5")
+    }
+
     /// What the router needs.
     pub fn router(&self) -> RouterSecurity {
         RouterSecurity {
@@ -338,7 +343,7 @@ impl SecureBus {
             "access_control": router.access_control,
         });
         std::fs::write(
-            self.dir.join("router.json5"),
+            self.router_file(),
             serde_json::to_string_pretty(&config).expect("JSON") + "\n",
         )
     }
