@@ -733,14 +733,78 @@ fn sealed_frames_over_secure_buses_pass_through_the_modem_gateways_and_modem_sim
             + "\n[security]\nframe_key_file = \"frame.key\"\n",
     )
     .unwrap();
-    let (run, out, stdout, stderr) = start_rehearsal(&m, "micromodem", SCALE, &["--secure"], &dir);
+    // The modems: modem-sim on its own ports, each vehicle's gateway reaching it through an intruder
+    // that listens to what auv1's modem hears and transmits its own frames into it.
+    let free_base = |count: u16| {
+        wait_for("free modem ports", Duration::from_secs(5), || {
+            let probe = std::net::TcpListener::bind("127.0.0.1:0").ok()?;
+            let base = probe.local_addr().ok()?.port();
+            drop(probe);
+            (1..=count)
+                .all(|a| std::net::TcpListener::bind(("127.0.0.1", base + a)).is_ok())
+                .then_some(base)
+        })
+    };
+    let sim_base = free_base(3);
+    let intruder = Intruder::start(free_base(3), sim_base, 2);
+    let (run, out, stdout, stderr) = start_rehearsal(
+        &m,
+        "micromodem",
+        SCALE,
+        &[
+            "--secure",
+            "--modem-endpoint",
+            &format!("tcp:127.0.0.1:{}", intruder.base),
+        ],
+        &dir,
+    );
+    let layout = wait_for("buses.json", Duration::from_secs(30), || {
+        json_file(&out.join("buses.json"))
+    });
+    let sim_endpoint = format!("tcp:127.0.0.1:{sim_base}");
+    let modem_config = out.join("zenoh").join("modem-sim.json5");
+    let _modem_sim = spawn(
+        &[
+            "modem-sim",
+            "--mission",
+            out.join("mission.toml").to_str().unwrap(),
+            "--listen",
+            &sim_endpoint,
+            "--connect",
+            layout["buses"]["water"].as_str().unwrap(),
+            "--zenoh-config",
+            modem_config.to_str().unwrap(),
+            "--epoch",
+            layout["epoch"].as_str().unwrap(),
+            "--time-scale",
+            SCALE,
+        ],
+        &dir.join("modem-sim.out"),
+        &dir.join("modem-sim.log"),
+    );
     let report = report_of(run, &stdout, &stderr, Duration::from_secs(180));
     assert_eq!(report["completed"], true);
     assert_secure_buses(&out);
-    // Every ping and report was sealed by its sender, carried by the gateways and modem-sim (a
-    // 26-byte ping in one 32-byte rate-0 frame), and its tag and freshness passed at the receiver.
+    let injected = intruder.injected();
+    eprintln!("intruder: {injected:?}");
+    assert!(
+        injected.forged >= 1 && injected.altered >= 1 && injected.replayed >= 1,
+        "{injected:?}"
+    );
+    // Every genuine ping and report was sealed by its sender, carried by the gateways and modem-sim
+    // (a 26-byte ping in one 32-byte rate-0 frame), and its tag and freshness passed at the receiver.
+    // auv1's localizer refused every frame the intruder made, each for what it is.
     for p in report["processes"].as_array().expect("processes") {
-        assert!(p.get("frames_rejected").is_none(), "{p}");
+        if p["name"] == "localizer-auv1" {
+            let refused = &p["frames_rejected"];
+            let unauthenticated = refused["unauthenticated"].as_u64().unwrap_or(0);
+            let stale = refused["replayed"].as_u64().unwrap_or(0)
+                + refused["out_of_window"].as_u64().unwrap_or(0);
+            assert_eq!(unauthenticated, injected.forged + injected.altered, "{p}");
+            assert_eq!(stale, injected.replayed, "{p}");
+        } else {
+            assert!(p.get("frames_rejected").is_none(), "{p}");
+        }
     }
     for link in report["links"].as_array().expect("links") {
         assert!(link["delivered"].as_u64().unwrap() > 10, "{link}");
@@ -750,4 +814,170 @@ fn sealed_frames_over_secure_buses_pass_through_the_modem_gateways_and_modem_sim
         assert!(*r < 2.0 * l + 1.0, "rehearsed {r} m against lockstep {l} m");
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// What the intruder transmitted.
+#[derive(Clone, Copy, Debug, Default)]
+struct Injected {
+    /// Frames of its own making (random bytes).
+    forged: u64,
+    /// Genuine frames it heard, one byte changed.
+    altered: u64,
+    /// Genuine frames it heard, played again later.
+    replayed: u64,
+}
+
+/// An attacker with a modem on the band, as the gateways' modems hear it: it passes every modem's
+/// serial stream through (gateway `BASE + a` to modem-sim's `SIM_BASE + a`), and on the one of modem
+/// address `victim` it listens to the Micro-Modem's receptions. After each reception it hears, it
+/// transmits one frame of its own in turn: a forged one, an altered copy of the one just heard, or the
+/// one heard three receptions before. Its frames reach the victim's gateway as a reception the victim's
+/// modem made: the cycle's `$CACYC` and `$CACST` lines of the genuine reception (so a fresh time of
+/// arrival) with the intruder's `$CARXD`.
+struct Intruder {
+    base: u16,
+    injected: std::sync::Arc<std::sync::Mutex<Injected>>,
+}
+
+impl Intruder {
+    fn start(base: u16, sim_base: u16, victim: u16) -> Self {
+        let injected = std::sync::Arc::new(std::sync::Mutex::new(Injected::default()));
+        for address in 1..=3u16 {
+            let listener = std::net::TcpListener::bind(("127.0.0.1", base + address)).unwrap();
+            let injected = injected.clone();
+            std::thread::spawn(move || {
+                // The gateway reconnects after a drop: serve every connection in turn.
+                for gateway in listener.incoming().flatten() {
+                    let Ok(modem) = std::net::TcpStream::connect(("127.0.0.1", sim_base + address))
+                    else {
+                        continue;
+                    };
+                    let (mut to_modem, mut from_gateway) =
+                        (modem.try_clone().unwrap(), gateway.try_clone().unwrap());
+                    std::thread::spawn(move || {
+                        let _ = std::io::copy(&mut from_gateway, &mut to_modem);
+                    });
+                    if address == victim {
+                        Self::listen(modem, gateway, &injected);
+                    } else {
+                        let (mut from_modem, mut to_gateway) = (modem, gateway);
+                        let _ = std::io::copy(&mut from_modem, &mut to_gateway);
+                    }
+                }
+            });
+        }
+        Intruder { base, injected }
+    }
+
+    fn injected(&self) -> Injected {
+        *self.injected.lock().unwrap()
+    }
+
+    /// Passes the modem's lines to the gateway, and transmits after each ping heard, once the victim's
+    /// own transmission that follows it (its report) is done (`$CATXD`, then `$CAXST`): an intruder's
+    /// frame heard while the gateway commands a transmission is a different attack (it jams the
+    /// report), and not what this test is about.
+    fn listen(
+        modem: std::net::TcpStream,
+        mut gateway: std::net::TcpStream,
+        injected: &std::sync::Mutex<Injected>,
+    ) {
+        use std::io::{BufRead, Write};
+        let mut lines = std::io::BufReader::new(modem);
+        let mut cycle: Vec<String> = Vec::new();
+        let mut heard: Vec<String> = Vec::new();
+        let mut turn = 0u64;
+        // The frame to transmit, and whether the victim's own data has gone out since.
+        let mut pending: Option<(&str, Vec<String>)> = None;
+        let mut sent_data = false;
+        let mut line = String::new();
+        while lines.read_line(&mut line).map(|n| n > 0).unwrap_or(false) {
+            if gateway.write_all(line.as_bytes()).is_err() {
+                return;
+            }
+            let sentence = line.trim_end().to_owned();
+            line.clear();
+            if sentence.starts_with("$CATXD") {
+                sent_data = true;
+            }
+            if sentence.starts_with("$CAXST") && sent_data {
+                if let Some((kind, copy)) = pending.take() {
+                    for l in &copy {
+                        if gateway.write_all(format!("{l}\r\n").as_bytes()).is_err() {
+                            return;
+                        }
+                    }
+                    let mut counts = injected.lock().unwrap();
+                    match kind {
+                        "forged" => counts.forged += 1,
+                        "altered" => counts.altered += 1,
+                        _ => counts.replayed += 1,
+                    }
+                }
+            }
+            if sentence.starts_with("$CACYC") {
+                cycle = vec![sentence];
+                continue;
+            }
+            if cycle.is_empty() {
+                continue;
+            }
+            cycle.push(sentence.clone());
+            let has_data = cycle.iter().any(|l| l.starts_with("$CARXD"));
+            if !(sentence.starts_with("$CACST") && has_data) {
+                continue;
+            }
+            // A whole reception: CACYC, CACST, CARXD, CACST.
+            let reception = std::mem::take(&mut cycle);
+            let Some(rxd) = reception.iter().position(|l| l.starts_with("$CARXD")) else {
+                continue;
+            };
+            // Only the beacon's pings (its modem's address is 1): what auv1's localizer judges.
+            if reception[rxd].split(',').nth(1) != Some("1") {
+                continue;
+            }
+            let data = hex_field(&reception[rxd]);
+            heard.push(data.clone());
+            let (kind, ours) = match turn % 3 {
+                0 => (
+                    "forged",
+                    (0..data.len())
+                        .map(|i| b"0123456789ABCDEF"[(i * 7 + turn as usize) % 16] as char)
+                        .collect::<String>(),
+                ),
+                1 => {
+                    // One byte of the body changed, the tag kept.
+                    let mut altered = data.clone().into_bytes();
+                    altered[4] = if altered[4] == b'0' { b'1' } else { b'0' };
+                    ("altered", String::from_utf8(altered).unwrap())
+                }
+                _ if heard.len() > 3 => ("replayed", heard[heard.len() - 4].clone()),
+                _ => {
+                    turn += 1;
+                    continue;
+                }
+            };
+            turn += 1;
+            // The genuine reception's cycle lines (a fresh time of arrival) with the intruder's data.
+            let mut copy = reception.clone();
+            copy[rxd] = with_hex_field(&reception[rxd], &ours);
+            pending = Some((kind, copy));
+            sent_data = false;
+        }
+    }
+}
+
+/// The data field (the last) of a `$CARXD` sentence.
+fn hex_field(sentence: &str) -> String {
+    let body = sentence.split('*').next().unwrap();
+    body.rsplit(',').next().unwrap().to_owned()
+}
+
+/// The `$CARXD` sentence with its data field replaced and its checksum made again.
+fn with_hex_field(sentence: &str, hex: &str) -> String {
+    let body = sentence.split('*').next().unwrap();
+    let head = &body[..body.rfind(',').unwrap()];
+    let body = format!("{head},{hex}");
+    let sum = body[1..].bytes().fold(0u8, |a, b| a ^ b);
+    format!("{body}*{sum:02X}")
 }

@@ -515,7 +515,16 @@ impl Localizer {
         let frame = match &mut self.frames {
             None => wire::decode::<AcousticFrame>(&rx.frame).map_err(frame_error)?,
             Some((key, freshness)) => {
-                let (frame, tagged) = acoustic::decode_frame(&rx.frame).map_err(frame_error)?;
+                // A frame that does not decode is judged by its tag first: without a right one it is
+                // unauthenticated (a forgery need not even be well formed), with one it is a sender's
+                // bug, named.
+                let (frame, tagged) = match acoustic::decode_frame(&rx.frame) {
+                    Ok(decoded) => decoded,
+                    Err(e) => {
+                        key.open(rx.from, &rx.frame)?;
+                        return Err(frame_error(e));
+                    }
+                };
                 match frame {
                     // Other AUVs' reports are not for us.
                     AcousticFrame::Report(_) => return Ok(None),

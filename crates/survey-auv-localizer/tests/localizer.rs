@@ -857,11 +857,16 @@ fn with_a_frame_key_only_genuine_fresh_pings_are_fused_and_reports_go_out_sealed
     altered.frame[8] ^= 0x01;
     let mut readdressed = sealed(&key, next.clone());
     readdressed.from = 1;
+    // Bytes that are no frame at all, of a sealed ping's length (what a modem with no key makes up).
+    let mut garbage = next.clone();
+    garbage.frame = (0..26u8).map(|b| b.wrapping_mul(37) ^ 0xA5).collect();
+    assert!(acoustic::decode_frame(&garbage.frame).is_err());
     for forged in [
         next.clone(),
         altered,
         sealed(&FrameKey::new(&[4; 32]), next.clone()),
         readdressed,
+        garbage,
     ] {
         assert_eq!(refused(&mut loc, &forged).kind(), "unauthenticated");
     }
