@@ -101,4 +101,76 @@ impl ErrorEllipse {
             axis: self.axis,
         }
     }
+
+    /// The AUV's 2×2 covariance P this ellipse stands for: ε² along [`Self::axis`], ε̄² across it, as
+    /// (P_xx, P_xy, P_yy) (m²).
+    pub fn covariance(&self) -> (f64, f64, f64) {
+        let a = self.axis;
+        let n = a.norm_squared();
+        let (cc, cs, ss) = if n > 0.0 {
+            (a.x * a.x / n, a.x * a.y / n, a.y * a.y / n)
+        } else {
+            (1.0, 0.0, 0.0)
+        };
+        let (l1, l2) = (self.eps_sq_m2, self.epsbar_sq_m2);
+        (l1 * cc + l2 * ss, (l1 - l2) * cs, l1 * ss + l2 * cc)
+    }
+
+    /// The ellipse of a covariance (P_xx, P_xy, P_yy): its eigen-decomposition, with ε² the smaller
+    /// eigenvalue and [`Self::axis`] its eigenvector. When P is a multiple of the identity (no
+    /// direction of its own) `axis_hint` is kept.
+    pub fn from_covariance(pxx: f64, pxy: f64, pyy: f64, axis_hint: Vec2) -> Self {
+        let half_trace = 0.5 * (pxx + pyy);
+        let half_diff = 0.5 * (pxx - pyy);
+        let disc = half_diff.hypot(pxy);
+        let minor = (half_trace - disc).max(0.0);
+        let major = (half_trace + disc).max(minor);
+        // (P − λ I) v = 0: v = (P_xy, λ − P_xx) or (λ − P_yy, P_xy); the longer is the better
+        // conditioned.
+        let v1 = Vec2::new(pxy, minor - pxx);
+        let v2 = Vec2::new(minor - pyy, pxy);
+        let v = if v1.norm_squared() >= v2.norm_squared() {
+            v1
+        } else {
+            v2
+        };
+        let axis = if disc <= 1e-12 * half_trace.abs() || v.norm_squared() == 0.0 {
+            axis_hint
+        } else {
+            v
+        };
+        Self {
+            eps_sq_m2: minor,
+            epsbar_sq_m2: major,
+            axis,
+        }
+    }
+
+    /// The covariance model of a range received along `beacon_to_auv` (any non-zero length): the
+    /// AUV's EKF predicts P += ατ I over the period, then updates with the unit bearing u and
+    /// R = σ²: P ← P − P u uᵀ P / (uᵀ P u + σ²). With v = |v| u the update is the same with v and
+    /// R |v|², so no square root is needed. A zero `beacon_to_auv` has no bearing: prediction only.
+    #[inline]
+    pub fn after_range_covariance(
+        &self,
+        beacon_to_auv: Vec2,
+        sigma_sq_m2: f64,
+        alpha_tau_m2: f64,
+    ) -> Self {
+        let predicted = self.after_no_range(alpha_tau_m2);
+        let v = beacon_to_auv;
+        let v_sq = v.norm_squared();
+        if v_sq == 0.0 {
+            return predicted;
+        }
+        let (pxx, pxy, pyy) = predicted.covariance();
+        let pv = Vec2::new(pxx * v.x + pxy * v.y, pxy * v.x + pyy * v.y);
+        let s = v.dot(&pv) + sigma_sq_m2 * v_sq;
+        Self::from_covariance(
+            pxx - pv.x * pv.x / s,
+            pxy - pv.x * pv.y / s,
+            pyy - pv.y * pv.y / s,
+            v,
+        )
+    }
 }

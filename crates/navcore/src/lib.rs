@@ -30,6 +30,7 @@ pub mod ellipse;
 pub mod geometry;
 pub mod metrics;
 pub mod mission;
+pub mod options;
 pub mod plan;
 pub mod planner;
 pub mod rng;

@@ -7,6 +7,9 @@ use crate::beacon::BeaconState;
 use crate::channel::DropoutModel;
 use crate::ellipse::ErrorEllipse;
 use crate::geometry::Vec2;
+use crate::options::{
+    ErrorModel, Geofence, GeofenceKind, Objective, PlanningOptions, MAX_COST_TO_GO_STEPS,
+};
 use crate::planner::Strategy;
 use crate::scenario::{Scenario, ScenarioParams};
 use crate::survey::{Lawnmower, StepSide, SurveyPath};
@@ -256,6 +259,9 @@ pub struct Mission {
     pub security: SecurityParams,
     /// The survey AUVs, at least one.
     pub auvs: Vec<AuvSpec>,
+    /// The planner's options beyond the paper (DESIGN 5.10): `[planner] model`, `objective`,
+    /// `cost_to_go_steps`, `[[auv]] weight` and `[[geofence]]`; the defaults are the paper.
+    pub planning: PlanningOptions,
 }
 
 impl Mission {
@@ -269,7 +275,9 @@ impl Mission {
     /// The planning problem of this mission.
     pub fn scenario(&self) -> Scenario {
         let paths: Vec<SurveyPath> = self.auvs.iter().map(|a| a.path.clone()).collect();
-        Scenario::new(self.scenario_params(), &paths).with_range_turns(self.range_turns())
+        Scenario::new(self.scenario_params(), &paths)
+            .with_range_turns(self.range_turns())
+            .with_options(self.planning.clone())
     }
 
     /// How many pings an AUV waits between its ranges: 1 with one-way travel time (every AUV hears
@@ -351,7 +359,19 @@ struct RawMission {
     security: RawSecurity,
     #[serde(default)]
     auv: Vec<RawAuv>,
+    #[serde(default)]
+    geofence: Vec<RawGeofence>,
 }
+
+#[derive(Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RawGeofence {
+    kind: GeofenceKind,
+    polygon_m: Vec<[f64; 2]>,
+}
+
+/// The most vertices a geofence may have (each costs the planner time at every node).
+pub const MAX_GEOFENCE_VERTICES: usize = 1000;
 
 #[derive(Deserialize, Default)]
 #[serde(deny_unknown_fields, default)]
@@ -438,6 +458,9 @@ struct RawPlanner {
     min_range_m: f64,
     max_range_m: f64,
     mode: Mode,
+    model: ErrorModel,
+    objective: Objective,
+    cost_to_go_steps: i64,
 }
 
 impl Default for RawPlanner {
@@ -448,6 +471,9 @@ impl Default for RawPlanner {
             min_range_m: 100.0,
             max_range_m: 1000.0,
             mode: Mode::Online,
+            model: ErrorModel::Ellipse,
+            objective: Objective::Sum,
+            cost_to_go_steps: 0,
         }
     }
 }
@@ -494,6 +520,8 @@ struct RawAuv {
     speed_mps: f64,
     waypoints_m: Option<Vec<[f64; 2]>>,
     lawnmower: Option<RawLawnmower>,
+    #[serde(default = "defaults::weight")]
+    weight: f64,
 }
 
 #[derive(Deserialize)]
@@ -518,6 +546,9 @@ mod defaults {
     }
     pub fn max_turn_rate() -> f64 {
         0.07
+    }
+    pub fn weight() -> f64 {
+        1.0
     }
     pub fn step_side() -> String {
         "left".into()
@@ -787,6 +818,7 @@ impl RawMission {
             return Err(invalid("auv", "expected at least one [[auv]] table"));
         }
         let mut auvs: Vec<AuvSpec> = Vec::with_capacity(self.auv.len());
+        let mut weights: Vec<f64> = Vec::with_capacity(self.auv.len());
         for (k, a) in self.auv.iter().enumerate() {
             let key = |field: &str| format!("auv[{k}].{field}");
             let id = safe_name(&key("id"), &a.id)?;
@@ -869,9 +901,75 @@ impl RawMission {
                     "expected a path of finite length: its waypoints add up to infinity",
                 ));
             }
+            weights.push(non_negative(&key("weight"), a.weight, "a weight")?);
             auvs.push(AuvSpec { id, path });
         }
+        if weights.iter().all(|&w| w == 0.0) {
+            return Err(invalid(
+                "auv[0].weight",
+                "expected at least one AUV with a weight above 0",
+            ));
+        }
+        let cost_to_go_steps = match usize::try_from(p.cost_to_go_steps) {
+            Ok(k) if k <= MAX_COST_TO_GO_STEPS => k,
+            _ => {
+                return Err(invalid(
+                    "planner.cost_to_go_steps",
+                    format!(
+                        "expected a whole number of steps from 0 to {MAX_COST_TO_GO_STEPS}, got {}",
+                        p.cost_to_go_steps
+                    ),
+                ))
+            }
+        };
+        let mut geofences = Vec::with_capacity(self.geofence.len());
+        for (k, g) in self.geofence.iter().enumerate() {
+            let key = format!("geofence[{k}].polygon_m");
+            if g.polygon_m.len() < 3 || g.polygon_m.len() > MAX_GEOFENCE_VERTICES {
+                return Err(invalid(
+                    &key,
+                    format!(
+                        "expected 3 to {MAX_GEOFENCE_VERTICES} [x, y] vertices, got {}",
+                        g.polygon_m.len()
+                    ),
+                ));
+            }
+            let polygon_m = g
+                .polygon_m
+                .iter()
+                .enumerate()
+                .map(|(i, p)| point(&format!("{key}[{i}]"), *p))
+                .collect::<Result<Vec<_>, _>>()?;
+            let twice_area: f64 = (0..polygon_m.len())
+                .map(|i| polygon_m[i].perp(&polygon_m[(i + 1) % polygon_m.len()]))
+                .sum();
+            if !twice_area.is_finite() || twice_area == 0.0 {
+                return Err(invalid(
+                    &key,
+                    format!(
+                        "expected a polygon of finite, non-zero area, got an area of {} m²",
+                        0.5 * twice_area
+                    ),
+                ));
+            }
+            geofences.push(Geofence {
+                kind: g.kind,
+                polygon_m,
+            });
+        }
+        let planning = PlanningOptions {
+            model: p.model,
+            objective: p.objective,
+            cost_to_go_steps,
+            weights: if weights.iter().all(|&w| w == 1.0) {
+                Vec::new()
+            } else {
+                weights
+            },
+            geofences,
+        };
         Ok(Mission {
+            planning,
             name,
             seed: self.seed,
             model,

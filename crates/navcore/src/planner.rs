@@ -188,6 +188,16 @@ impl Children {
         }
     }
 
+    /// Child `i`'s value as a leaf: its cost plus the scenario's cost-to-go from it.
+    #[inline]
+    fn leaf_value(&self, scenario: &Scenario, i: usize) -> f64 {
+        if scenario.has_cost_to_go() {
+            self.costs_m2[i] + scenario.cost_to_go(self.t, &self.beacons[i], self.ellipses_of(i))
+        } else {
+            self.costs_m2[i]
+        }
+    }
+
     /// Child `i` as a node to search.
     fn child(&self, i: usize) -> Node<'_> {
         Node {
@@ -302,7 +312,7 @@ fn exhaustive_value(
     ellipses: &[ErrorEllipse],
 ) -> f64 {
     if remaining == 0 {
-        return 0.0;
+        return scenario.cost_to_go(t, beacon, ellipses);
     }
     let mut node = Children::new(scenario, 0);
     node.expand(scenario, t, beacon, ellipses);
@@ -412,7 +422,7 @@ impl Planner {
             let values: Vec<(usize, f64)> = root
                 .allowed
                 .iter()
-                .map(|&i| (i, root.costs_m2[i]))
+                .map(|&i| (i, root.leaf_value(scenario, i)))
                 .collect();
             pv.clear();
             return root.decision(scenario, choose(&values));
@@ -561,9 +571,27 @@ fn search(
     here.expand(scenario, node.t, node.beacon, node.ellipses);
     *nodes_expanded += 1;
     if remaining == 1 {
-        let (i, cost) = here.cheapest();
-        here.pv[0] = i;
-        return cost;
+        if !scenario.has_cost_to_go() {
+            let (i, cost) = here.cheapest();
+            here.pv[0] = i;
+            return cost;
+        }
+        // A leaf's value is its cost plus its cost-to-go (≥ 0): a child whose cost alone is no less
+        // than the best value so far cannot be the least.
+        here.order_for_search(None);
+        let mut best = f64::INFINITY;
+        for k in 0..here.order.len() {
+            let i = here.order[k];
+            if here.costs_m2[i] >= best {
+                break;
+            }
+            let value = here.leaf_value(scenario, i);
+            if value < best {
+                best = value;
+                here.pv[0] = i;
+            }
+        }
+        return best;
     }
     here.order_for_search(pv.first().copied());
     let mut best = f64::INFINITY;
@@ -624,7 +652,7 @@ fn rollout(
         nodes: &mut u64,
     ) -> f64 {
         if remaining == 0 {
-            return 0.0;
+            return scenario.cost_to_go(node.t, node.beacon, node.ellipses);
         }
         let (here, below) = levels
             .split_first_mut()

@@ -4,6 +4,7 @@
 use crate::beacon::{BeaconState, Turn, TurnSet};
 use crate::ellipse::ErrorEllipse;
 use crate::geometry::Vec2;
+use crate::options::{ErrorModel, Objective, PlanningOptions, CONSTRAINT_COST_M2_PER_M};
 use crate::survey::SurveyPath;
 
 /// The numbers that define a planning problem (the paper's Table I, plus the beacon's speed and A).
@@ -49,6 +50,13 @@ pub struct Scenario {
     relative_step_m: Vec<f64>,
     /// AUV j receives the range of step t only when t ≡ j (mod this): 1 is every AUV at every step.
     range_turns: usize,
+    /// The options beyond the paper (its defaults are the paper).
+    options: PlanningOptions,
+    /// Whether the options are the paper's model and objective with unit weights (the fast path).
+    paper_objective: bool,
+    /// The cost per metre of violation inside the tree: [`CONSTRAINT_COST_M2_PER_M`] with a cost-to-go,
+    /// 0 without.
+    tree_constraint_cost_m2_per_m: f64,
 }
 
 impl Scenario {
@@ -91,6 +99,139 @@ impl Scenario {
             auv_positions_m: positions_m,
             relative_step_m,
             range_turns: 1,
+            options: PlanningOptions::default(),
+            paper_objective: true,
+            tree_constraint_cost_m2_per_m: 0.0,
+        }
+    }
+
+    /// The same problem with the planning options beyond the paper (model, objective, weights,
+    /// cost-to-go, geofences). `options.weights` must be empty or hold one weight per AUV.
+    pub fn with_options(mut self, options: PlanningOptions) -> Self {
+        assert!(
+            options.weights.is_empty() || options.weights.len() == self.n_auvs,
+            "one weight per AUV"
+        );
+        self.paper_objective = options.model == ErrorModel::Ellipse
+            && options.objective == Objective::Sum
+            && options.weights.iter().all(|&w| w == 1.0);
+        self.tree_constraint_cost_m2_per_m = if options.cost_to_go_steps > 0 {
+            CONSTRAINT_COST_M2_PER_M
+        } else {
+            0.0
+        };
+        self.options = options;
+        self
+    }
+
+    /// The planning options ([`Self::with_options`]).
+    pub fn options(&self) -> &PlanningOptions {
+        &self.options
+    }
+
+    /// Whether leaves have a cost-to-go (K > 0).
+    #[inline]
+    pub fn has_cost_to_go(&self) -> bool {
+        self.options.cost_to_go_steps > 0
+    }
+
+    /// AUV `j`'s weight in the objective (1 unless set).
+    #[inline]
+    pub fn weight(&self, j: usize) -> f64 {
+        self.options.weights.get(j).copied().unwrap_or(1.0)
+    }
+
+    /// AUV `j`'s model after the ping of step `t` received along `beacon_to_auv` (or not received,
+    /// when the AUVs take turns and it is not `j`'s): the scenario's error model.
+    #[inline]
+    pub fn after_ping(
+        &self,
+        t: usize,
+        j: usize,
+        old: &ErrorEllipse,
+        beacon_to_auv: Vec2,
+    ) -> ErrorEllipse {
+        if !self.ranges_at(t, j) {
+            return old.after_no_range(self.alpha_tau_m2);
+        }
+        match self.options.model {
+            ErrorModel::Ellipse => {
+                old.after_range(beacon_to_auv, self.sigma_sq_m2, self.alpha_tau_m2)
+            }
+            ErrorModel::Covariance => {
+                old.after_range_covariance(beacon_to_auv, self.sigma_sq_m2, self.alpha_tau_m2)
+            }
+        }
+    }
+
+    /// How far the beacon at `position_m` is on the wrong side of the geofences (0: none).
+    #[inline]
+    pub fn geofence_violation_m(&self, position_m: Vec2) -> f64 {
+        self.options
+            .geofences
+            .iter()
+            .map(|g| g.violation_m(position_m))
+            .sum()
+    }
+
+    /// The cost-to-go of a leaf at step `t` (the beacon in `beacon`, the AUVs' models `ellipses`):
+    /// the beacon runs straight on for K = `cost_to_go_steps` steps (cut off at the end of the
+    /// mission), and this sums each step's objective plus [`CONSTRAINT_COST_M2_PER_M`] per metre of
+    /// violation. 0 without a cost-to-go. Never negative.
+    pub fn cost_to_go(&self, t: usize, beacon: &BeaconState, ellipses: &[ErrorEllipse]) -> f64 {
+        let steps = self.options.cost_to_go_steps.min(self.steps() - t);
+        if steps == 0 {
+            return 0.0;
+        }
+        let n = self.n_auvs;
+        let mut stack = [ErrorEllipse::circle(0.0); 8];
+        let mut heap = Vec::new();
+        let models: &mut [ErrorEllipse] = if n <= stack.len() {
+            &mut stack[..n]
+        } else {
+            heap.extend_from_slice(ellipses);
+            &mut heap
+        };
+        models.copy_from_slice(ellipses);
+        let (min_sq, max_sq) = (
+            self.params.min_range_m.powi(2),
+            self.params.max_range_m.powi(2),
+        );
+        let run = beacon.heading * self.beacon_step_m;
+        let mut total = 0.0;
+        for k in 1..=steps {
+            let position = beacon.position_m + run * k as f64;
+            let mut cost = 0.0;
+            let mut violation = self.geofence_violation_m(position);
+            for (j, (auv, model)) in self
+                .auv_positions_at(t + k)
+                .iter()
+                .zip(models.iter_mut())
+                .enumerate()
+            {
+                let beacon_to_auv = auv - position;
+                let r_sq = beacon_to_auv.norm_squared();
+                if r_sq < min_sq || r_sq > max_sq {
+                    violation += self.violation_m(r_sq.sqrt());
+                }
+                *model = self.after_ping(t + k, j, model, beacon_to_auv);
+                cost = self.aggregate(cost, j, model.cost_m2());
+            }
+            total += cost + CONSTRAINT_COST_M2_PER_M * violation;
+        }
+        total
+    }
+
+    /// Adds AUV `j`'s `cost` to the step's objective so far, `acc`.
+    #[inline]
+    fn aggregate(&self, acc: f64, j: usize, cost: f64) -> f64 {
+        if self.paper_objective {
+            return acc + cost;
+        }
+        let weighted = self.weight(j) * cost;
+        match self.options.objective {
+            Objective::Sum => acc + weighted,
+            Objective::Max => acc.max(weighted),
         }
     }
 
@@ -161,7 +302,10 @@ impl Scenario {
     /// turn it is: [`Self::ranges_at`]; the others grow by ατ), and its ellipse in `from` is updated
     /// (eqs. 2–4) into `to`, and the squared range to it written to `range_sq_m2`. Returns the
     /// beacon's new state, the cost Σ_j (ε² + ε̄²) at t + 1 (eq. 13) and the constraint violation Σ_j of
-    /// [`Self::violation_m`] (0 when eq. 8 holds).
+    /// [`Self::violation_m`] (0 when eq. 8 holds), plus the geofences' ([`Self::geofence_violation_m`]).
+    /// With options ([`Self::with_options`]) the model is the scenario's, the cost is the objective's
+    /// (weighted sum or maximum over the AUVs), and with a cost-to-go it adds
+    /// [`CONSTRAINT_COST_M2_PER_M`] per metre of violation.
     #[inline]
     pub fn transition(
         &self,
@@ -180,21 +324,42 @@ impl Scenario {
         let mut cost = 0.0;
         let mut violation = 0.0;
         let auvs = self.auv_positions_at(t + 1);
-        for (j, (((auv, old), new), range_sq)) in
-            auvs.iter().zip(from).zip(to).zip(range_sq_m2).enumerate()
-        {
-            let beacon_to_auv = auv - next.position_m;
-            let r_sq = beacon_to_auv.norm_squared();
-            if r_sq < min_sq || r_sq > max_sq {
-                violation += self.violation_m(r_sq.sqrt());
+        if self.paper_objective {
+            for (j, (((auv, old), new), range_sq)) in
+                auvs.iter().zip(from).zip(to).zip(range_sq_m2).enumerate()
+            {
+                let beacon_to_auv = auv - next.position_m;
+                let r_sq = beacon_to_auv.norm_squared();
+                if r_sq < min_sq || r_sq > max_sq {
+                    violation += self.violation_m(r_sq.sqrt());
+                }
+                *new = if self.ranges_at(t + 1, j) {
+                    old.after_range(beacon_to_auv, self.sigma_sq_m2, self.alpha_tau_m2)
+                } else {
+                    old.after_no_range(self.alpha_tau_m2)
+                };
+                *range_sq = r_sq;
+                cost += new.cost_m2();
             }
-            *new = if self.ranges_at(t + 1, j) {
-                old.after_range(beacon_to_auv, self.sigma_sq_m2, self.alpha_tau_m2)
-            } else {
-                old.after_no_range(self.alpha_tau_m2)
-            };
-            *range_sq = r_sq;
-            cost += new.cost_m2();
+        } else {
+            for (j, (((auv, old), new), range_sq)) in
+                auvs.iter().zip(from).zip(to).zip(range_sq_m2).enumerate()
+            {
+                let beacon_to_auv = auv - next.position_m;
+                let r_sq = beacon_to_auv.norm_squared();
+                if r_sq < min_sq || r_sq > max_sq {
+                    violation += self.violation_m(r_sq.sqrt());
+                }
+                *new = self.after_ping(t + 1, j, old, beacon_to_auv);
+                *range_sq = r_sq;
+                cost = self.aggregate(cost, j, new.cost_m2());
+            }
+        }
+        if !self.options.geofences.is_empty() {
+            violation += self.geofence_violation_m(next.position_m);
+        }
+        if self.tree_constraint_cost_m2_per_m > 0.0 && violation > 0.0 {
+            cost += self.tree_constraint_cost_m2_per_m * violation;
         }
         (next, cost, violation)
     }
@@ -221,25 +386,108 @@ impl Scenario {
         ellipses: &[ErrorEllipse],
         range_sq_m2: &[f64],
     ) -> f64 {
+        if !self.paper_objective {
+            return self.future_cost_lower_bound_with_options(t, remaining, ellipses, range_sq_m2);
+        }
         if self.range_turns > 1 {
             return self.future_cost_lower_bound_taking_turns(t, remaining, ellipses, range_sq_m2);
         }
         let mut total = 0.0;
         for (j, (ellipse, &range_sq)) in ellipses.iter().zip(range_sq_m2).enumerate() {
-            let mut eps_sq = ellipse.eps_sq_m2;
-            let mut epsbar_sq = ellipse.epsbar_sq_m2;
-            let mut range_m = range_sq.sqrt();
-            for k in 0..remaining {
-                let delta_m = self.relative_step_m[(t + k) * self.n_auvs + j];
-                let sin_sq_max = if range_m > delta_m {
-                    (delta_m / range_m).powi(2)
-                } else {
-                    1.0
-                };
-                epsbar_sq = epsbar_sq_lower_bound(eps_sq, epsbar_sq, sin_sq_max, self.alpha_tau_m2);
-                eps_sq = self.sigma_sq_m2;
-                total += eps_sq + epsbar_sq;
-                range_m = (range_m - delta_m).max(0.0);
+            self.ellipse_lower_bound_into(t, remaining, j, ellipse, range_sq, &mut total);
+        }
+        total
+    }
+
+    /// [`Self::future_cost_lower_bound`] with options beyond the paper: a lower bound on each AUV's
+    /// summed cost, then their weighted sum, or (objective max) their weighted maximum, which bounds
+    /// the sum over steps of each step's maximum from below. The constraint cost and the cost-to-go
+    /// are never negative, so a bound on the tree's model costs alone stays admissible.
+    fn future_cost_lower_bound_with_options(
+        &self,
+        t: usize,
+        remaining: usize,
+        ellipses: &[ErrorEllipse],
+        range_sq_m2: &[f64],
+    ) -> f64 {
+        let mut total = 0.0;
+        for (j, (ellipse, &range_sq)) in ellipses.iter().zip(range_sq_m2).enumerate() {
+            let one = match self.options.model {
+                ErrorModel::Ellipse => {
+                    let mut one = 0.0;
+                    if self.range_turns > 1 {
+                        self.taking_turns_lower_bound_into(
+                            t, remaining, j, ellipse, range_sq, &mut one,
+                        );
+                    } else {
+                        self.ellipse_lower_bound_into(t, remaining, j, ellipse, range_sq, &mut one);
+                    }
+                    one
+                }
+                ErrorModel::Covariance => self.covariance_lower_bound_one(t, remaining, j, ellipse),
+            };
+            let weighted = self.weight(j) * one;
+            total = match self.options.objective {
+                Objective::Sum => total + weighted,
+                Objective::Max => f64::max(total, weighted),
+            };
+        }
+        total
+    }
+
+    /// Adds AUV `j`'s part of [`Self::future_cost_lower_bound`] for the ellipse model, every AUV
+    /// ranged at every step, to `total`.
+    #[inline]
+    fn ellipse_lower_bound_into(
+        &self,
+        t: usize,
+        remaining: usize,
+        j: usize,
+        ellipse: &ErrorEllipse,
+        range_sq: f64,
+        total: &mut f64,
+    ) {
+        let mut eps_sq = ellipse.eps_sq_m2;
+        let mut epsbar_sq = ellipse.epsbar_sq_m2;
+        let mut range_m = range_sq.sqrt();
+        for k in 0..remaining {
+            let delta_m = self.relative_step_m[(t + k) * self.n_auvs + j];
+            let sin_sq_max = if range_m > delta_m {
+                (delta_m / range_m).powi(2)
+            } else {
+                1.0
+            };
+            epsbar_sq = epsbar_sq_lower_bound(eps_sq, epsbar_sq, sin_sq_max, self.alpha_tau_m2);
+            eps_sq = self.sigma_sq_m2;
+            *total += eps_sq + epsbar_sq;
+            range_m = (range_m - delta_m).max(0.0);
+        }
+    }
+
+    /// AUV `j`'s part of [`Self::future_cost_lower_bound`] for the covariance model, whatever the
+    /// bearings. With m a lower bound on the smallest eigenvalue of the predicted P + ατ I, P + ατ I
+    /// ⪰ m I, so the information after a range along u is at most I/m + u uᵀ/σ² and the covariance at
+    /// least its inverse, whose eigenvalues are m (across u) and mσ²/(m + σ²) (along u): trace P' ≥
+    /// m + mσ²/(m + σ²) and λmin(P') ≥ mσ²/(m + σ²). Without a range P' = P + ατ I: trace ≥ 2m.
+    fn covariance_lower_bound_one(
+        &self,
+        t: usize,
+        remaining: usize,
+        j: usize,
+        ellipse: &ErrorEllipse,
+    ) -> f64 {
+        let sigma_sq = self.sigma_sq_m2;
+        let mut lambda_min = ellipse.eps_sq_m2.min(ellipse.epsbar_sq_m2).max(0.0);
+        let mut total = 0.0;
+        for k in 0..remaining {
+            let m = lambda_min + self.alpha_tau_m2;
+            if self.ranges_at(t + k + 1, j) {
+                let along = m * sigma_sq / (m + sigma_sq);
+                total += m + along;
+                lambda_min = along;
+            } else {
+                total += 2.0 * m;
+                lambda_min = m;
             }
         }
         total
@@ -255,35 +503,48 @@ impl Scenario {
     ) -> f64 {
         let mut total = 0.0;
         for (j, (ellipse, &range_sq)) in ellipses.iter().zip(range_sq_m2).enumerate() {
-            let mut eps_sq = ellipse.eps_sq_m2;
-            let mut epsbar_sq = ellipse.epsbar_sq_m2;
-            let mut range_m = range_sq.sqrt();
-            // The range when the axis was set (a lower bound), and how far the AUV has moved
-            // relative to the beacon since; None: the axis may be at any angle.
-            let mut axis: Option<(f64, f64)> = self.ranges_at(t, j).then_some((range_m, 0.0));
-            for k in 0..remaining {
-                let delta_m = self.relative_step_m[(t + k) * self.n_auvs + j];
-                if let Some((_, moved_m)) = axis.as_mut() {
-                    *moved_m += delta_m;
-                }
-                range_m = (range_m - delta_m).max(0.0);
-                if !self.ranges_at(t + k + 1, j) {
-                    eps_sq += self.alpha_tau_m2;
-                    epsbar_sq += self.alpha_tau_m2;
-                    total += eps_sq + epsbar_sq;
-                    continue;
-                }
-                let sin_sq_max = match axis {
-                    Some((r_m, moved_m)) if r_m > moved_m => (moved_m / r_m).powi(2),
-                    _ => 1.0,
-                };
-                epsbar_sq = epsbar_sq_lower_bound(eps_sq, epsbar_sq, sin_sq_max, self.alpha_tau_m2);
-                eps_sq = self.sigma_sq_m2;
-                total += eps_sq + epsbar_sq;
-                axis = Some((range_m, 0.0));
-            }
+            self.taking_turns_lower_bound_into(t, remaining, j, ellipse, range_sq, &mut total);
         }
         total
+    }
+
+    /// Adds AUV `j`'s part of [`Self::future_cost_lower_bound_taking_turns`] to `total`.
+    fn taking_turns_lower_bound_into(
+        &self,
+        t: usize,
+        remaining: usize,
+        j: usize,
+        ellipse: &ErrorEllipse,
+        range_sq: f64,
+        total: &mut f64,
+    ) {
+        let mut eps_sq = ellipse.eps_sq_m2;
+        let mut epsbar_sq = ellipse.epsbar_sq_m2;
+        let mut range_m = range_sq.sqrt();
+        // The range when the axis was set (a lower bound), and how far the AUV has moved
+        // relative to the beacon since; None: the axis may be at any angle.
+        let mut axis: Option<(f64, f64)> = self.ranges_at(t, j).then_some((range_m, 0.0));
+        for k in 0..remaining {
+            let delta_m = self.relative_step_m[(t + k) * self.n_auvs + j];
+            if let Some((_, moved_m)) = axis.as_mut() {
+                *moved_m += delta_m;
+            }
+            range_m = (range_m - delta_m).max(0.0);
+            if !self.ranges_at(t + k + 1, j) {
+                eps_sq += self.alpha_tau_m2;
+                epsbar_sq += self.alpha_tau_m2;
+                *total += eps_sq + epsbar_sq;
+                continue;
+            }
+            let sin_sq_max = match axis {
+                Some((r_m, moved_m)) if r_m > moved_m => (moved_m / r_m).powi(2),
+                _ => 1.0,
+            };
+            epsbar_sq = epsbar_sq_lower_bound(eps_sq, epsbar_sq, sin_sq_max, self.alpha_tau_m2);
+            eps_sq = self.sigma_sq_m2;
+            *total += eps_sq + epsbar_sq;
+            axis = Some((range_m, 0.0));
+        }
     }
 }
 
