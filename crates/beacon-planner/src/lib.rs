@@ -6,7 +6,9 @@
 //! mode the whole path is planned up front from the AUVs' planned paths and followed. In online mode each
 //! step is decided from the model of every AUV's error, and that model follows the AUVs' reports: the
 //! latest report replaces the model, aged by its delay, and an AUV that has not been heard from keeps
-//! growing in both axes. [`PlannerNode`] is the node the driver in `bus` runs on either clock.
+//! growing in both axes. With `[planner] model = "covariance"` the model of an AUV is its filter's 2×2
+//! covariance, which the reports carry whole (two sigmas and the minor axis's angle).
+//! [`PlannerNode`] is the node the driver in `bus` runs on either clock.
 
 use navcore::beacon::BeaconState;
 use navcore::ellipse::ErrorEllipse;
@@ -143,8 +145,11 @@ impl BeaconPlanner {
     /// The model of every AUV's error just after the ping at step `k` from `beacon_m`. At step 0 it is the
     /// initial error. Later, each AUV's latest report (or the initial error) is aged to one period before
     /// t_k (growing both axes by α per second: the AUV dead-reckons), then the ping at t_k is applied as
-    /// the paper's range update, which adds the period's ατ (or, when the AUVs take turns to range and
-    /// it is not this AUV's, the period's ατ alone).
+    /// the mission's model's range update (`[planner] model`: the paper's, which adds the period's ατ,
+    /// or the covariance's, which predicts P += ατ I and updates), or, when the AUVs take turns to
+    /// range and it is not this AUV's, the period's ατ alone. With the covariance model a report's two
+    /// sigmas and minor-axis angle are the AUV filter's full 2×2 covariance, and ageing it adds α per
+    /// second times I, which keeps its axes.
     fn model_at(&self, k: usize, beacon_m: Vec2) -> Vec<ErrorEllipse> {
         let tau_s = self.mission.model.tau_s;
         let alpha = self.mission.model.alpha_m2_per_s;
@@ -160,15 +165,7 @@ impl BeaconPlanner {
                 }
                 let age_s = (t_s - belief.t_s - tau_s).max(0.0);
                 let aged = belief.ellipse.after_no_range(alpha * age_s);
-                if self.scenario.ranges_at(k, j) {
-                    aged.after_range(
-                        auv - beacon_m,
-                        self.scenario.sigma_sq_m2(),
-                        self.scenario.alpha_tau_m2(),
-                    )
-                } else {
-                    aged.after_no_range(self.scenario.alpha_tau_m2())
-                }
+                self.scenario.after_ping(k, j, &aged, auv - beacon_m)
             })
             .collect()
     }
@@ -508,6 +505,55 @@ mod tests {
                 ellipse: e,
             };
         }
+    }
+
+    /// With the covariance model, the online model is the AUV filter's covariance: the report's, aged
+    /// by α per second times I, predicted by ατ I and updated by the ping's range (the Kalman update,
+    /// checked here by hand on a report with its minor axis along x and the beacon due north).
+    #[test]
+    fn the_covariance_model_follows_the_reports_covariance() {
+        let text = include_str!("../../../config/paper-1auv.toml").replace(
+            "[planner]",
+            "[planner]\nmodel = \"covariance\"\ncost_to_go_steps = 8",
+        );
+        let m = Mission::parse(&text, "t").expect("valid");
+        let mut p = BeaconPlanner::new(&m);
+        let (alpha, tau) = (m.model.alpha_m2_per_s, m.model.tau_s);
+        // A report at t = 30 s: σ = 1 m along x, 5 m along y.
+        p.on_report(&ErrorReport {
+            auv: 1,
+            seq: 0,
+            time_us: 30_000_000,
+            position_cm: [0, 0],
+            minor_sigma_cm: 100,
+            major_sigma_cm: 500,
+            minor_axis_angle: 0,
+        })
+        .unwrap();
+        // The fix at step 5 (t = 50 s): aged 10 s to t_5 − τ, predicted by ατ, then the range.
+        let k = 5usize;
+        let auv = p.scenario.auv_positions_at(k)[0];
+        let beacon = auv - Vec2::new(0.0, 300.0);
+        let model = p.model_at(k, beacon);
+        let grown = alpha * (50.0 - 30.0 - tau) + alpha * tau;
+        let (pxx, pyy) = (1.0 + grown, 25.0 + grown);
+        // The range along y: P_yy ← P_yy σ² / (P_yy + σ²), P_xx unchanged.
+        let sigma_sq = m.model.range_sigma_m.powi(2);
+        let expected_trace = pxx + pyy * sigma_sq / (pyy + sigma_sq);
+        assert!(
+            (model[0].cost_m2() - expected_trace).abs() < 1e-9,
+            "{} vs {expected_trace}",
+            model[0].cost_m2()
+        );
+        // And it decides, on that model.
+        let out = p.on_nav(&nav(k as u64, beacon, 0.0)).unwrap();
+        assert!(out.command.is_some());
+        assert!(
+            (out.state.model[0].eps_m.powi(2) + out.state.model[0].epsbar_m.powi(2)
+                - expected_trace)
+                .abs()
+                < 1e-9
+        );
     }
 
     #[test]

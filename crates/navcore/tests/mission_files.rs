@@ -136,3 +136,23 @@ fn the_channel_table_builds_the_loss_model() {
         }
     );
 }
+
+/// The planning options of DESIGN 5.10 reach the mission: model, objective, cost-to-go, weights (kept
+/// only when not all 1) and geofences; the defaults are the paper's.
+#[test]
+fn planning_options_are_read() {
+    use navcore::options::{ErrorModel, GeofenceKind, Objective, PlanningOptions};
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/missions");
+    let text = std::fs::read_to_string(dir.join("valid-planning-options.toml")).unwrap();
+    let m = Mission::parse(&text, "case").unwrap();
+    assert_eq!(m.planning.model, ErrorModel::Covariance);
+    assert_eq!(m.planning.objective, Objective::Max);
+    assert_eq!(m.planning.cost_to_go_steps, 16);
+    assert_eq!(m.planning.weights, vec![2.0, 1.0]);
+    assert_eq!(m.planning.geofences.len(), 2);
+    assert_eq!(m.planning.geofences[1].kind, GeofenceKind::KeepOut);
+    assert_eq!(m.scenario().options(), &m.planning);
+    let text = std::fs::read_to_string(dir.join("valid-minimal.toml")).unwrap();
+    let m = Mission::parse(&text, "case").unwrap();
+    assert_eq!(m.planning, PlanningOptions::default());
+}
