@@ -83,6 +83,21 @@ pub struct KeygenArgs {
 pub enum ExperimentCommand {
     /// Tables II–IV and Figs. 1–3 of Chitre (OCEANS 2010), the paper's numbers beside ours.
     Paper(PaperArgs),
+    /// The paper's rows beside the planning options beyond it (DESIGN 5.10: the covariance model, a
+    /// cost-to-go, the max objective) on both paper scenarios, every plan scored by sqrt(trace P).
+    Beyond(BeyondArgs),
+}
+
+/// `navstack experiment beyond`'s command line.
+#[derive(Debug, Args)]
+pub struct BeyondArgs {
+    /// Print the result as JSON instead of a markdown table.
+    #[arg(long)]
+    pub json: bool,
+    /// Also run each configuration in-process online (the scenario's own channel, seed 1) and report
+    /// the true error.
+    #[arg(long)]
+    pub runs: bool,
 }
 
 /// Overrides of a mission's planner settings, for one run.
@@ -114,6 +129,26 @@ pub struct PlanArgs {
     /// Search every path instead of the exact branch and bound (same decisions, much slower).
     #[arg(long)]
     pub exhaustive: bool,
+    /// The planner's error model (`[planner] model`): "ellipse" (the paper's) or "covariance" (each
+    /// AUV's 2×2 filter covariance; the errors reported are then sqrt(trace P)).
+    #[arg(long, value_parser = parse_model)]
+    pub model: Option<navcore::options::ErrorModel>,
+    /// The objective (`[planner] objective`): "sum" (weighted sum over the AUVs) or "max" (the worst
+    /// AUV at each step).
+    #[arg(long, value_parser = parse_objective)]
+    pub objective: Option<navcore::options::Objective>,
+    /// K, the steps of the terminal cost-to-go at every leaf (`[planner] cost_to_go_steps`; 0: the
+    /// paper).
+    #[arg(long, value_parser = clap::value_parser!(u32).range(0..=navcore::options::MAX_COST_TO_GO_STEPS as i64))]
+    pub cost_to_go_steps: Option<u32>,
+}
+
+fn parse_model(s: &str) -> Result<navcore::options::ErrorModel, String> {
+    s.parse()
+}
+
+fn parse_objective(s: &str) -> Result<navcore::options::Objective, String> {
+    s.parse()
 }
 
 #[derive(Debug, Args)]

@@ -1,16 +1,19 @@
 //! `navstack experiment paper`: every row of Tables II–IV of Chitre (OCEANS 2010) planned again, with
-//! the paper's numbers beside ours, and the paper's Figs. 1–3 drawn from our plans.
+//! the paper's numbers beside ours, and the paper's Figs. 1–3 drawn from our plans; and `navstack
+//! experiment beyond`: the paper's rows beside the planning options of DESIGN 5.10 on both paper
+//! scenarios, every plan scored the same way (sqrt(trace P) of the covariance model along its path).
 
 use std::path::PathBuf;
 
 use anyhow::Context;
 use indicatif::{ProgressBar, ProgressDrawTarget, ProgressStyle};
 use navcore::mission::Mission;
-use navcore::plan::{PlannedMission, SearchMethod};
+use navcore::options::{ErrorModel, Objective, PlanningOptions};
+use navcore::plan::{plan_mission_observed, PlannedMission, SearchMethod};
 use rayon::prelude::*;
 use serde::Serialize;
 
-use crate::cli::{PaperArgs, PlannerOverrides};
+use crate::cli::{BeyondArgs, PaperArgs, PlannerOverrides};
 use crate::missions::{self, PAPER_1AUV, PAPER_2AUV};
 use crate::plan_cmd;
 use crate::plot::{self, Figure, Series};
@@ -389,6 +392,272 @@ fn markdown(output: &ExperimentOutput) -> String {
             .map(|p| p.display().to_string())
             .collect::<Vec<_>>()
             .join(", ")
+    );
+    md
+}
+
+/// One configuration of `experiment beyond`: a paper scenario and the planner's options.
+#[derive(Clone, Copy, Debug)]
+struct BeyondConfig {
+    /// "1auv" or "2auv".
+    scenario: &'static str,
+    beacon_speed_mps: f64,
+    strategy: &'static str,
+    actions: u32,
+    model: ErrorModel,
+    objective: Objective,
+    cost_to_go_steps: usize,
+}
+
+const fn cfg(
+    scenario: &'static str,
+    beacon_speed_mps: f64,
+    strategy: &'static str,
+    actions: u32,
+    model: ErrorModel,
+    objective: Objective,
+    cost_to_go_steps: usize,
+) -> BeyondConfig {
+    BeyondConfig {
+        scenario,
+        beacon_speed_mps,
+        strategy,
+        actions,
+        model,
+        objective,
+        cost_to_go_steps,
+    }
+}
+
+use navcore::options::{ErrorModel as M, Objective as O};
+
+/// The paper's rows (ellipse, sum, K = 0) and beside each the new configurations, on both paper
+/// scenarios.
+const BEYOND: [BeyondConfig; 20] = [
+    cfg("1auv", 1.5, "la4", 3, M::Ellipse, O::Sum, 0),
+    cfg("1auv", 1.5, "la8", 3, M::Ellipse, O::Sum, 0),
+    cfg("1auv", 1.5, "la4", 3, M::Covariance, O::Sum, 0),
+    cfg("1auv", 1.5, "la4", 3, M::Ellipse, O::Sum, 16),
+    cfg("1auv", 1.5, "la4", 3, M::Covariance, O::Sum, 16),
+    cfg("1auv", 1.5, "la8", 3, M::Ellipse, O::Sum, 16),
+    cfg("1auv", 1.5, "la8", 3, M::Covariance, O::Sum, 16),
+    cfg("2auv", 1.5, "la4", 3, M::Ellipse, O::Sum, 0),
+    cfg("2auv", 1.5, "la5", 5, M::Ellipse, O::Sum, 0),
+    cfg("2auv", 1.5, "la5", 5, M::Covariance, O::Sum, 0),
+    cfg("2auv", 1.5, "la4", 3, M::Ellipse, O::Sum, 16),
+    cfg("2auv", 1.5, "la4", 3, M::Covariance, O::Sum, 16),
+    cfg("2auv", 1.5, "la4", 3, M::Covariance, O::Max, 16),
+    cfg("2auv", 1.5, "la5", 3, M::Covariance, O::Sum, 16),
+    cfg("2auv", 1.5, "la4", 5, M::Covariance, O::Sum, 16),
+    cfg("2auv", 2.0, "la5", 3, M::Ellipse, O::Sum, 0),
+    cfg("2auv", 2.0, "la5", 3, M::Ellipse, O::Sum, 16),
+    cfg("2auv", 2.0, "la5", 3, M::Covariance, O::Sum, 16),
+    cfg("2auv", 2.0, "la5", 3, M::Covariance, O::Max, 16),
+    cfg("2auv", 2.0, "la4", 3, M::Covariance, O::Sum, 16),
+];
+
+/// One configuration's result.
+#[derive(Debug, Serialize)]
+struct BeyondResult {
+    scenario: &'static str,
+    beacon_speed_mps: f64,
+    strategy: &'static str,
+    actions: u32,
+    model: ErrorModel,
+    objective: Objective,
+    cost_to_go_steps: usize,
+    /// Each AUV's RMS of sqrt(trace P) along the path, P the covariance model's (the same evaluation
+    /// for every configuration).
+    trace_rms_m: Vec<f64>,
+    /// Each AUV's maximum of sqrt(trace P) along the path.
+    trace_max_m: Vec<f64>,
+    /// Beacon-to-AUV distances over the mission (m).
+    distance_m: [f64; 3],
+    /// Steps that took the least-violation fallback.
+    fallback_steps: usize,
+    /// The whole mission's planning time (s).
+    plan_time_s: f64,
+    /// The slowest single decision (s): the online planner's worst step.
+    worst_decision_s: f64,
+    /// Each AUV's RMS true error in an in-process `navstack run` of the mission online with these
+    /// options (the scenario's own channel, seed 1), when asked for.
+    true_rms_m: Option<Vec<f64>>,
+}
+
+#[derive(Debug, Serialize)]
+struct BeyondOutput {
+    rows: Vec<BeyondResult>,
+    wall_time_s: f64,
+}
+
+fn beyond_mission(c: &BeyondConfig) -> Result<Mission, missions::BadInput> {
+    let (text, origin) = match c.scenario {
+        "1auv" => (PAPER_1AUV, "config/paper-1auv.toml"),
+        _ => (PAPER_2AUV, "config/paper-2auv.toml"),
+    };
+    let mut mission = missions::parse_builtin(text, origin)?;
+    let strategy = c
+        .strategy
+        .parse()
+        .map_err(|e| missions::BadInput(format!("{e}")))?;
+    missions::apply(
+        &mut mission,
+        &PlannerOverrides {
+            strategy: Some(strategy),
+            actions: Some(c.actions),
+            beacon_speed: Some(c.beacon_speed_mps),
+        },
+    );
+    mission.planning.model = c.model;
+    mission.planning.objective = c.objective;
+    mission.planning.cost_to_go_steps = c.cost_to_go_steps;
+    Ok(mission)
+}
+
+fn beyond_row(c: &BeyondConfig, runs: bool) -> anyhow::Result<BeyondResult> {
+    let mission = beyond_mission(c)?;
+    let scenario = mission.scenario();
+    let mut worst = 0.0f64;
+    let started = std::time::Instant::now();
+    let plan = plan_mission_observed(
+        &scenario,
+        mission.planner.strategy,
+        mission.beacon_start(),
+        &mission.initial_ellipses(),
+        SearchMethod::BranchAndBound,
+        |_, decide| {
+            let t0 = std::time::Instant::now();
+            decide();
+            worst = worst.max(t0.elapsed().as_secs_f64());
+        },
+    );
+    let plan_time_s = started.elapsed().as_secs_f64();
+    let mut covariance = mission.clone();
+    covariance.planning = PlanningOptions {
+        model: ErrorModel::Covariance,
+        ..PlanningOptions::default()
+    };
+    let scored = plan.rescored(&covariance.scenario());
+    let stats: Vec<_> = (0..mission.auvs.len())
+        .map(|j| scored.error_stats(j))
+        .collect();
+    let d = plan.distance_stats();
+    let true_rms_m = if runs {
+        let mut online = mission.clone();
+        online.planner.mode = navcore::mission::Mode::Online;
+        let (_, obs) = navstack::in_process::run(&online)?;
+        Some(
+            obs.auvs
+                .iter()
+                .map(|samples| {
+                    navcore::metrics::ErrorStats::from_errors(
+                        samples
+                            .iter()
+                            .map(navstack::evaluator::AuvSample::true_error_m),
+                    )
+                    .rms_m
+                })
+                .collect(),
+        )
+    } else {
+        None
+    };
+    Ok(BeyondResult {
+        scenario: c.scenario,
+        beacon_speed_mps: c.beacon_speed_mps,
+        strategy: c.strategy,
+        actions: c.actions,
+        model: c.model,
+        objective: c.objective,
+        cost_to_go_steps: c.cost_to_go_steps,
+        trace_rms_m: stats.iter().map(|s| s.rms_m).collect(),
+        trace_max_m: stats.iter().map(|s| s.max_m).collect(),
+        distance_m: [d.min_m, d.mean_m, d.max_m],
+        fallback_steps: plan.decisions.iter().filter(|d| !d.feasible).count(),
+        plan_time_s,
+        worst_decision_s: worst,
+        true_rms_m,
+    })
+}
+
+/// `navstack experiment beyond`: every configuration of [`BEYOND`], planned one after the other (so
+/// that the times are each one's own), scored by sqrt(trace P) of the covariance model along its path,
+/// and (with `--runs`) run in-process online for the true error.
+pub fn run_beyond(args: &BeyondArgs) -> anyhow::Result<()> {
+    let started = std::time::Instant::now();
+    let mut rows = Vec::with_capacity(BEYOND.len());
+    for (k, c) in BEYOND.iter().enumerate() {
+        if !args.json {
+            eprintln!(
+                "[{}/{}] {} s_B = {} {} A={} {} {} K={}",
+                k + 1,
+                BEYOND.len(),
+                c.scenario,
+                c.beacon_speed_mps,
+                c.strategy,
+                c.actions,
+                c.model,
+                c.objective,
+                c.cost_to_go_steps
+            );
+        }
+        rows.push(beyond_row(c, args.runs)?);
+    }
+    let output = BeyondOutput {
+        rows,
+        wall_time_s: started.elapsed().as_secs_f64(),
+    };
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&output)?);
+    } else {
+        print!("{}", beyond_markdown(&output));
+    }
+    Ok(())
+}
+
+fn beyond_markdown(output: &BeyondOutput) -> String {
+    use std::fmt::Write;
+    let mut md = String::new();
+    md.push_str(
+        "| AUVs | s_B (m/s) | Strategy | A | Model | Objective | K | sqrt(tr P) RMS (m) | sqrt(tr P) max (m) | True RMS (m) | Min / mean dist (m) | Fallbacks | Plan (s) | Worst step (ms) |\n",
+    );
+    md.push_str("|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n");
+    let list = |v: &[f64]| {
+        v.iter()
+            .map(|x| format!("{x:.2}"))
+            .collect::<Vec<_>>()
+            .join(" / ")
+    };
+    for r in &output.rows {
+        let paper = r.model == ErrorModel::Ellipse
+            && r.objective == Objective::Sum
+            && r.cost_to_go_steps == 0;
+        let _ = writeln!(
+            md,
+            "| {} | {} | {}{} | {} | {} | {} | {} | {} | {} | {} | {:.0} / {:.0} | {} | {:.2} | {:.1} |",
+            &r.scenario[..1],
+            r.beacon_speed_mps,
+            r.strategy,
+            if paper { " (paper)" } else { "" },
+            r.actions,
+            r.model,
+            r.objective,
+            r.cost_to_go_steps,
+            list(&r.trace_rms_m),
+            list(&r.trace_max_m),
+            r.true_rms_m.as_deref().map_or("-".into(), list),
+            r.distance_m[0],
+            r.distance_m[1],
+            r.fallback_steps,
+            r.plan_time_s,
+            r.worst_decision_s * 1e3,
+        );
+    }
+    let _ = writeln!(
+        md,
+        "\n{} configurations in {:.1} s.",
+        output.rows.len(),
+        output.wall_time_s
     );
     md
 }

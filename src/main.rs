@@ -89,6 +89,9 @@ fn main() -> ExitCode {
         cli::Command::Experiment(cli::ExperimentCommand::Paper(args)) => {
             experiment::run_paper(&args)
         }
+        cli::Command::Experiment(cli::ExperimentCommand::Beyond(args)) => {
+            experiment::run_beyond(&args)
+        }
         cli::Command::Keygen(args) => keygen(&args),
     };
     match result {

@@ -16,6 +16,15 @@ use crate::summary::PlanSummary;
 pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
     let mut mission = missions::load(args.mission.as_deref())?;
     missions::apply(&mut mission, &args.overrides);
+    if let Some(model) = args.model {
+        mission.planning.model = model;
+    }
+    if let Some(objective) = args.objective {
+        mission.planning.objective = objective;
+    }
+    if let Some(k) = args.cost_to_go_steps {
+        mission.planning.cost_to_go_steps = k as usize;
+    }
     let method = if args.exhaustive {
         SearchMethod::Exhaustive
     } else {
@@ -54,6 +63,21 @@ fn print_table(mission: &Mission, s: &PlanSummary) {
         "mission {}: {}, A = {}, s_B = {} m/s, {} steps of {} s",
         s.mission, s.strategy, s.actions, s.beacon_speed_mps, s.steps, mission.model.tau_s
     );
+    let o = &mission.planning;
+    if *o != navcore::options::PlanningOptions::default() {
+        println!(
+            "model {}, objective {}, cost-to-go {} steps, {} geofences{}",
+            o.model,
+            o.objective,
+            o.cost_to_go_steps,
+            o.geofences.len(),
+            if o.weights.is_empty() {
+                String::new()
+            } else {
+                format!(", weights {:?}", o.weights)
+            }
+        );
+    }
     println!(
         "{:<12} {:>14} {:>14}",
         "AUV", "RMS error (m)", "max error (m)"

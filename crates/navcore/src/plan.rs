@@ -67,6 +67,27 @@ impl PlannedMission {
     }
 }
 
+impl PlannedMission {
+    /// The same path with every AUV's model recomputed along it by `scenario`'s error model (from the
+    /// same initial models): e.g. a plan made with the paper's ellipse scored by the covariance model,
+    /// so that plans made with different options are compared on the same errors (sqrt(trace P)).
+    /// Ranges and decisions are the path's own.
+    pub fn rescored(&self, scenario: &Scenario) -> PlannedMission {
+        let n = self.n_auvs;
+        assert_eq!(scenario.n_auvs(), n, "the same AUVs");
+        let mut out = self.clone();
+        for t in 0..self.steps() {
+            let at = self.beacon[t + 1].position_m;
+            let auvs = scenario.auv_positions_at(t + 1);
+            for (j, auv) in auvs.iter().enumerate() {
+                let old = out.ellipses[t * n + j];
+                out.ellipses[(t + 1) * n + j] = scenario.after_ping(t + 1, j, &old, auv - at);
+            }
+        }
+        out
+    }
+}
+
 /// Plans the whole of `scenario` from the beacon's `start` and the AUVs' `initial` ellipses, assuming
 /// every AUV receives every ping (the paper's model).
 pub fn plan_mission(
@@ -75,6 +96,22 @@ pub fn plan_mission(
     start: BeaconState,
     initial: &[ErrorEllipse],
     method: SearchMethod,
+) -> PlannedMission {
+    plan_mission_observed(scenario, strategy, start, initial, method, |_, decide| {
+        decide()
+    })
+}
+
+/// [`plan_mission`], with every decision made inside `around(t, decide)`: the caller must call
+/// `decide()` once (e.g. between two readings of its clock, to time each decision; this crate reads
+/// none).
+pub fn plan_mission_observed(
+    scenario: &Scenario,
+    strategy: Strategy,
+    start: BeaconState,
+    initial: &[ErrorEllipse],
+    method: SearchMethod,
+    mut around: impl FnMut(usize, &mut dyn FnMut()),
 ) -> PlannedMission {
     let n = scenario.n_auvs();
     assert_eq!(initial.len(), n, "one initial ellipse per AUV");
@@ -101,12 +138,16 @@ pub fn plan_mission(
     let mut next_ellipses = initial.to_vec();
     let mut range_sq_m2 = vec![0.0; n];
     for t in 0..steps {
-        let decision = match method {
-            SearchMethod::BranchAndBound => planner.decide(scenario, t, &beacon, &ellipses),
-            SearchMethod::Exhaustive => {
-                decide_exhaustive(scenario, strategy, t, &beacon, &ellipses)
-            }
-        };
+        let mut decided = None;
+        around(t, &mut || {
+            decided = Some(match method {
+                SearchMethod::BranchAndBound => planner.decide(scenario, t, &beacon, &ellipses),
+                SearchMethod::Exhaustive => {
+                    decide_exhaustive(scenario, strategy, t, &beacon, &ellipses)
+                }
+            })
+        });
+        let decision = decided.expect("`around` calls `decide`");
         let turn = scenario.turns().turns()[decision.turn_index];
         let (next, _, _) = scenario.transition(
             t,

@@ -733,3 +733,38 @@ fn weights_and_the_max_objective_change_the_plan() {
         "max objective {worst:?} vs sum {sum:?}"
     );
 }
+
+/// A plan rescored by its own model gives back its own models; by the covariance model, the Kalman
+/// update along its path.
+#[test]
+fn rescoring_a_plan_recomputes_its_models_along_its_path() {
+    let params = paper_params(60, 3);
+    let path = SurveyPath::new(vec![Vec2::new(0.0, 0.0), Vec2::new(600.0, 0.0)], 1.5);
+    let ellipse = Scenario::new(params, std::slice::from_ref(&path));
+    let covariance = ellipse.clone().with_options(PlanningOptions {
+        model: ErrorModel::Covariance,
+        ..Default::default()
+    });
+    let start = BeaconState::new(Vec2::new(0.0, 300.0), 0.0);
+    let initial = [ErrorEllipse::circle(1.0)];
+    let plan = plan_mission(
+        &ellipse,
+        Strategy::LookAhead(2),
+        start,
+        &initial,
+        SearchMethod::BranchAndBound,
+    );
+    assert_eq!(plan.rescored(&ellipse).ellipses, plan.ellipses);
+    let rescored = plan.rescored(&covariance);
+    let brute = Brute {
+        s: &covariance,
+        o: covariance.options(),
+    };
+    let mut states = vec![State::of(&initial[0], ErrorModel::Covariance)];
+    for t in 0..plan.steps() {
+        states = brute.step(t, plan.beacon[t + 1].position_m, &states);
+        let ours = rescored.ellipses_at(t + 1)[0].cost_m2();
+        assert!((ours - states[0].cost()).abs() < 1e-9 * ours, "step {t}");
+    }
+    assert_ne!(rescored.ellipses, plan.ellipses);
+}
