@@ -183,6 +183,9 @@ impl Scenario {
         if steps == 0 {
             return 0.0;
         }
+        if self.options.model == ErrorModel::Covariance {
+            return self.cost_to_go_covariance(t, steps, beacon, ellipses);
+        }
         let n = self.n_auvs;
         let mut stack = [ErrorEllipse::circle(0.0); 8];
         let mut heap = Vec::new();
@@ -216,6 +219,66 @@ impl Scenario {
                 }
                 *model = self.after_ping(t + k, j, model, beacon_to_auv);
                 cost = self.aggregate(cost, j, model.cost_m2());
+            }
+            total += cost + CONSTRAINT_COST_M2_PER_M * violation;
+        }
+        total
+    }
+
+    /// [`Self::cost_to_go`] for the covariance model, `steps` ≥ 1: the same rollout with each AUV's
+    /// covariance kept as (P_xx, P_xy, P_yy) throughout (only its trace is needed), so that no step
+    /// decomposes it.
+    fn cost_to_go_covariance(
+        &self,
+        t: usize,
+        steps: usize,
+        beacon: &BeaconState,
+        ellipses: &[ErrorEllipse],
+    ) -> f64 {
+        let n = self.n_auvs;
+        let mut stack = [(0.0, 0.0, 0.0); 8];
+        let mut heap = Vec::new();
+        let models: &mut [(f64, f64, f64)] = if n <= stack.len() {
+            &mut stack[..n]
+        } else {
+            heap.resize(n, (0.0, 0.0, 0.0));
+            &mut heap
+        };
+        for (m, e) in models.iter_mut().zip(ellipses) {
+            *m = e.covariance();
+        }
+        let (min_sq, max_sq) = (
+            self.params.min_range_m.powi(2),
+            self.params.max_range_m.powi(2),
+        );
+        let (q, sigma_sq) = (self.alpha_tau_m2, self.sigma_sq_m2);
+        let run = beacon.heading * self.beacon_step_m;
+        let mut total = 0.0;
+        for k in 1..=steps {
+            let position = beacon.position_m + run * k as f64;
+            let mut cost = 0.0;
+            let mut violation = self.geofence_violation_m(position);
+            for (j, (auv, p)) in self
+                .auv_positions_at(t + k)
+                .iter()
+                .zip(models.iter_mut())
+                .enumerate()
+            {
+                let v = auv - position;
+                let r_sq = v.norm_squared();
+                if r_sq < min_sq || r_sq > max_sq {
+                    violation += self.violation_m(r_sq.sqrt());
+                }
+                let (mut xx, mut xy, mut yy) = (p.0 + q, p.1, p.2 + q);
+                if self.ranges_at(t + k, j) && r_sq > 0.0 {
+                    let (pvx, pvy) = (xx * v.x + xy * v.y, xy * v.x + yy * v.y);
+                    let s = v.x * pvx + v.y * pvy + sigma_sq * r_sq;
+                    xx -= pvx * pvx / s;
+                    xy -= pvx * pvy / s;
+                    yy -= pvy * pvy / s;
+                }
+                *p = (xx, xy, yy);
+                cost = self.aggregate(cost, j, xx + yy);
             }
             total += cost + CONSTRAINT_COST_M2_PER_M * violation;
         }
