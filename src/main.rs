@@ -122,6 +122,9 @@ fn main() -> ExitCode {
         cli::Command::Experiment(cli::ExperimentCommand::Paper(args)) => {
             experiment::run_paper(&args)
         }
+        cli::Command::Experiment(cli::ExperimentCommand::Beyond(args)) => {
+            experiment::run_beyond(&args)
+        }
         cli::Command::Keygen(args) => keygen(&args),
         cli::Command::FieldConfig(args) => field_config(&args),
         cli::Command::FieldCerts(args) => field_certs(&args),
