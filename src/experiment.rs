@@ -318,6 +318,7 @@ fn figure(caption: &str, mission: &Mission, plan: &PlannedMission) -> Figure {
         title: caption.to_owned(),
         paths,
         markers: vec![("Beacon start".into(), (b0.x, b0.y))],
+        regions: plot::geofence_regions(mission),
         errors,
     }
 }

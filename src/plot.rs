@@ -28,6 +28,57 @@ pub struct Series {
     pub points: Vec<(f64, f64)>,
 }
 
+/// A closed polygon on the path panel (its last vertex joins its first).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Region {
+    /// Legend text.
+    pub label: String,
+    /// The vertices, in order (either way round).
+    pub polygon: Vec<(f64, f64)>,
+    /// How it is drawn.
+    pub kind: RegionKind,
+}
+
+/// How a [`Region`] is drawn.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RegionKind {
+    /// An area to stay in: a green outline over a faint green fill.
+    KeepIn,
+    /// An area to stay out of: a red outline over a faint red fill.
+    KeepOut,
+}
+
+impl RegionKind {
+    fn colour(self) -> RGBColor {
+        match self {
+            Self::KeepIn => RGBColor(0x2c, 0xa0, 0x2c),
+            Self::KeepOut => RGBColor(0xd6, 0x27, 0x28),
+        }
+    }
+}
+
+/// The beacon's geofences, labelled by kind and number as the mission file numbers them.
+pub fn geofence_regions(mission: &navcore::mission::Mission) -> Vec<Region> {
+    use navcore::options::GeofenceKind;
+    mission
+        .planning
+        .geofences
+        .iter()
+        .enumerate()
+        .map(|(k, g)| {
+            let (kind, what) = match g.kind {
+                GeofenceKind::KeepIn => (RegionKind::KeepIn, "keep in"),
+                GeofenceKind::KeepOut => (RegionKind::KeepOut, "keep out"),
+            };
+            Region {
+                label: format!("Geofence {k} ({what})"),
+                polygon: g.polygon_m.iter().map(|v| (v.x, v.y)).collect(),
+                kind,
+            }
+        })
+        .collect()
+}
+
 /// A two-panel mission figure: vehicle paths above, position error below.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Figure {
@@ -41,6 +92,8 @@ pub struct Figure {
     pub paths: Vec<Series>,
     /// Optional markers drawn on the path panel, e.g. start positions: (label, (x, y)).
     pub markers: Vec<(String, (f64, f64))>,
+    /// Areas drawn under the paths, e.g. the beacon's geofences.
+    pub regions: Vec<Region>,
     /// Bottom panel: error over time, x = time (s), y = error (m).
     ///
     /// A series with the same label as a path is drawn in that path's colour.
@@ -183,7 +236,8 @@ fn draw_path_panel<DB: DrawingBackend>(
             .paths
             .iter()
             .flat_map(|series| finite(&series.points))
-            .chain(figure.markers.iter().map(|(_, p)| *p).filter(is_finite)),
+            .chain(figure.markers.iter().map(|(_, p)| *p).filter(is_finite))
+            .chain(regions_points(&figure.regions)),
     );
     let (x_range, y_range) = equal_aspect_ranges(extent, plot_px);
     let mut chart = builder.build_cartesian_2d(x_range.clone(), y_range.clone())?;
@@ -202,6 +256,27 @@ fn draw_path_panel<DB: DrawingBackend>(
         .y_labels(10)
         .draw()?;
 
+    for region in &figure.regions {
+        let colour = region.kind.colour();
+        let polygon: Vec<(f64, f64)> = finite(&region.polygon).collect();
+        if polygon.len() < 3 {
+            continue;
+        }
+        chart.draw_series(std::iter::once(Polygon::new(
+            polygon.clone(),
+            colour.mix(0.12).filled(),
+        )))?;
+        let outline = polygon.iter().chain(polygon.first()).copied();
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                outline.collect::<Vec<_>>(),
+                colour.stroke_width(2),
+            )))?
+            .label(region.label.clone())
+            .legend(move |(x, y)| {
+                Rectangle::new([(x, y - 5), (x + 20, y + 5)], colour.mix(0.5).filled())
+            });
+    }
     draw_series(&mut chart, &figure.paths, colours)?;
 
     let marker_font = font(LABEL_FONT_SIZE);
@@ -221,7 +296,8 @@ fn draw_path_panel<DB: DrawingBackend>(
         .paths
         .iter()
         .flat_map(|series| finite(&series.points))
-        .chain(figure.markers.iter().map(|(_, p)| *p));
+        .chain(figure.markers.iter().map(|(_, p)| *p))
+        .chain(regions_points(&figure.regions));
     let position = legend_position(legend_points, &x_range, &y_range, plot_px, &figure.paths);
     draw_legend(&mut chart, &figure.paths, position)
 }
@@ -379,6 +455,10 @@ impl Extent {
             })
         })
     }
+}
+
+fn regions_points(regions: &[Region]) -> impl Iterator<Item = (f64, f64)> + '_ {
+    regions.iter().flat_map(|r| finite(&r.polygon))
 }
 
 fn is_finite(point: &(f64, f64)) -> bool {
@@ -673,8 +753,76 @@ mod tests {
                 series("Beacon vehicle", beacon),
             ],
             markers: vec![("Start".to_owned(), (0.0, 0.0))],
+            regions: vec![],
             errors: vec![series("Survey AUV", error)],
         }
+    }
+
+    #[test]
+    fn geofences_are_drawn_and_framed() {
+        let dir = ScratchDir::new("regions");
+        let mut figure = sample_figure();
+        let plain =
+            std::fs::read_to_string(&write_figure(&figure, &dir.0.join("plain")).unwrap()[0])
+                .unwrap();
+        figure.regions = vec![
+            Region {
+                label: "Geofence 0 (keep in)".into(),
+                polygon: vec![
+                    (-200.0, -50.0),
+                    (600.0, -50.0),
+                    (600.0, 650.0),
+                    (-200.0, 650.0),
+                ],
+                kind: RegionKind::KeepIn,
+            },
+            Region {
+                label: "Geofence 1 (keep out)".into(),
+                // Far beyond every path: the panel must grow to show it.
+                polygon: vec![(2000.0, 2000.0), (2100.0, 2000.0), (2050.0, 2100.0)],
+                kind: RegionKind::KeepOut,
+            },
+        ];
+        let svg =
+            std::fs::read_to_string(&write_figure(&figure, &dir.0.join("fenced")).unwrap()[0])
+                .unwrap();
+        for text in ["Geofence 0 (keep in)", "Geofence 1 (keep out)"] {
+            assert!(svg.contains(text), "SVG lacks the legend entry {text:?}");
+            assert!(!plain.contains(text));
+        }
+        let polygons = |svg: &str, colour: &str| {
+            svg.lines()
+                .filter(|l| l.contains("<polygon") && l.contains(colour))
+                .count()
+        };
+        // One filled polygon each (plus none before), in its kind's colour.
+        assert_eq!(polygons(&svg, "#2CA02C"), 1, "{svg}");
+        assert_eq!(polygons(&svg, "#D62728"), 1);
+        assert_eq!(polygons(&plain, "#2CA02C") + polygons(&plain, "#D62728"), 0);
+        // The panel grew to show the keep-out area far beyond the paths: plotters clips what lies
+        // outside the panel to its edge, which would flatten the triangle.
+        let keep_out = svg
+            .lines()
+            .find(|l| l.contains("<polygon") && l.contains("#D62728"))
+            .expect("a keep-out polygon");
+        let points = keep_out.split("points=\"").nth(1).expect("points");
+        let v: Vec<(f64, f64)> = points
+            .split('"')
+            .next()
+            .unwrap()
+            .split_whitespace()
+            .map(|xy| {
+                let (x, y) = xy.split_once(',').expect("x,y");
+                (x.parse().unwrap(), y.parse().unwrap())
+            })
+            .collect();
+        assert_eq!(v.len(), 3, "{keep_out}");
+        let area_px = 0.5
+            * ((v[1].0 - v[0].0) * (v[2].1 - v[0].1) - (v[2].0 - v[0].0) * (v[1].1 - v[0].1)).abs();
+        assert!(
+            area_px > 50.0,
+            "the keep-out area is not in view: {keep_out}"
+        );
     }
 
     fn png_dimensions(bytes: &[u8]) -> Option<(u32, u32)> {
@@ -726,6 +874,11 @@ mod tests {
                 title: "Single points".to_owned(),
                 paths: vec![series("Survey AUV", vec![(3.0, 4.0)]), series("", vec![])],
                 markers: vec![("Nowhere".to_owned(), (f64::NAN, 1.0))],
+                regions: vec![Region {
+                    label: "Degenerate".into(),
+                    polygon: vec![(0.0, 0.0), (f64::NAN, 1.0), (1.0, 1.0)],
+                    kind: RegionKind::KeepOut,
+                }],
                 errors: vec![series("Survey AUV", vec![(0.0, 0.0)])],
             },
         ];

@@ -1636,6 +1636,7 @@ fn figure(mission: &Mission, obs: &Observations) -> Figure {
         title: format!("navstack run: {}", mission.name),
         paths,
         markers: vec![],
+        regions: plot::geofence_regions(mission),
         errors,
     }
 }

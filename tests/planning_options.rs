@@ -75,3 +75,78 @@ fn bad_option_values_are_refused_with_the_expected_values() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("planner.model"));
 }
+
+/// The beacon's `(x, y)` at every step of a run's `track-beacon.csv`.
+fn beacon_track(dir: &std::path::Path) -> Vec<(f64, f64)> {
+    let text = std::fs::read_to_string(dir.join("track-beacon.csv")).expect("the beacon's track");
+    text.lines()
+        .skip(1)
+        .map(|line| {
+            let cols: Vec<f64> = line
+                .split(',')
+                .map(|c| c.parse().expect("a number"))
+                .collect();
+            (cols[2], cols[3])
+        })
+        .collect()
+}
+
+/// `config/geofenced.toml` run end to end: the beacon, which crosses the square over the survey's
+/// middle 88 times in the default mission, stays out of it but for three least-violation fallbacks
+/// within 2 m of its edge (where keeping out would take it within Dmin of the AUV), never leaves the
+/// keep-in box, and both fences are drawn on run.svg and run.png.
+#[test]
+fn a_geofenced_run_keeps_the_beacon_out_and_draws_the_fences() {
+    let root = tempfile::tempdir().expect("a scratch directory");
+    let inside_square = |track: &[(f64, f64)], margin: f64| {
+        let lo = 175.0 + margin;
+        let hi = 325.0 - margin;
+        track
+            .iter()
+            .filter(|(x, y)| (lo..=hi).contains(x) && (lo..=hi).contains(y))
+            .count()
+    };
+    let mut tracks = Vec::new();
+    for mission in ["config/default.toml", "config/geofenced.toml"] {
+        let out = root.path().join(mission.replace('/', "-"));
+        let run = navstack(&[
+            "run",
+            mission,
+            "--in-process",
+            "--out",
+            out.to_str().unwrap(),
+            "--json",
+        ]);
+        json_of(&run);
+        tracks.push((out.clone(), beacon_track(&out)));
+    }
+    let (plain_dir, plain) = &tracks[0];
+    let (fenced_dir, fenced) = &tracks[1];
+    assert_eq!(fenced.len(), 721);
+    assert!(
+        inside_square(plain, 0.0) > 50,
+        "{}",
+        inside_square(plain, 0.0)
+    );
+    assert!(
+        inside_square(fenced, 0.0) <= 3,
+        "{}",
+        inside_square(fenced, 0.0)
+    );
+    assert_eq!(
+        inside_square(fenced, 2.0),
+        0,
+        "deeper than 2 m into the keep-out square"
+    );
+    assert!(
+        fenced
+            .iter()
+            .all(|(x, y)| (-150.0..=650.0).contains(x) && (-150.0..=650.0).contains(y)),
+        "out of the keep-in box"
+    );
+    let svg = std::fs::read_to_string(fenced_dir.join("run.svg")).expect("run.svg");
+    assert!(svg.contains("Geofence 0 (keep in)") && svg.contains("Geofence 1 (keep out)"));
+    let plain_svg = std::fs::read_to_string(plain_dir.join("run.svg")).expect("run.svg");
+    assert!(!plain_svg.contains("Geofence"));
+    assert!(fenced_dir.join("run.png").is_file());
+}
