@@ -171,6 +171,14 @@ pub struct PlanArgs {
     /// paper).
     #[arg(long, value_parser = clap::value_parser!(u32).range(0..=navcore::options::MAX_COST_TO_GO_STEPS as i64))]
     pub cost_to_go_steps: Option<u32>,
+    /// How the cost-to-go's rollout steers the beacon (`[planner] cost_to_go_policy`): "straight"
+    /// (straight on) or "greedy" (the cheapest turn at each step: A times the work).
+    #[arg(long, value_parser = parse_policy)]
+    pub cost_to_go_policy: Option<navcore::options::RolloutPolicy>,
+}
+
+fn parse_policy(s: &str) -> Result<navcore::options::RolloutPolicy, String> {
+    s.parse()
 }
 
 fn parse_model(s: &str) -> Result<navcore::options::ErrorModel, String> {

@@ -408,6 +408,7 @@ struct BeyondConfig {
     model: ErrorModel,
     objective: Objective,
     cost_to_go_steps: usize,
+    cost_to_go_policy: RolloutPolicy,
 }
 
 const fn cfg(
@@ -427,14 +428,23 @@ const fn cfg(
         model,
         objective,
         cost_to_go_steps,
+        cost_to_go_policy: RolloutPolicy::Straight,
     }
 }
 
-use navcore::options::{ErrorModel as M, Objective as O};
+/// `c` with the greedy rollout for its cost-to-go.
+const fn greedy(c: BeyondConfig) -> BeyondConfig {
+    BeyondConfig {
+        cost_to_go_policy: RolloutPolicy::Greedy,
+        ..c
+    }
+}
+
+use navcore::options::{ErrorModel as M, Objective as O, RolloutPolicy};
 
 /// The paper's rows (ellipse, sum, K = 0) and beside each the new configurations, on both paper
 /// scenarios.
-const BEYOND: [BeyondConfig; 20] = [
+const BEYOND: [BeyondConfig; 25] = [
     cfg("1auv", 1.5, "la4", 3, M::Ellipse, O::Sum, 0),
     cfg("1auv", 1.5, "la8", 3, M::Ellipse, O::Sum, 0),
     cfg("1auv", 1.5, "la4", 3, M::Covariance, O::Sum, 0),
@@ -442,6 +452,8 @@ const BEYOND: [BeyondConfig; 20] = [
     cfg("1auv", 1.5, "la4", 3, M::Covariance, O::Sum, 16),
     cfg("1auv", 1.5, "la8", 3, M::Ellipse, O::Sum, 16),
     cfg("1auv", 1.5, "la8", 3, M::Covariance, O::Sum, 16),
+    greedy(cfg("1auv", 1.5, "la4", 3, M::Covariance, O::Sum, 16)),
+    greedy(cfg("1auv", 1.5, "la6", 3, M::Covariance, O::Sum, 16)),
     cfg("2auv", 1.5, "la4", 3, M::Ellipse, O::Sum, 0),
     cfg("2auv", 1.5, "la5", 5, M::Ellipse, O::Sum, 0),
     cfg("2auv", 1.5, "la5", 5, M::Covariance, O::Sum, 0),
@@ -450,11 +462,14 @@ const BEYOND: [BeyondConfig; 20] = [
     cfg("2auv", 1.5, "la4", 3, M::Covariance, O::Max, 16),
     cfg("2auv", 1.5, "la5", 3, M::Covariance, O::Sum, 16),
     cfg("2auv", 1.5, "la4", 5, M::Covariance, O::Sum, 16),
+    greedy(cfg("2auv", 1.5, "la3", 3, M::Covariance, O::Sum, 16)),
+    greedy(cfg("2auv", 1.5, "la4", 3, M::Covariance, O::Sum, 16)),
     cfg("2auv", 2.0, "la5", 3, M::Ellipse, O::Sum, 0),
     cfg("2auv", 2.0, "la5", 3, M::Ellipse, O::Sum, 16),
     cfg("2auv", 2.0, "la5", 3, M::Covariance, O::Sum, 16),
     cfg("2auv", 2.0, "la5", 3, M::Covariance, O::Max, 16),
     cfg("2auv", 2.0, "la4", 3, M::Covariance, O::Sum, 16),
+    greedy(cfg("2auv", 2.0, "la3", 3, M::Covariance, O::Sum, 16)),
 ];
 
 /// One configuration's result.
@@ -467,6 +482,7 @@ struct BeyondResult {
     model: ErrorModel,
     objective: Objective,
     cost_to_go_steps: usize,
+    cost_to_go_policy: RolloutPolicy,
     /// Each AUV's RMS of sqrt(trace P) along the path, P the covariance model's (the same evaluation
     /// for every configuration).
     trace_rms_m: Vec<f64>,
@@ -512,6 +528,7 @@ fn beyond_mission(c: &BeyondConfig) -> Result<Mission, missions::BadInput> {
     mission.planning.model = c.model;
     mission.planning.objective = c.objective;
     mission.planning.cost_to_go_steps = c.cost_to_go_steps;
+    mission.planning.cost_to_go_policy = c.cost_to_go_policy;
     Ok(mission)
 }
 
@@ -571,6 +588,7 @@ fn beyond_row(c: &BeyondConfig, runs: bool) -> anyhow::Result<BeyondResult> {
         model: c.model,
         objective: c.objective,
         cost_to_go_steps: c.cost_to_go_steps,
+        cost_to_go_policy: c.cost_to_go_policy,
         trace_rms_m: stats.iter().map(|s| s.rms_m).collect(),
         trace_max_m: stats.iter().map(|s| s.max_m).collect(),
         distance_m: [d.min_m, d.mean_m, d.max_m],
@@ -590,7 +608,7 @@ pub fn run_beyond(args: &BeyondArgs) -> anyhow::Result<()> {
     for (k, c) in BEYOND.iter().enumerate() {
         if !args.json {
             eprintln!(
-                "[{}/{}] {} s_B = {} {} A={} {} {} K={}",
+                "[{}/{}] {} s_B = {} {} A={} {} {} K={} {}",
                 k + 1,
                 BEYOND.len(),
                 c.scenario,
@@ -599,7 +617,8 @@ pub fn run_beyond(args: &BeyondArgs) -> anyhow::Result<()> {
                 c.actions,
                 c.model,
                 c.objective,
-                c.cost_to_go_steps
+                c.cost_to_go_steps,
+                c.cost_to_go_policy
             );
         }
         rows.push(beyond_row(c, args.runs)?);
@@ -643,7 +662,10 @@ fn beyond_markdown(output: &BeyondOutput) -> String {
             r.actions,
             r.model,
             r.objective,
-            r.cost_to_go_steps,
+            match (r.cost_to_go_steps, r.cost_to_go_policy) {
+                (k, RolloutPolicy::Greedy) if k > 0 => format!("{k} greedy"),
+                (k, _) => k.to_string(),
+            },
             list(&r.trace_rms_m),
             list(&r.trace_max_m),
             r.true_rms_m.as_deref().map_or("-".into(), list),

@@ -25,6 +25,9 @@ pub fn run(args: &PlanArgs) -> anyhow::Result<()> {
     if let Some(k) = args.cost_to_go_steps {
         mission.planning.cost_to_go_steps = k as usize;
     }
+    if let Some(policy) = args.cost_to_go_policy {
+        mission.planning.cost_to_go_policy = policy;
+    }
     let method = if args.exhaustive {
         SearchMethod::Exhaustive
     } else {
@@ -66,10 +69,11 @@ fn print_table(mission: &Mission, s: &PlanSummary) {
     let o = &mission.planning;
     if *o != navcore::options::PlanningOptions::default() {
         println!(
-            "model {}, objective {}, cost-to-go {} steps, {} geofences{}",
+            "model {}, objective {}, cost-to-go {} steps {}, {} geofences{}",
             o.model,
             o.objective,
             o.cost_to_go_steps,
+            o.cost_to_go_policy,
             o.geofences.len(),
             if o.weights.is_empty() {
                 String::new()

@@ -8,7 +8,8 @@ use crate::channel::DropoutModel;
 use crate::ellipse::ErrorEllipse;
 use crate::geometry::Vec2;
 use crate::options::{
-    ErrorModel, Geofence, GeofenceKind, Objective, PlanningOptions, MAX_COST_TO_GO_STEPS,
+    ErrorModel, Geofence, GeofenceKind, Objective, PlanningOptions, RolloutPolicy,
+    MAX_COST_TO_GO_STEPS,
 };
 use crate::planner::Strategy;
 use crate::scenario::{Scenario, ScenarioParams};
@@ -260,7 +261,8 @@ pub struct Mission {
     /// The survey AUVs, at least one.
     pub auvs: Vec<AuvSpec>,
     /// The planner's options beyond the paper (DESIGN 5.10): `[planner] model`, `objective`,
-    /// `cost_to_go_steps`, `[[auv]] weight` and `[[geofence]]`; the defaults are the paper.
+    /// `cost_to_go_steps`, `cost_to_go_policy`, `[[auv]] weight` and `[[geofence]]`; the defaults are
+    /// the paper.
     pub planning: PlanningOptions,
 }
 
@@ -461,6 +463,7 @@ struct RawPlanner {
     model: ErrorModel,
     objective: Objective,
     cost_to_go_steps: i64,
+    cost_to_go_policy: RolloutPolicy,
 }
 
 impl Default for RawPlanner {
@@ -474,6 +477,7 @@ impl Default for RawPlanner {
             model: ErrorModel::Ellipse,
             objective: Objective::Sum,
             cost_to_go_steps: 0,
+            cost_to_go_policy: RolloutPolicy::Straight,
         }
     }
 }
@@ -961,6 +965,7 @@ impl RawMission {
             model: p.model,
             objective: p.objective,
             cost_to_go_steps,
+            cost_to_go_policy: p.cost_to_go_policy,
             weights: if weights.iter().all(|&w| w == 1.0) {
                 Vec::new()
             } else {

@@ -33,6 +33,48 @@ pub enum Objective {
     Max,
 }
 
+/// How the cost-to-go's rollout steers the beacon from a leaf.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash, Deserialize, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RolloutPolicy {
+    /// Straight on at the leaf's heading (the study).
+    #[default]
+    Straight,
+    /// At each rollout step, the turn of the decision set whose step costs least (model cost plus
+    /// the constraint cost; the lowest turn on a tie): A times the work of `straight`.
+    Greedy,
+}
+
+impl RolloutPolicy {
+    /// The name in mission files and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            RolloutPolicy::Straight => "straight",
+            RolloutPolicy::Greedy => "greedy",
+        }
+    }
+}
+
+impl fmt::Display for RolloutPolicy {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for RolloutPolicy {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "straight" => Ok(RolloutPolicy::Straight),
+            "greedy" => Ok(RolloutPolicy::Greedy),
+            other => Err(format!(
+                "unknown cost-to-go policy `{other}`: expected \"straight\" or \"greedy\""
+            )),
+        }
+    }
+}
+
 impl ErrorModel {
     /// The name in mission files and on the command line.
     pub fn name(self) -> &'static str {
@@ -175,11 +217,13 @@ pub struct PlanningOptions {
     pub model: ErrorModel,
     /// The objective.
     pub objective: Objective,
-    /// K: from every leaf of the tree the beacon runs straight on for K more steps (cut off at the end
-    /// of the mission), and the leaf's value adds those steps' costs, with
+    /// K: from every leaf of the tree the beacon runs on for K more steps (cut off at the end of the
+    /// mission) as `cost_to_go_policy` steers it, and the leaf's value adds those steps' costs, with
     /// [`CONSTRAINT_COST_M2_PER_M`] per metre of violation; with K > 0 the tree's own steps pay that
     /// cost too. 0 is the paper.
     pub cost_to_go_steps: usize,
+    /// How the cost-to-go's rollout steers the beacon.
+    pub cost_to_go_policy: RolloutPolicy,
     /// One weight per AUV (empty: all 1).
     pub weights: Vec<f64>,
     /// Polygons the beacon must stay in or out of.

@@ -4,7 +4,9 @@
 use crate::beacon::{BeaconState, Turn, TurnSet};
 use crate::ellipse::ErrorEllipse;
 use crate::geometry::Vec2;
-use crate::options::{ErrorModel, Objective, PlanningOptions, CONSTRAINT_COST_M2_PER_M};
+use crate::options::{
+    ErrorModel, Objective, PlanningOptions, RolloutPolicy, CONSTRAINT_COST_M2_PER_M,
+};
 use crate::survey::SurveyPath;
 
 /// The numbers that define a planning problem (the paper's Table I, plus the beacon's speed and A).
@@ -175,114 +177,105 @@ impl Scenario {
     }
 
     /// The cost-to-go of a leaf at step `t` (the beacon in `beacon`, the AUVs' models `ellipses`):
-    /// the beacon runs straight on for K = `cost_to_go_steps` steps (cut off at the end of the
-    /// mission), and this sums each step's objective plus [`CONSTRAINT_COST_M2_PER_M`] per metre of
+    /// the beacon runs on for K = `cost_to_go_steps` steps (cut off at the end of the mission), straight
+    /// or greedily (`cost_to_go_policy`), and this sums each step's objective plus [`CONSTRAINT_COST_M2_PER_M`] per metre of
     /// violation. 0 without a cost-to-go. Never negative.
     pub fn cost_to_go(&self, t: usize, beacon: &BeaconState, ellipses: &[ErrorEllipse]) -> f64 {
         let steps = self.options.cost_to_go_steps.min(self.steps() - t);
         if steps == 0 {
             return 0.0;
         }
-        if self.options.model == ErrorModel::Covariance {
-            return self.cost_to_go_covariance(t, steps, beacon, ellipses);
-        }
-        let n = self.n_auvs;
-        let mut stack = [ErrorEllipse::circle(0.0); 8];
-        let mut heap = Vec::new();
-        let models: &mut [ErrorEllipse] = if n <= stack.len() {
-            &mut stack[..n]
-        } else {
-            heap.extend_from_slice(ellipses);
-            &mut heap
-        };
-        models.copy_from_slice(ellipses);
-        let (min_sq, max_sq) = (
-            self.params.min_range_m.powi(2),
-            self.params.max_range_m.powi(2),
-        );
-        let run = beacon.heading * self.beacon_step_m;
-        let mut total = 0.0;
-        for k in 1..=steps {
-            let position = beacon.position_m + run * k as f64;
-            let mut cost = 0.0;
-            let mut violation = self.geofence_violation_m(position);
-            for (j, (auv, model)) in self
-                .auv_positions_at(t + k)
-                .iter()
-                .zip(models.iter_mut())
-                .enumerate()
-            {
-                let beacon_to_auv = auv - position;
-                let r_sq = beacon_to_auv.norm_squared();
-                if r_sq < min_sq || r_sq > max_sq {
-                    violation += self.violation_m(r_sq.sqrt());
-                }
-                *model = self.after_ping(t + k, j, model, beacon_to_auv);
-                cost = self.aggregate(cost, j, model.cost_m2());
+        match self.options.model {
+            ErrorModel::Ellipse => self.rollout(t, steps, beacon, ellipses, |e| *e),
+            // The covariance is kept as (P_xx, P_xy, P_yy) throughout (only its trace is needed),
+            // so that no step decomposes it.
+            ErrorModel::Covariance => {
+                self.rollout(t, steps, beacon, ellipses, |e| Covariance(e.covariance()))
             }
-            total += cost + CONSTRAINT_COST_M2_PER_M * violation;
         }
-        total
     }
 
-    /// [`Self::cost_to_go`] for the covariance model, `steps` ≥ 1: the same rollout with each AUV's
-    /// covariance kept as (P_xx, P_xy, P_yy) throughout (only its trace is needed), so that no step
-    /// decomposes it.
-    fn cost_to_go_covariance(
+    /// [`Self::cost_to_go`]'s rollout of `steps` ≥ 1 steps from `beacon` at step `t`, each AUV's
+    /// model `M` made from its ellipse by `model`.
+    fn rollout<M: RolloutModel>(
         &self,
         t: usize,
         steps: usize,
         beacon: &BeaconState,
         ellipses: &[ErrorEllipse],
+        model: impl Fn(&ErrorEllipse) -> M,
     ) -> f64 {
+        // Three rows of one model per AUV: the rollout's, and the greedy policy's trial and best.
         let n = self.n_auvs;
-        let mut stack = [(0.0, 0.0, 0.0); 8];
+        let first = model(&ellipses[0]);
+        let mut stack = [first; 3 * 8];
         let mut heap = Vec::new();
-        let models: &mut [(f64, f64, f64)] = if n <= stack.len() {
-            &mut stack[..n]
+        let rows: &mut [M] = if n <= 8 {
+            &mut stack[..3 * n]
         } else {
-            heap.resize(n, (0.0, 0.0, 0.0));
+            heap.resize(3 * n, first);
             &mut heap
         };
+        let (models, rest) = rows.split_at_mut(n);
         for (m, e) in models.iter_mut().zip(ellipses) {
-            *m = e.covariance();
+            *m = model(e);
         }
+        let mut total = 0.0;
+        match self.options.cost_to_go_policy {
+            RolloutPolicy::Straight => {
+                let run = beacon.heading * self.beacon_step_m;
+                for k in 1..=steps {
+                    total += self.rollout_step(t + k, beacon.position_m + run * k as f64, models);
+                }
+            }
+            RolloutPolicy::Greedy => {
+                let (trial, best) = rest.split_at_mut(n);
+                let mut state = *beacon;
+                for k in 1..=steps {
+                    let mut least = (f64::INFINITY, state);
+                    for turn in self.turns.turns() {
+                        let next = state.after(turn, self.beacon_step_m);
+                        trial.copy_from_slice(models);
+                        let cost = self.rollout_step(t + k, next.position_m, trial);
+                        if cost < least.0 {
+                            least = (cost, next);
+                            best.copy_from_slice(trial);
+                        }
+                    }
+                    total += least.0;
+                    state = least.1;
+                    models.copy_from_slice(best);
+                }
+            }
+        }
+        total
+    }
+
+    /// One step of a rollout: the beacon pings from `position` at step `t`; updates `models` and
+    /// returns the step's objective plus its constraint cost.
+    #[inline]
+    fn rollout_step<M: RolloutModel>(&self, t: usize, position: Vec2, models: &mut [M]) -> f64 {
         let (min_sq, max_sq) = (
             self.params.min_range_m.powi(2),
             self.params.max_range_m.powi(2),
         );
-        let (q, sigma_sq) = (self.alpha_tau_m2, self.sigma_sq_m2);
-        let run = beacon.heading * self.beacon_step_m;
-        let mut total = 0.0;
-        for k in 1..=steps {
-            let position = beacon.position_m + run * k as f64;
-            let mut cost = 0.0;
-            let mut violation = self.geofence_violation_m(position);
-            for (j, (auv, p)) in self
-                .auv_positions_at(t + k)
-                .iter()
-                .zip(models.iter_mut())
-                .enumerate()
-            {
-                let v = auv - position;
-                let r_sq = v.norm_squared();
-                if r_sq < min_sq || r_sq > max_sq {
-                    violation += self.violation_m(r_sq.sqrt());
-                }
-                let (mut xx, mut xy, mut yy) = (p.0 + q, p.1, p.2 + q);
-                if self.ranges_at(t + k, j) && r_sq > 0.0 {
-                    let (pvx, pvy) = (xx * v.x + xy * v.y, xy * v.x + yy * v.y);
-                    let s = v.x * pvx + v.y * pvy + sigma_sq * r_sq;
-                    xx -= pvx * pvx / s;
-                    xy -= pvx * pvy / s;
-                    yy -= pvy * pvy / s;
-                }
-                *p = (xx, xy, yy);
-                cost = self.aggregate(cost, j, xx + yy);
+        let mut cost = 0.0;
+        let mut violation = self.geofence_violation_m(position);
+        for (j, (auv, model)) in self
+            .auv_positions_at(t)
+            .iter()
+            .zip(models.iter_mut())
+            .enumerate()
+        {
+            let beacon_to_auv = auv - position;
+            let r_sq = beacon_to_auv.norm_squared();
+            if r_sq < min_sq || r_sq > max_sq {
+                violation += self.violation_m(r_sq.sqrt());
             }
-            total += cost + CONSTRAINT_COST_M2_PER_M * violation;
+            *model = model.after_ping(self, t, j, beacon_to_auv, r_sq);
+            cost = self.aggregate(cost, j, model.cost_m2());
         }
-        total
+        cost + CONSTRAINT_COST_M2_PER_M * violation
     }
 
     /// Adds AUV `j`'s `cost` to the step's objective so far, `acc`.
@@ -621,4 +614,65 @@ fn epsbar_sq_lower_bound(eps_sq: f64, epsbar_sq: f64, sin_sq_max: f64, alpha_tau
         eps_sq
     };
     eps_sq * epsbar_sq / denom + alpha_tau_m2
+}
+
+/// One AUV's model in a cost-to-go rollout.
+trait RolloutModel: Copy {
+    /// The model after the ping of step `t` from `beacon_to_auv` away (`r_sq` its squared length).
+    fn after_ping(
+        &self,
+        scenario: &Scenario,
+        t: usize,
+        j: usize,
+        beacon_to_auv: Vec2,
+        r_sq: f64,
+    ) -> Self;
+    /// Its cost, ε² + ε̄² or trace P (m²).
+    fn cost_m2(&self) -> f64;
+}
+
+impl RolloutModel for ErrorEllipse {
+    #[inline]
+    fn after_ping(
+        &self,
+        scenario: &Scenario,
+        t: usize,
+        j: usize,
+        beacon_to_auv: Vec2,
+        _: f64,
+    ) -> Self {
+        scenario.after_ping(t, j, self, beacon_to_auv)
+    }
+
+    #[inline]
+    fn cost_m2(&self) -> f64 {
+        ErrorEllipse::cost_m2(self)
+    }
+}
+
+/// A covariance as (P_xx, P_xy, P_yy), updated as the AUV's EKF does: P += ατ I, then the range
+/// update along the bearing with R = σ².
+#[derive(Clone, Copy)]
+struct Covariance((f64, f64, f64));
+
+impl RolloutModel for Covariance {
+    #[inline]
+    fn after_ping(&self, scenario: &Scenario, t: usize, j: usize, v: Vec2, r_sq: f64) -> Self {
+        let q = scenario.alpha_tau_m2;
+        let (p_xx, p_xy, p_yy) = self.0;
+        let (mut xx, mut xy, mut yy) = (p_xx + q, p_xy, p_yy + q);
+        if scenario.ranges_at(t, j) && r_sq > 0.0 {
+            let (pvx, pvy) = (xx * v.x + xy * v.y, xy * v.x + yy * v.y);
+            let s = v.x * pvx + v.y * pvy + scenario.sigma_sq_m2 * r_sq;
+            xx -= pvx * pvx / s;
+            xy -= pvx * pvy / s;
+            yy -= pvy * pvy / s;
+        }
+        Covariance((xx, xy, yy))
+    }
+
+    #[inline]
+    fn cost_m2(&self) -> f64 {
+        self.0 .0 + self.0 .2
+    }
 }

@@ -9,7 +9,8 @@ use std::f64::consts::PI;
 use navcore::beacon::BeaconState;
 use navcore::ellipse::ErrorEllipse;
 use navcore::options::{
-    ErrorModel, Geofence, GeofenceKind, Objective, PlanningOptions, CONSTRAINT_COST_M2_PER_M,
+    ErrorModel, Geofence, GeofenceKind, Objective, PlanningOptions, RolloutPolicy,
+    CONSTRAINT_COST_M2_PER_M,
 };
 use navcore::plan::{plan_mission, SearchMethod};
 use navcore::planner::{decide_exhaustive, Decision, Planner, Strategy};
@@ -226,18 +227,26 @@ fn options(n: usize) -> impl proptest::strategy::Strategy<Value = PlanningOption
         ],
         prop_oneof![Just(0usize), 1usize..=6],
         prop::collection::vec(fence, 0..=2),
+        prop::bool::ANY,
     )
-        .prop_map(move |(cov, max, weights, k, geofences)| PlanningOptions {
-            model: if cov {
-                ErrorModel::Covariance
-            } else {
-                ErrorModel::Ellipse
+        .prop_map(
+            move |(cov, max, weights, k, geofences, greedy)| PlanningOptions {
+                model: if cov {
+                    ErrorModel::Covariance
+                } else {
+                    ErrorModel::Ellipse
+                },
+                objective: if max { Objective::Max } else { Objective::Sum },
+                cost_to_go_steps: k,
+                cost_to_go_policy: if greedy {
+                    RolloutPolicy::Greedy
+                } else {
+                    RolloutPolicy::Straight
+                },
+                weights: weights.unwrap_or_default(),
+                geofences,
             },
-            objective: if max { Objective::Max } else { Objective::Sum },
-            cost_to_go_steps: k,
-            weights: weights.unwrap_or_default(),
-            geofences,
-        })
+        )
 }
 
 /// The brute force's own model of one AUV: the ellipse's (the paper's eqs. 2–4, tested elsewhere) or
@@ -336,11 +345,40 @@ impl Brute<'_> {
         let k = self.o.cost_to_go_steps.min(self.s.steps() - t);
         let step_m = self.s.params().tau_s * self.s.params().beacon_speed_mps;
         let mut states = states.to_vec();
+        let mut beacon = *beacon;
         let mut total = 0.0;
         for i in 1..=k {
-            let at = beacon.position_m + beacon.heading * step_m * i as f64;
-            states = self.step(t + i - 1, at, &states);
-            total += self.objective(&states) + CONSTRAINT_COST_M2_PER_M * self.violation(t + i, at);
+            // Straight on, or each turn tried and the cheapest step taken (the first on a tie).
+            let turns: Vec<_> = match self.o.cost_to_go_policy {
+                RolloutPolicy::Straight => vec![beacon_ahead(&beacon, step_m)],
+                RolloutPolicy::Greedy => self
+                    .s
+                    .turns()
+                    .turns()
+                    .iter()
+                    .map(|turn| beacon.after(turn, step_m))
+                    .collect(),
+            };
+            let (cost, next, next_states) = turns
+                .into_iter()
+                .map(|next| {
+                    let at = next.position_m;
+                    let after = self.step(t + i - 1, at, &states);
+                    let cost = self.objective(&after)
+                        + CONSTRAINT_COST_M2_PER_M * self.violation(t + i, at);
+                    (cost, next, after)
+                })
+                .fold(
+                    None,
+                    |best: Option<(f64, BeaconState, Vec<State>)>, c| match best {
+                        Some(b) if b.0 <= c.0 => Some(b),
+                        _ => Some(c),
+                    },
+                )
+                .expect("at least one turn");
+            total += cost;
+            beacon = next;
+            states = next_states;
         }
         total
     }
@@ -421,6 +459,15 @@ impl Brute<'_> {
             .into_iter()
             .map(|(i, b, s, c)| (i, c + self.value(t + 1, depth - 1, &b, &s)))
             .collect()
+    }
+}
+
+/// The beacon one step straight on. The straight rollout runs from the leaf's position, `i` steps
+/// of `step_m` at its heading: the same as stepping on one at a time, up to rounding.
+fn beacon_ahead(beacon: &BeaconState, step_m: f64) -> BeaconState {
+    BeaconState {
+        position_m: beacon.position_m + beacon.heading * step_m,
+        ..*beacon
     }
 }
 
