@@ -1,13 +1,16 @@
 #!/usr/bin/env python3
 """Prints the median of every criterion benchmark and its ratio to its group's `exhaustive` baseline.
 
-Run after `cargo bench --bench planner`; reads target/criterion/<group>/<bench>/new/estimates.json.
+Run after `cargo bench -p navcore --bench planner`; reads <dir>/<group>/<bench>/new/estimates.json, <dir>
+the first argument (default $CARGO_TARGET_DIR/criterion, else target/criterion).
 """
 import json
+import os
 import pathlib
 import sys
 
-root = pathlib.Path(sys.argv[1] if len(sys.argv) > 1 else "target/criterion")
+default = pathlib.Path(os.environ.get("CARGO_TARGET_DIR", "target")) / "criterion"
+root = pathlib.Path(sys.argv[1]) if len(sys.argv) > 1 else default
 groups = {}
 for est in sorted(root.glob("*/*/new/estimates.json")):
     group, bench = est.parts[-4], est.parts[-3]

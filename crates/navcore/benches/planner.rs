@@ -1,7 +1,7 @@
 //! The planner's hot loop, measured against the exhaustive search in the same run.
 //!
-//! `cargo bench --bench planner`; `python3 scripts/bench_summary.py` then prints each median and its
-//! ratio to the group's `exhaustive` baseline.
+//! `CARGO_TARGET_DIR=... cargo bench -p navcore --bench planner`; `python3 scripts/bench_summary.py
+//! <target>/criterion` then prints each median and its ratio to the group's `exhaustive` baseline.
 
 use criterion::{criterion_group, criterion_main, BatchSize, Criterion};
 use navcore::mission::Mission;
@@ -25,17 +25,40 @@ fn one_thread() -> rayon::ThreadPool {
 }
 
 fn full_missions(c: &mut Criterion) {
+    // (group, mission, whether to run the exhaustive baseline: LA-8 A = 5 would take minutes).
     let cases = [
         (
             "mission_la4_a3_1auv",
-            mission(include_str!("../config/paper-1auv.toml"), "la4", 3, 1.5),
+            mission(
+                include_str!("../../../config/paper-1auv.toml"),
+                "la4",
+                3,
+                1.5,
+            ),
+            true,
         ),
         (
             "mission_la5_a5_2auv",
-            mission(include_str!("../config/paper-2auv.toml"), "la5", 5, 2.0),
+            mission(
+                include_str!("../../../config/paper-2auv.toml"),
+                "la5",
+                5,
+                2.0,
+            ),
+            true,
+        ),
+        (
+            "mission_la8_a5_2auv",
+            mission(
+                include_str!("../../../config/paper-2auv.toml"),
+                "la8",
+                5,
+                2.0,
+            ),
+            false,
         ),
     ];
-    for (name, m) in cases {
+    for (name, m, exhaustive) in cases {
         let scenario = m.scenario();
         let mut group = c.benchmark_group(name);
         group.sample_size(10);
@@ -55,9 +78,11 @@ fn full_missions(c: &mut Criterion) {
         group.bench_function("branch_and_bound_1_thread", |b| {
             b.iter(|| pool.install(|| black_box(run(SearchMethod::BranchAndBound))))
         });
-        group.bench_function("exhaustive", |b| {
-            b.iter(|| black_box(run(SearchMethod::Exhaustive)))
-        });
+        if exhaustive {
+            group.bench_function("exhaustive", |b| {
+                b.iter(|| black_box(run(SearchMethod::Exhaustive)))
+            });
+        }
         group.finish();
     }
 }
@@ -65,7 +90,12 @@ fn full_missions(c: &mut Criterion) {
 /// One online decision at LA-5, A = 5, two AUVs, mid-mission, from the state and principal variation
 /// the planner had there.
 fn single_decision(c: &mut Criterion) {
-    let m = mission(include_str!("../config/paper-2auv.toml"), "la5", 5, 2.0);
+    let m = mission(
+        include_str!("../../../config/paper-2auv.toml"),
+        "la5",
+        5,
+        2.0,
+    );
     let scenario = m.scenario();
     let t = 360;
     let plan = plan_mission(
