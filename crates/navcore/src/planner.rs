@@ -568,6 +568,18 @@ fn search(
     let (here, below) = levels
         .split_first_mut()
         .expect("one level per remaining step");
+    if remaining == 1 && scenario.is_plain_paper() {
+        // Only the cheapest child's cost matters: no child need be stored.
+        *nodes_expanded += 1;
+        let (i, cost) = scenario.least_transition_cost(
+            node.t,
+            node.beacon,
+            node.ellipses,
+            &mut here.violations_m,
+        );
+        here.pv[0] = i;
+        return cost;
+    }
     here.expand(scenario, node.t, node.beacon, node.ellipses);
     *nodes_expanded += 1;
     if remaining == 1 {

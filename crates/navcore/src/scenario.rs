@@ -427,6 +427,88 @@ impl Scenario {
         (next, cost, violation)
     }
 
+    /// Whether [`Self::transition`] is the paper's alone: ellipse model, unit-weight sum, every AUV
+    /// ranged at every step, no geofence and no cost of violation (no cost-to-go). The planner's
+    /// fast paths ([`Self::least_transition_cost`]) hold only then.
+    #[inline]
+    pub(crate) fn is_plain_paper(&self) -> bool {
+        self.paper_objective
+            && self.range_turns == 1
+            && self.options.geofences.is_empty()
+            && self.tree_constraint_cost_m2_per_m == 0.0
+    }
+
+    /// What the planner needs of a node whose children are leaves, without the children: the turn
+    /// of least cost among those that satisfy the range constraint (the lowest turn among equals), or
+    /// when none does the one that violates it least (the same tie rule as values), and that turn's
+    /// cost. Only when [`Self::is_plain_paper`]; each cost and violation is computed with the same
+    /// operations in the same order as [`Self::transition`]'s, so both are bit for bit the same. A
+    /// turn is left as soon as its partial cost (a sum of non-negative terms) reaches the best cost of
+    /// an allowed turn before it, since it could then neither be less nor win a tie.
+    pub(crate) fn least_transition_cost(
+        &self,
+        t: usize,
+        beacon: &BeaconState,
+        ellipses: &[ErrorEllipse],
+        violations_m: &mut [f64],
+    ) -> (usize, f64) {
+        debug_assert!(self.is_plain_paper());
+        let (min_sq, max_sq) = (
+            self.params.min_range_m.powi(2),
+            self.params.max_range_m.powi(2),
+        );
+        let auvs = self.auv_positions_at(t + 1);
+        let (sigma_sq, alpha_tau) = (self.sigma_sq_m2, self.alpha_tau_m2);
+        let mut best: Option<(usize, f64)> = None;
+        for (i, turn) in self.turns.turns().iter().enumerate() {
+            let heading = crate::geometry::rotate(beacon.heading, turn.rotation);
+            let position = beacon.position_m + heading * self.beacon_step_m;
+            let mut violation = 0.0;
+            for auv in auvs {
+                let r_sq = (auv - position).norm_squared();
+                if r_sq < min_sq || r_sq > max_sq {
+                    violation += self.violation_m(r_sq.sqrt());
+                }
+            }
+            violations_m[i] = violation;
+            if violation != 0.0 {
+                continue;
+            }
+            let bound = best.map_or(f64::INFINITY, |b| b.1);
+            let mut cost = 0.0;
+            for (auv, old) in auvs.iter().zip(ellipses) {
+                cost += old
+                    .after_range(auv - position, sigma_sq, alpha_tau)
+                    .cost_m2();
+                if cost >= bound {
+                    break;
+                }
+            }
+            if cost < bound {
+                best = Some((i, cost));
+            }
+        }
+        if let Some(best) = best {
+            return best;
+        }
+        // No turn is allowed: the least violation, as `Children::expand` picks it, and its cost.
+        let least = violations_m.iter().copied().fold(f64::INFINITY, f64::min);
+        let limit = least + crate::planner::TIE_RELATIVE * least;
+        let i = violations_m
+            .iter()
+            .position(|&v| v <= limit)
+            .expect("A ≥ 1");
+        let heading = crate::geometry::rotate(beacon.heading, self.turns.turns()[i].rotation);
+        let position = beacon.position_m + heading * self.beacon_step_m;
+        let mut cost = 0.0;
+        for (auv, old) in auvs.iter().zip(ellipses) {
+            cost += old
+                .after_range(auv - position, sigma_sq, alpha_tau)
+                .cost_m2();
+        }
+        (i, cost)
+    }
+
     /// A lower bound on the cost of the `remaining` steps after step `t`, from a node where the AUVs are
     /// at squared ranges `range_sq_m2` from the beacon with `ellipses`, whatever the beacon does.
     ///
