@@ -231,8 +231,17 @@ impl Children {
         self.order.clear();
         self.order.extend_from_slice(&self.allowed);
         let costs = &self.costs_m2;
-        // Stable, so equal costs keep ascending turn order; A is small.
-        self.order.sort_by(|&a, &b| costs[a].total_cmp(&costs[b]));
+        // A stable insertion sort (A is small), so equal costs keep ascending turn order.
+        let order = &mut self.order;
+        for k in 1..order.len() {
+            let i = order[k];
+            let mut at = k;
+            while at > 0 && costs[order[at - 1]].total_cmp(&costs[i]).is_gt() {
+                order[at] = order[at - 1];
+                at -= 1;
+            }
+            order[at] = i;
+        }
         if let Some(pos) = first.and_then(|f| self.order.iter().position(|&i| i == f)) {
             self.order[..=pos].rotate_right(1);
         }

@@ -48,6 +48,9 @@ pub struct Scenario {
     /// An upper bound on how far AUV j moves relative to the beacon from step t to t + 1:
     /// τ s_B + |x_j(t+1) − x_j(t)|, at `relative_step_m[t * n_auvs + j]`, for t in 0..T.
     relative_step_m: Vec<f64>,
+    /// AUV j's move from step t to t + 1, m = x_j(t+1) − x_j(t), with |m| and 1 / |m| (0 when m = 0),
+    /// at `[t * n_auvs + j]`.
+    auv_step_m: Vec<(Vec2, f64, f64)>,
     /// AUV j receives the range of step t only when t ≡ j (mod this): 1 is every AUV at every step.
     range_turns: usize,
     /// The options beyond the paper (its defaults are the paper).
@@ -86,6 +89,13 @@ impl Scenario {
         let relative_step_m = (0..params.steps * n_auvs)
             .map(|k| beacon_step_m + (positions_m[k + n_auvs] - positions_m[k]).norm())
             .collect();
+        let auv_step_m = (0..params.steps * n_auvs)
+            .map(|k| {
+                let m = positions_m[k + n_auvs] - positions_m[k];
+                let norm = m.norm();
+                (m, norm, if norm > 0.0 { 1.0 / norm } else { 0.0 })
+            })
+            .collect();
         Self {
             params,
             turns: TurnSet::new(
@@ -98,6 +108,7 @@ impl Scenario {
             beacon_step_m,
             auv_positions_m: positions_m,
             relative_step_m,
+            auv_step_m,
             range_turns: 1,
             options: PlanningOptions::default(),
             paper_objective: true,
@@ -582,6 +593,21 @@ impl Scenario {
 
     /// Adds AUV `j`'s part of [`Self::future_cost_lower_bound`] for the ellipse model, every AUV
     /// ranged at every step, to `total`.
+    ///
+    /// The bound on the turn of the bearing is tighter than Δ / r where the AUV's own move is known.
+    /// Every AUV was ranged at the node's step, so `ellipse.axis` is the beacon-to-AUV vector b there
+    /// (range r = |b|; a zero b is taken as r = 0, which bounds nothing). Over one step b becomes
+    /// b + d with d = m − s u: m = x_j(t+1) − x_j(t) the AUV's move (known), s = τ s_B and u the
+    /// beacon's unit heading (unknown). With e = b / r and d = ρ e + p e⊥: |d| ≤ Δ = s + |m|,
+    /// |p| ≤ P = |e × m| + s, and sin γ = |p| / |b + d| = |p| / √((r + ρ)² + p²) ≤ |p| / √((r −
+    /// √(Δ² − p²))² + p²) =: f(|p|) when r > Δ. f rises on [0, p*] to its maximum Δ / r at the
+    /// tangent p* = Δ √(1 − Δ²/r²) and falls after it, so sin²γ ≤ f(P)² = P² / (r² + Δ² − 2r√(Δ² −
+    /// P²)) when P < p*, and ≤ Δ²/r² otherwise.
+    ///
+    /// At later steps the bearing e is no longer known, but it has turned by at most Θ, the sum of
+    /// the earlier steps' bounds on γ (each < π/2, as r > Δ): with ψ ∈ [0, π/2] the angle between the
+    /// node's bearing and the line of m, |e × m| ≤ |m| sin(ψ + Θ) while ψ + Θ ≤ π/2, and ≤ |m| once
+    /// it is beyond (or once a step bounds nothing). Θ is carried as (sin Θ, cos Θ).
     #[inline]
     fn ellipse_lower_bound_into(
         &self,
@@ -595,12 +621,53 @@ impl Scenario {
         let mut eps_sq = ellipse.eps_sq_m2;
         let mut epsbar_sq = ellipse.epsbar_sq_m2;
         let mut range_m = range_sq.sqrt();
+        let inv_node_range_m = if range_m > 0.0 { 1.0 / range_m } else { 0.0 };
+        let axis = ellipse.axis;
+        let s = self.beacon_step_m;
+        // (sin Θ, cos Θ); None once Θ may reach π/2.
+        let mut theta = (range_m > 0.0).then_some((0.0f64, 1.0f64));
         for k in 0..remaining {
-            let delta_m = self.relative_step_m[(t + k) * self.n_auvs + j];
+            let at = (t + k) * self.n_auvs + j;
+            let delta_m = self.relative_step_m[at];
             let sin_sq_max = if range_m > delta_m {
-                (delta_m / range_m).powi(2)
+                let tangent = (delta_m / range_m).powi(2);
+                let (m, m_norm, inv_m_norm) = self.auv_step_m[at];
+                let auv_perp_m = match theta {
+                    Some((sin_t, cos_t)) if m_norm > 0.0 => {
+                        // sin ψ and cos ψ of the angle between the node's bearing and m.
+                        let scale = inv_node_range_m * inv_m_norm;
+                        let sin_psi = (axis.perp(&m).abs() * scale).min(1.0);
+                        let cos_psi = (axis.dot(&m).abs() * scale).min(1.0);
+                        if cos_psi * cos_t - sin_psi * sin_t > 0.0 {
+                            m_norm * (sin_psi * cos_t + cos_psi * sin_t).min(1.0)
+                        } else {
+                            m_norm
+                        }
+                    }
+                    Some(_) => 0.0,
+                    None => m_norm,
+                };
+                let p = auv_perp_m + s;
+                let p_sq = p * p;
+                let delta_sq = delta_m * delta_m;
+                if p < delta_m && p_sq < delta_sq - delta_sq * tangent {
+                    let denom = range_m * range_m + delta_sq
+                        - 2.0 * range_m * (delta_sq - p_sq).max(0.0).sqrt();
+                    (p_sq / denom).min(tangent)
+                } else {
+                    tangent
+                }
             } else {
                 1.0
+            };
+            theta = match theta {
+                _ if k + 1 == remaining => None,
+                Some((sin_t, cos_t)) if sin_sq_max < 1.0 => {
+                    let (sin_g, cos_g) = (sin_sq_max.sqrt(), (1.0 - sin_sq_max).sqrt());
+                    let cos_next = cos_t * cos_g - sin_t * sin_g;
+                    (cos_next > 0.0).then_some((sin_t * cos_g + cos_t * sin_g, cos_next))
+                }
+                _ => None,
             };
             epsbar_sq = epsbar_sq_lower_bound(eps_sq, epsbar_sq, sin_sq_max, self.alpha_tau_m2);
             eps_sq = self.sigma_sq_m2;
