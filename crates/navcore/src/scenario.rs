@@ -608,6 +608,10 @@ impl Scenario {
     /// the earlier steps' bounds on γ (each < π/2, as r > Δ): with ψ ∈ [0, π/2] the angle between the
     /// node's bearing and the line of m, |e × m| ≤ |m| sin(ψ + Θ) while ψ + Θ ≤ π/2, and ≤ |m| once
     /// it is beyond (or once a step bounds nothing). Θ is carried as (sin Θ, cos Θ).
+    ///
+    /// The range after a step: |b + d| ≥ e · (b + d) = r + e · m − s e · u ≥ r + e · m − s, and with
+    /// ψ' ∈ [0, π] the angle between the node's bearing and m, e · m ≥ |m| cos(ψ' + Θ) while
+    /// ψ' + Θ ≤ π (else −|m|): r − Δ when nothing better is known.
     #[inline]
     fn ellipse_lower_bound_into(
         &self,
@@ -629,24 +633,33 @@ impl Scenario {
         for k in 0..remaining {
             let at = (t + k) * self.n_auvs + j;
             let delta_m = self.relative_step_m[at];
+            let (m, m_norm, inv_m_norm) = self.auv_step_m[at];
+            // Bounds on |e × m| and on e · m (from below) for the bearing e at this step.
+            let (auv_perp_m, auv_radial_m) = match theta {
+                Some((sin_t, cos_t)) if m_norm > 0.0 => {
+                    // ψ ∈ [0, π], the angle between the node's bearing and m.
+                    let scale = inv_node_range_m * inv_m_norm;
+                    let sin_psi = (axis.perp(&m).abs() * scale).min(1.0);
+                    let cos_psi = (axis.dot(&m) * scale).clamp(-1.0, 1.0);
+                    let cos_psi_abs = cos_psi.abs();
+                    let perp = if cos_psi_abs * cos_t - sin_psi * sin_t > 0.0 {
+                        m_norm * (sin_psi * cos_t + cos_psi_abs * sin_t).min(1.0)
+                    } else {
+                        m_norm
+                    };
+                    // cos(ψ + Θ) while ψ + Θ ≤ π, else −1.
+                    let radial = if sin_psi * cos_t + cos_psi * sin_t >= 0.0 {
+                        m_norm * (cos_psi * cos_t - sin_psi * sin_t).max(-1.0)
+                    } else {
+                        -m_norm
+                    };
+                    (perp, radial)
+                }
+                Some(_) => (0.0, 0.0),
+                None => (m_norm, -m_norm),
+            };
             let sin_sq_max = if range_m > delta_m {
                 let tangent = (delta_m / range_m).powi(2);
-                let (m, m_norm, inv_m_norm) = self.auv_step_m[at];
-                let auv_perp_m = match theta {
-                    Some((sin_t, cos_t)) if m_norm > 0.0 => {
-                        // sin ψ and cos ψ of the angle between the node's bearing and m.
-                        let scale = inv_node_range_m * inv_m_norm;
-                        let sin_psi = (axis.perp(&m).abs() * scale).min(1.0);
-                        let cos_psi = (axis.dot(&m).abs() * scale).min(1.0);
-                        if cos_psi * cos_t - sin_psi * sin_t > 0.0 {
-                            m_norm * (sin_psi * cos_t + cos_psi * sin_t).min(1.0)
-                        } else {
-                            m_norm
-                        }
-                    }
-                    Some(_) => 0.0,
-                    None => m_norm,
-                };
                 let p = auv_perp_m + s;
                 let p_sq = p * p;
                 let delta_sq = delta_m * delta_m;
@@ -660,8 +673,13 @@ impl Scenario {
             } else {
                 1.0
             };
+            epsbar_sq = epsbar_sq_lower_bound(eps_sq, epsbar_sq, sin_sq_max, self.alpha_tau_m2);
+            eps_sq = self.sigma_sq_m2;
+            *total += eps_sq + epsbar_sq;
+            if k + 1 == remaining {
+                break;
+            }
             theta = match theta {
-                _ if k + 1 == remaining => None,
                 Some((sin_t, cos_t)) if sin_sq_max < 1.0 => {
                     let (sin_g, cos_g) = (sin_sq_max.sqrt(), (1.0 - sin_sq_max).sqrt());
                     let cos_next = cos_t * cos_g - sin_t * sin_g;
@@ -669,10 +687,8 @@ impl Scenario {
                 }
                 _ => None,
             };
-            epsbar_sq = epsbar_sq_lower_bound(eps_sq, epsbar_sq, sin_sq_max, self.alpha_tau_m2);
-            eps_sq = self.sigma_sq_m2;
-            *total += eps_sq + epsbar_sq;
-            range_m = (range_m - delta_m).max(0.0);
+            // |b + d| ≥ e · (b + d) = r + e · m − s e · u.
+            range_m = (range_m + auv_radial_m - s).max(0.0);
         }
     }
 
