@@ -624,13 +624,43 @@ impl Scenario {
     ) {
         let mut eps_sq = ellipse.eps_sq_m2;
         let mut epsbar_sq = ellipse.epsbar_sq_m2;
+        if remaining == 0 {
+            return;
+        }
         let mut range_m = range_sq.sqrt();
-        let inv_node_range_m = if range_m > 0.0 { 1.0 / range_m } else { 0.0 };
-        let axis = ellipse.axis;
         let s = self.beacon_step_m;
+        let at = t * self.n_auvs + j;
+        let delta_m = self.relative_step_m[at];
+        if range_m <= delta_m {
+            // Nothing bounds the first turn, nor (Θ unbounded) the later ones' AUV parts.
+            for k in 0..remaining {
+                let at = (t + k) * self.n_auvs + j;
+                let delta_m = self.relative_step_m[at];
+                let sin_sq_max = turn_sin_sq_bound(range_m, delta_m, delta_m);
+                epsbar_sq = epsbar_sq_lower_bound(eps_sq, epsbar_sq, sin_sq_max, self.alpha_tau_m2);
+                eps_sq = self.sigma_sq_m2;
+                *total += eps_sq + epsbar_sq;
+                range_m = (range_m - delta_m).max(0.0);
+            }
+            return;
+        }
+        // The first step: the bearing is the node's, e = axis / r (Θ = 0).
+        let inv_node_range_m = 1.0 / range_m;
+        let axis = ellipse.axis;
+        let (m, _, _) = self.auv_step_m[at];
+        let auv_perp_m = axis.perp(&m).abs() * inv_node_range_m;
+        let sin_sq_max = turn_sin_sq_bound(range_m, delta_m, auv_perp_m + s);
+        epsbar_sq = epsbar_sq_lower_bound(eps_sq, epsbar_sq, sin_sq_max, self.alpha_tau_m2);
+        eps_sq = self.sigma_sq_m2;
+        *total += eps_sq + epsbar_sq;
+        if remaining == 1 {
+            return;
+        }
+        let auv_radial_m = axis.dot(&m) * inv_node_range_m;
         // (sin Θ, cos Θ); None once Θ may reach π/2.
-        let mut theta = (range_m > 0.0).then_some((0.0f64, 1.0f64));
-        for k in 0..remaining {
+        let mut theta = turned_by(Some((0.0, 1.0)), sin_sq_max);
+        range_m = (range_m + auv_radial_m - s).max(0.0);
+        for k in 1..remaining {
             let at = (t + k) * self.n_auvs + j;
             let delta_m = self.relative_step_m[at];
             let (m, m_norm, inv_m_norm) = self.auv_step_m[at];
@@ -658,35 +688,14 @@ impl Scenario {
                 Some(_) => (0.0, 0.0),
                 None => (m_norm, -m_norm),
             };
-            let sin_sq_max = if range_m > delta_m {
-                let tangent = (delta_m / range_m).powi(2);
-                let p = auv_perp_m + s;
-                let p_sq = p * p;
-                let delta_sq = delta_m * delta_m;
-                if p < delta_m && p_sq < delta_sq - delta_sq * tangent {
-                    let denom = range_m * range_m + delta_sq
-                        - 2.0 * range_m * (delta_sq - p_sq).max(0.0).sqrt();
-                    (p_sq / denom).min(tangent)
-                } else {
-                    tangent
-                }
-            } else {
-                1.0
-            };
+            let sin_sq_max = turn_sin_sq_bound(range_m, delta_m, auv_perp_m + s);
             epsbar_sq = epsbar_sq_lower_bound(eps_sq, epsbar_sq, sin_sq_max, self.alpha_tau_m2);
             eps_sq = self.sigma_sq_m2;
             *total += eps_sq + epsbar_sq;
             if k + 1 == remaining {
                 break;
             }
-            theta = match theta {
-                Some((sin_t, cos_t)) if sin_sq_max < 1.0 => {
-                    let (sin_g, cos_g) = (sin_sq_max.sqrt(), (1.0 - sin_sq_max).sqrt());
-                    let cos_next = cos_t * cos_g - sin_t * sin_g;
-                    (cos_next > 0.0).then_some((sin_t * cos_g + cos_t * sin_g, cos_next))
-                }
-                _ => None,
-            };
+            theta = turned_by(theta, sin_sq_max);
             // |b + d| ≥ e · (b + d) = r + e · m − s e · u.
             range_m = (range_m + auv_radial_m - s).max(0.0);
         }
@@ -773,6 +782,41 @@ impl Scenario {
             *total += eps_sq + epsbar_sq;
             axis = Some((range_m, 0.0));
         }
+    }
+}
+
+/// The bound on sin²γ of [`Scenario::ellipse_lower_bound_into`] for one step from a range (at least)
+/// `range_m`, the relative move at most `delta_m` long and its part across the bearing at most
+/// `perp_m` (≤ `delta_m`): P² / (r² + Δ² − 2r√(Δ² − P²)) below the tangent, (Δ / r)² beyond it, and 1
+/// when r ≤ Δ.
+#[inline]
+fn turn_sin_sq_bound(range_m: f64, delta_m: f64, perp_m: f64) -> f64 {
+    if range_m <= delta_m {
+        return 1.0;
+    }
+    let tangent = (delta_m / range_m).powi(2);
+    let p_sq = perp_m * perp_m;
+    let delta_sq = delta_m * delta_m;
+    if perp_m < delta_m && p_sq < delta_sq - delta_sq * tangent {
+        let denom =
+            range_m * range_m + delta_sq - 2.0 * range_m * (delta_sq - p_sq).max(0.0).sqrt();
+        (p_sq / denom).min(tangent)
+    } else {
+        tangent
+    }
+}
+
+/// (sin, cos) of Θ + γ with sin²γ ≤ `sin_sq_max`, or None when Θ was unbounded or Θ + γ may reach
+/// π/2.
+#[inline]
+fn turned_by(theta: Option<(f64, f64)>, sin_sq_max: f64) -> Option<(f64, f64)> {
+    match theta {
+        Some((sin_t, cos_t)) if sin_sq_max < 1.0 => {
+            let (sin_g, cos_g) = (sin_sq_max.sqrt(), (1.0 - sin_sq_max).sqrt());
+            let cos_next = cos_t * cos_g - sin_t * sin_g;
+            (cos_next > 0.0).then_some((sin_t * cos_g + cos_t * sin_g, cos_next))
+        }
+        _ => None,
     }
 }
 
