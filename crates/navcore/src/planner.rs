@@ -154,15 +154,17 @@ impl Children {
         let n = self.n_auvs;
         self.t = t + 1;
         self.allowed.clear();
+        let plain = scenario.is_plain_paper();
         for (i, turn) in scenario.turns().turns().iter().enumerate() {
-            let (next, cost, violation) = scenario.transition(
-                t,
-                beacon,
-                turn,
-                ellipses,
+            let (to, range_sq) = (
                 &mut self.ellipses[i * n..(i + 1) * n],
                 &mut self.range_sq_m2[i * n..(i + 1) * n],
             );
+            let (next, cost, violation) = if plain {
+                scenario.transition_plain(t, beacon, turn, ellipses, to, range_sq)
+            } else {
+                scenario.transition(t, beacon, turn, ellipses, to, range_sq)
+            };
             self.beacons[i] = next;
             self.costs_m2[i] = cost;
             self.violations_m[i] = violation;

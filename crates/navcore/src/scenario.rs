@@ -48,9 +48,8 @@ pub struct Scenario {
     /// An upper bound on how far AUV j moves relative to the beacon from step t to t + 1:
     /// τ s_B + |x_j(t+1) − x_j(t)|, at `relative_step_m[t * n_auvs + j]`, for t in 0..T.
     relative_step_m: Vec<f64>,
-    /// AUV j's move from step t to t + 1, m = x_j(t+1) − x_j(t), with |m| and 1 / |m| (0 when m = 0),
-    /// at `[t * n_auvs + j]`.
-    auv_step_m: Vec<(Vec2, f64, f64)>,
+    /// AUV j's move from step t to t + 1, at `[t * n_auvs + j]`, for the bound.
+    auv_step_m: Vec<AuvStep>,
     /// AUV j receives the range of step t only when t ≡ j (mod this): 1 is every AUV at every step.
     range_turns: usize,
     /// The options beyond the paper (its defaults are the paper).
@@ -93,7 +92,12 @@ impl Scenario {
             .map(|k| {
                 let m = positions_m[k + n_auvs] - positions_m[k];
                 let norm = m.norm();
-                (m, norm, if norm > 0.0 { 1.0 / norm } else { 0.0 })
+                AuvStep {
+                    m,
+                    norm_m: norm,
+                    inv_norm_per_m: if norm > 0.0 { 1.0 / norm } else { 0.0 },
+                    delta_m: beacon_step_m + norm,
+                }
             })
             .collect();
         Self {
@@ -449,6 +453,39 @@ impl Scenario {
             && self.tree_constraint_cost_m2_per_m == 0.0
     }
 
+    /// [`Self::transition`] when [`Self::is_plain_paper`]: the same operations in the same order
+    /// (so the same bits), without the branches for the options.
+    #[inline(always)]
+    pub(crate) fn transition_plain(
+        &self,
+        t: usize,
+        beacon: &BeaconState,
+        turn: &Turn,
+        from: &[ErrorEllipse],
+        to: &mut [ErrorEllipse],
+        range_sq_m2: &mut [f64],
+    ) -> (BeaconState, f64, f64) {
+        let next = beacon.after(turn, self.beacon_step_m);
+        let (min_sq, max_sq) = (
+            self.params.min_range_m.powi(2),
+            self.params.max_range_m.powi(2),
+        );
+        let mut cost = 0.0;
+        let mut violation = 0.0;
+        let auvs = self.auv_positions_at(t + 1);
+        for (((auv, old), new), range_sq) in auvs.iter().zip(from).zip(to).zip(range_sq_m2) {
+            let beacon_to_auv = auv - next.position_m;
+            let r_sq = beacon_to_auv.norm_squared();
+            if r_sq < min_sq || r_sq > max_sq {
+                violation += self.violation_m(r_sq.sqrt());
+            }
+            *new = old.after_range(beacon_to_auv, self.sigma_sq_m2, self.alpha_tau_m2);
+            *range_sq = r_sq;
+            cost += new.cost_m2();
+        }
+        (next, cost, violation)
+    }
+
     /// What the planner needs of a node whose children are leaves, without the children: the turn
     /// of least cost among those that satisfy the range constraint (the lowest turn among equals), or
     /// when none does the one that violates it least (the same tie rule as values), and that turn's
@@ -630,7 +667,8 @@ impl Scenario {
         let mut range_m = range_sq.sqrt();
         let s = self.beacon_step_m;
         let at = t * self.n_auvs + j;
-        let delta_m = self.relative_step_m[at];
+        let first = &self.auv_step_m[at];
+        let delta_m = first.delta_m;
         if range_m <= delta_m {
             // Nothing bounds the first turn, nor (Θ unbounded) the later ones' AUV parts.
             for k in 0..remaining {
@@ -647,7 +685,7 @@ impl Scenario {
         // The first step: the bearing is the node's, e = axis / r (Θ = 0).
         let inv_node_range_m = 1.0 / range_m;
         let axis = ellipse.axis;
-        let (m, _, _) = self.auv_step_m[at];
+        let m = first.m;
         let auv_perp_m = axis.perp(&m).abs() * inv_node_range_m;
         let sin_sq_max = turn_sin_sq_bound(range_m, delta_m, auv_perp_m + s);
         epsbar_sq = epsbar_sq_lower_bound(eps_sq, epsbar_sq, sin_sq_max, self.alpha_tau_m2);
@@ -661,9 +699,9 @@ impl Scenario {
         let mut theta = turned_by(Some((0.0, 1.0)), sin_sq_max);
         range_m = (range_m + auv_radial_m - s).max(0.0);
         for k in 1..remaining {
-            let at = (t + k) * self.n_auvs + j;
-            let delta_m = self.relative_step_m[at];
-            let (m, m_norm, inv_m_norm) = self.auv_step_m[at];
+            let step = &self.auv_step_m[(t + k) * self.n_auvs + j];
+            let (m, m_norm, inv_m_norm, delta_m) =
+                (step.m, step.norm_m, step.inv_norm_per_m, step.delta_m);
             // Bounds on |e × m| and on e · m (from below) for the bearing e at this step.
             let (auv_perp_m, auv_radial_m) = match theta {
                 Some((sin_t, cos_t)) if m_norm > 0.0 => {
@@ -783,6 +821,18 @@ impl Scenario {
             axis = Some((range_m, 0.0));
         }
     }
+}
+
+/// AUV j's move m = x_j(t+1) − x_j(t) over one step, and what the bound needs of it.
+#[derive(Clone, Copy, Debug)]
+struct AuvStep {
+    m: Vec2,
+    /// |m|.
+    norm_m: f64,
+    /// 1 / |m|, 0 when m = 0.
+    inv_norm_per_m: f64,
+    /// Δ = τ s_B + |m| (as `relative_step_m`).
+    delta_m: f64,
 }
 
 /// The bound on sin²γ of [`Scenario::ellipse_lower_bound_into`] for one step from a range (at least)
