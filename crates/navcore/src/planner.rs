@@ -706,3 +706,70 @@ fn rollout(
         &mut worker.nodes_expanded,
     )
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mission::Mission;
+    use crate::plan::{plan_mission, SearchMethod};
+
+    /// The bound the search prunes with never exceeds the exact cost of the rest, on states of both
+    /// paper missions (and the same states with their ellipses stretched), 1–4 steps on, A = 5.
+    #[test]
+    fn the_lower_bound_is_admissible_on_the_paper_missions() {
+        let missions = [
+            include_str!("../../../config/paper-1auv.toml"),
+            include_str!("../../../config/paper-2auv.toml"),
+        ];
+        let mut checked = 0;
+        for text in missions {
+            let mut m = Mission::parse(text, "bound").expect("a valid mission");
+            m.planner.actions = 5;
+            let scenario = m.scenario();
+            let plan = plan_mission(
+                &scenario,
+                Strategy::LookAhead(2),
+                m.beacon_start(),
+                &m.initial_ellipses(),
+                SearchMethod::BranchAndBound,
+            );
+            for t in (0..scenario.steps() - 5).step_by(23) {
+                for stretch in [1.0, 0.3, 4.0] {
+                    let ellipses: Vec<ErrorEllipse> = plan
+                        .ellipses_at(t)
+                        .iter()
+                        .map(|e| ErrorEllipse {
+                            epsbar_sq_m2: e.epsbar_sq_m2 * stretch,
+                            ..*e
+                        })
+                        .collect();
+                    let mut root = Children::new(&scenario, 0);
+                    root.expand(&scenario, t, &plan.beacon[t], &ellipses);
+                    for &i in &root.allowed {
+                        for remaining in 1..=4 {
+                            let exact = exhaustive_value(
+                                &scenario,
+                                t + 1,
+                                remaining,
+                                &root.beacons[i],
+                                root.ellipses_of(i),
+                            );
+                            let lower = scenario.future_cost_lower_bound(
+                                t + 1,
+                                remaining,
+                                root.ellipses_of(i),
+                                root.range_sq_of(i),
+                            );
+                            assert!(
+                                lower <= exact * (1.0 + 1e-12),
+                                "t {t}, child {i}, {remaining} steps: bound {lower} > exact {exact}"
+                            );
+                            checked += 1;
+                        }
+                    }
+                }
+            }
+        }
+        assert!(checked > 1000, "{checked} checks");
+    }
+}
