@@ -683,17 +683,33 @@ impl Scenario {
             return;
         }
         // The first step: the bearing is the node's, e = axis / r (Θ = 0).
-        let inv_node_range_m = 1.0 / range_m;
         let axis = ellipse.axis;
         let m = first.m;
-        let auv_perp_m = axis.perp(&m).abs() * inv_node_range_m;
-        let sin_sq_max = turn_sin_sq_bound(range_m, delta_m, auv_perp_m + s);
-        epsbar_sq = epsbar_sq_lower_bound(eps_sq, epsbar_sq, sin_sq_max, self.alpha_tau_m2);
+        // [`turn_sin_sq_bound`] multiplied through by r² (|axis| = r), to save divisions on the
+        // hottest path: with P r = |axis × m| + s r and q r = r √(Δ² − P²) = √(Δ² r² − (P r)²),
+        // sin²γ ≤ (P r)² / (r² (r² + Δ² − 2 q r)) below the tangent, Δ² / r² beyond it.
+        let p_r = axis.perp(&m).abs() + s * range_m;
+        let p_r_sq = p_r * p_r;
+        let delta_sq = delta_m * delta_m;
+        let (num, den) = if p_r < delta_m * range_m && p_r_sq < delta_sq * (range_sq - delta_sq) {
+            let q_r = (delta_sq * range_sq - p_r_sq).max(0.0).sqrt();
+            (p_r_sq, range_sq * (range_sq + delta_sq - 2.0 * q_r))
+        } else {
+            (delta_sq, range_sq)
+        };
+        // `epsbar_sq_lower_bound` with sin²γ = num / den, multiplied through by den.
+        epsbar_sq = if epsbar_sq > eps_sq {
+            eps_sq * epsbar_sq * den / (eps_sq * den + (epsbar_sq - eps_sq) * num)
+        } else {
+            eps_sq * epsbar_sq / eps_sq
+        } + self.alpha_tau_m2;
         eps_sq = self.sigma_sq_m2;
         *total += eps_sq + epsbar_sq;
         if remaining == 1 {
             return;
         }
+        let sin_sq_max = num / den;
+        let inv_node_range_m = 1.0 / range_m;
         let auv_radial_m = axis.dot(&m) * inv_node_range_m;
         // (sin Θ, cos Θ); None once Θ may reach π/2.
         let mut theta = turned_by(Some((0.0, 1.0)), sin_sq_max);
