@@ -112,6 +112,8 @@ struct Children {
     ellipses: Vec<ErrorEllipse>,
     range_sq_m2: Vec<f64>,
     costs_m2: Vec<f64>,
+    /// Child i's lower bound on the cost of the steps below it (when searched).
+    lower_m2: Vec<f64>,
     violations_m: Vec<f64>,
     /// Ã(S): the turns that satisfy the constraint, ascending; or the one that violates it least.
     allowed: Vec<usize>,
@@ -135,6 +137,7 @@ impl Children {
             ellipses: vec![ErrorEllipse::circle(0.0); a * n],
             range_sq_m2: vec![0.0; a * n],
             costs_m2: vec![0.0; a],
+            lower_m2: vec![0.0; a],
             violations_m: vec![0.0; a],
             allowed: Vec::with_capacity(a),
             feasible: true,
@@ -617,19 +620,33 @@ fn search(
         return best;
     }
     here.order_for_search(pv.first().copied());
+    // Every child's bound in one loop, before any is searched: the bounds are chains of divisions
+    // and square roots, which overlap when computed side by side.
+    if remaining == 2 && scenario.has_one_step_lower_bounds() {
+        scenario.one_step_lower_bounds(
+            node.t + 1,
+            &here.ellipses,
+            &here.range_sq_m2,
+            &mut here.lower_m2,
+        );
+    } else {
+        for k in 0..here.allowed.len() {
+            let i = here.allowed[k];
+            here.lower_m2[i] = scenario.future_cost_lower_bound(
+                node.t + 1,
+                remaining - 1,
+                here.ellipses_of(i),
+                here.range_sq_of(i),
+            );
+        }
+    }
     let mut best = f64::INFINITY;
     for k in 0..here.order.len() {
         let i = here.order[k];
         let cost = here.costs_m2[i];
         let reached_child = reached + cost;
         let limit = limit.min(reached + best);
-        let lower = reached_child
-            + scenario.future_cost_lower_bound(
-                node.t + 1,
-                remaining - 1,
-                here.ellipses_of(i),
-                here.range_sq_of(i),
-            );
+        let lower = reached_child + here.lower_m2[i];
         if exceeds(lower, limit) {
             continue;
         }
@@ -713,8 +730,9 @@ mod tests {
     use crate::mission::Mission;
     use crate::plan::{plan_mission, SearchMethod};
 
-    /// The bound the search prunes with never exceeds the exact cost of the rest, on states of both
-    /// paper missions (and the same states with their ellipses stretched), 1–4 steps on, A = 5.
+    /// The bounds the search prunes with (and the one-step bounds of a node's children at once) never
+    /// exceed the exact cost of the rest, on states of both paper missions (and the same states with
+    /// their ellipses stretched), 1–4 steps on, A = 5.
     #[test]
     fn the_lower_bound_is_admissible_on_the_paper_missions() {
         let missions = [
@@ -745,7 +763,26 @@ mod tests {
                         .collect();
                     let mut root = Children::new(&scenario, 0);
                     root.expand(&scenario, t, &plan.beacon[t], &ellipses);
+                    let mut one_step = vec![0.0; scenario.turns().len()];
+                    scenario.one_step_lower_bounds(
+                        t + 1,
+                        &root.ellipses,
+                        &root.range_sq_m2,
+                        &mut one_step,
+                    );
                     for &i in &root.allowed {
+                        let exact = exhaustive_value(
+                            &scenario,
+                            t + 1,
+                            1,
+                            &root.beacons[i],
+                            root.ellipses_of(i),
+                        );
+                        assert!(
+                            one_step[i] <= exact * (1.0 + 1e-12),
+                            "t {t}, child {i}: one-step bound {} > exact {exact}",
+                            one_step[i]
+                        );
                         for remaining in 1..=4 {
                             let exact = exhaustive_value(
                                 &scenario,

@@ -592,6 +592,41 @@ impl Scenario {
         total
     }
 
+    /// Whether [`Self::one_step_lower_bounds`] applies: the paper's objective, every AUV ranged at
+    /// every step.
+    #[inline]
+    pub(crate) fn has_one_step_lower_bounds(&self) -> bool {
+        self.paper_objective && self.range_turns == 1
+    }
+
+    /// [`Self::future_cost_lower_bound`] for one step (`remaining` = 1) of each of the children of
+    /// a node at once (child i's ellipses `ellipses[i * N..(i + 1) * N]`, likewise its squared
+    /// ranges, at step `t`), into `out[i]`: the same bound, without branches, so that the
+    /// children's chains of square roots and divisions overlap. Only when
+    /// [`Self::has_one_step_lower_bounds`].
+    pub(crate) fn one_step_lower_bounds(
+        &self,
+        t: usize,
+        ellipses: &[ErrorEllipse],
+        range_sq_m2: &[f64],
+        out: &mut [f64],
+    ) {
+        let n = self.n_auvs;
+        let steps = &self.auv_step_m[t * n..(t + 1) * n];
+        let (s, sigma_sq, alpha_tau) = (self.beacon_step_m, self.sigma_sq_m2, self.alpha_tau_m2);
+        for ((out, ellipses), range_sq) in out
+            .iter_mut()
+            .zip(ellipses.chunks_exact(n))
+            .zip(range_sq_m2.chunks_exact(n))
+        {
+            let mut total = 0.0;
+            for ((e, &big_r), step) in ellipses.iter().zip(range_sq).zip(steps) {
+                total += sigma_sq + one_step_epsbar_sq_lower_bound(e, big_r, step, s, alpha_tau);
+            }
+            *out = total;
+        }
+    }
+
     /// [`Self::future_cost_lower_bound`] with options beyond the paper: a lower bound on each AUV's
     /// summed cost, then their weighted sum, or (objective max) their weighted maximum, which bounds
     /// the sum over steps of each step's maximum from below. The constraint cost and the cost-to-go
@@ -849,6 +884,48 @@ struct AuvStep {
     inv_norm_per_m: f64,
     /// Δ = τ s_B + |m| (as `relative_step_m`).
     delta_m: f64,
+}
+
+/// The first step of [`Scenario::ellipse_lower_bound_into`] (ε̄² after it), without branches: the
+/// turn bound as num / den (r² times [`turn_sin_sq_bound`]'s, or 1 / 1 when r ≤ Δ), then eq. 4's
+/// bound multiplied through by den.
+#[inline(always)]
+fn one_step_epsbar_sq_lower_bound(
+    e: &ErrorEllipse,
+    range_sq: f64,
+    step: &AuvStep,
+    s: f64,
+    alpha_tau: f64,
+) -> f64 {
+    let r = range_sq.sqrt();
+    let delta = step.delta_m;
+    let delta_sq = delta * delta;
+    let p_r = e.axis.perp(&step.m).abs() + s * r;
+    let p_r_sq = p_r * p_r;
+    let q_r = (delta_sq * range_sq - p_r_sq).max(0.0).sqrt();
+    let below_tangent = p_r < delta * r && p_r_sq < delta_sq * (range_sq - delta_sq);
+    let bounded = r > delta;
+    let num = if !bounded {
+        1.0
+    } else if below_tangent {
+        p_r_sq
+    } else {
+        delta_sq
+    };
+    let den = if !bounded {
+        1.0
+    } else if below_tangent {
+        range_sq * (range_sq + delta_sq - 2.0 * q_r)
+    } else {
+        range_sq
+    };
+    let (eps_sq, epsbar_sq) = (e.eps_sq_m2, e.epsbar_sq_m2);
+    let d = if epsbar_sq > eps_sq {
+        eps_sq * den + (epsbar_sq - eps_sq) * num
+    } else {
+        eps_sq * den
+    };
+    eps_sq * epsbar_sq * den / d + alpha_tau
 }
 
 /// The bound on sin²γ of [`Scenario::ellipse_lower_bound_into`] for one step from a range (at least)
