@@ -777,14 +777,18 @@ impl Scenario {
                 Some(_) => (0.0, 0.0),
                 None => (m_norm, -m_norm),
             };
-            let sin_sq_max = turn_sin_sq_bound(range_m, delta_m, auv_perp_m + s);
-            epsbar_sq = epsbar_sq_lower_bound(eps_sq, epsbar_sq, sin_sq_max, self.alpha_tau_m2);
+            let (num, den) = turn_sin_sq_bound_ratio(range_m, delta_m, auv_perp_m + s);
+            epsbar_sq = if epsbar_sq > eps_sq {
+                eps_sq * epsbar_sq * den / (eps_sq * den + (epsbar_sq - eps_sq) * num)
+            } else {
+                eps_sq * epsbar_sq / eps_sq
+            } + self.alpha_tau_m2;
             eps_sq = self.sigma_sq_m2;
             *total += eps_sq + epsbar_sq;
             if k + 1 == remaining {
                 break;
             }
-            theta = turned_by(theta, sin_sq_max);
+            theta = turned_by(theta, num / den);
             // |b + d| ≥ e · (b + d) = r + e · m − s e · u.
             range_m = (range_m + auv_radial_m - s).max(0.0);
         }
@@ -946,6 +950,24 @@ fn turn_sin_sq_bound(range_m: f64, delta_m: f64, perp_m: f64) -> f64 {
         (p_sq / denom).min(tangent)
     } else {
         tangent
+    }
+}
+
+/// [`turn_sin_sq_bound`] as a ratio num / den (no division): (P², r² + Δ² − 2r√(Δ² − P²)) below
+/// the tangent, (Δ², r²) beyond it, (1, 1) when r ≤ Δ.
+#[inline]
+fn turn_sin_sq_bound_ratio(range_m: f64, delta_m: f64, perp_m: f64) -> (f64, f64) {
+    if range_m <= delta_m {
+        return (1.0, 1.0);
+    }
+    let range_sq = range_m * range_m;
+    let p_sq = perp_m * perp_m;
+    let delta_sq = delta_m * delta_m;
+    if perp_m < delta_m && p_sq * range_sq < delta_sq * (range_sq - delta_sq) {
+        let denom = range_sq + delta_sq - 2.0 * range_m * (delta_sq - p_sq).max(0.0).sqrt();
+        (p_sq, denom)
+    } else {
+        (delta_sq, range_sq)
     }
 }
 
