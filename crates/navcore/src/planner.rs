@@ -112,6 +112,8 @@ struct Children {
     ellipses: Vec<ErrorEllipse>,
     range_sq_m2: Vec<f64>,
     costs_m2: Vec<f64>,
+    /// Child i's lower bound on the cost of the steps below it (when searched).
+    lower_m2: Vec<f64>,
     violations_m: Vec<f64>,
     /// Ã(S): the turns that satisfy the constraint, ascending; or the one that violates it least.
     allowed: Vec<usize>,
@@ -135,6 +137,7 @@ impl Children {
             ellipses: vec![ErrorEllipse::circle(0.0); a * n],
             range_sq_m2: vec![0.0; a * n],
             costs_m2: vec![0.0; a],
+            lower_m2: vec![0.0; a],
             violations_m: vec![0.0; a],
             allowed: Vec::with_capacity(a),
             feasible: true,
@@ -154,15 +157,17 @@ impl Children {
         let n = self.n_auvs;
         self.t = t + 1;
         self.allowed.clear();
+        let plain = scenario.is_plain_paper();
         for (i, turn) in scenario.turns().turns().iter().enumerate() {
-            let (next, cost, violation) = scenario.transition(
-                t,
-                beacon,
-                turn,
-                ellipses,
+            let (to, range_sq) = (
                 &mut self.ellipses[i * n..(i + 1) * n],
                 &mut self.range_sq_m2[i * n..(i + 1) * n],
             );
+            let (next, cost, violation) = if plain {
+                scenario.transition_plain(t, beacon, turn, ellipses, to, range_sq)
+            } else {
+                scenario.transition(t, beacon, turn, ellipses, to, range_sq)
+            };
             self.beacons[i] = next;
             self.costs_m2[i] = cost;
             self.violations_m[i] = violation;
@@ -231,8 +236,17 @@ impl Children {
         self.order.clear();
         self.order.extend_from_slice(&self.allowed);
         let costs = &self.costs_m2;
-        // Stable, so equal costs keep ascending turn order; A is small.
-        self.order.sort_by(|&a, &b| costs[a].total_cmp(&costs[b]));
+        // A stable insertion sort (A is small), so equal costs keep ascending turn order.
+        let order = &mut self.order;
+        for k in 1..order.len() {
+            let i = order[k];
+            let mut at = k;
+            while at > 0 && costs[order[at - 1]].total_cmp(&costs[i]).is_gt() {
+                order[at] = order[at - 1];
+                at -= 1;
+            }
+            order[at] = i;
+        }
         if let Some(pos) = first.and_then(|f| self.order.iter().position(|&i| i == f)) {
             self.order[..=pos].rotate_right(1);
         }
@@ -568,6 +582,18 @@ fn search(
     let (here, below) = levels
         .split_first_mut()
         .expect("one level per remaining step");
+    if remaining == 1 && scenario.is_plain_paper() {
+        // Only the cheapest child's cost matters: no child need be stored.
+        *nodes_expanded += 1;
+        let (i, cost) = scenario.least_transition_cost(
+            node.t,
+            node.beacon,
+            node.ellipses,
+            &mut here.violations_m,
+        );
+        here.pv[0] = i;
+        return cost;
+    }
     here.expand(scenario, node.t, node.beacon, node.ellipses);
     *nodes_expanded += 1;
     if remaining == 1 {
@@ -594,19 +620,33 @@ fn search(
         return best;
     }
     here.order_for_search(pv.first().copied());
+    // Every child's bound in one loop, before any is searched: the bounds are chains of divisions
+    // and square roots, which overlap when computed side by side.
+    if remaining == 2 && scenario.has_one_step_lower_bounds() {
+        scenario.one_step_lower_bounds(
+            node.t + 1,
+            &here.ellipses,
+            &here.range_sq_m2,
+            &mut here.lower_m2,
+        );
+    } else {
+        for k in 0..here.allowed.len() {
+            let i = here.allowed[k];
+            here.lower_m2[i] = scenario.future_cost_lower_bound(
+                node.t + 1,
+                remaining - 1,
+                here.ellipses_of(i),
+                here.range_sq_of(i),
+            );
+        }
+    }
     let mut best = f64::INFINITY;
     for k in 0..here.order.len() {
         let i = here.order[k];
         let cost = here.costs_m2[i];
         let reached_child = reached + cost;
         let limit = limit.min(reached + best);
-        let lower = reached_child
-            + scenario.future_cost_lower_bound(
-                node.t + 1,
-                remaining - 1,
-                here.ellipses_of(i),
-                here.range_sq_of(i),
-            );
+        let lower = reached_child + here.lower_m2[i];
         if exceeds(lower, limit) {
             continue;
         }
@@ -682,4 +722,91 @@ fn rollout(
         pv,
         &mut worker.nodes_expanded,
     )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::mission::Mission;
+    use crate::plan::{plan_mission, SearchMethod};
+
+    /// The bounds the search prunes with (and the one-step bounds of a node's children at once) never
+    /// exceed the exact cost of the rest, on states of both paper missions (and the same states with
+    /// their ellipses stretched), 1–4 steps on, A = 5.
+    #[test]
+    fn the_lower_bound_is_admissible_on_the_paper_missions() {
+        let missions = [
+            include_str!("../../../config/paper-1auv.toml"),
+            include_str!("../../../config/paper-2auv.toml"),
+        ];
+        let mut checked = 0;
+        for text in missions {
+            let mut m = Mission::parse(text, "bound").expect("a valid mission");
+            m.planner.actions = 5;
+            let scenario = m.scenario();
+            let plan = plan_mission(
+                &scenario,
+                Strategy::LookAhead(2),
+                m.beacon_start(),
+                &m.initial_ellipses(),
+                SearchMethod::BranchAndBound,
+            );
+            for t in (0..scenario.steps() - 5).step_by(23) {
+                for stretch in [1.0, 0.3, 4.0] {
+                    let ellipses: Vec<ErrorEllipse> = plan
+                        .ellipses_at(t)
+                        .iter()
+                        .map(|e| ErrorEllipse {
+                            epsbar_sq_m2: e.epsbar_sq_m2 * stretch,
+                            ..*e
+                        })
+                        .collect();
+                    let mut root = Children::new(&scenario, 0);
+                    root.expand(&scenario, t, &plan.beacon[t], &ellipses);
+                    let mut one_step = vec![0.0; scenario.turns().len()];
+                    scenario.one_step_lower_bounds(
+                        t + 1,
+                        &root.ellipses,
+                        &root.range_sq_m2,
+                        &mut one_step,
+                    );
+                    for &i in &root.allowed {
+                        let exact = exhaustive_value(
+                            &scenario,
+                            t + 1,
+                            1,
+                            &root.beacons[i],
+                            root.ellipses_of(i),
+                        );
+                        assert!(
+                            one_step[i] <= exact * (1.0 + 1e-12),
+                            "t {t}, child {i}: one-step bound {} > exact {exact}",
+                            one_step[i]
+                        );
+                        for remaining in 1..=4 {
+                            let exact = exhaustive_value(
+                                &scenario,
+                                t + 1,
+                                remaining,
+                                &root.beacons[i],
+                                root.ellipses_of(i),
+                            );
+                            let lower = scenario.future_cost_lower_bound(
+                                t + 1,
+                                remaining,
+                                root.ellipses_of(i),
+                                root.range_sq_of(i),
+                            );
+                            assert!(
+                                lower <= exact * (1.0 + 1e-12),
+                                "t {t}, child {i}, {remaining} steps: bound {lower} > exact {exact}"
+                            );
+                            checked += 1;
+                        }
+                    }
+                }
+            }
+        }
+        assert!(checked > 1000, "{checked} checks");
+    }
 }

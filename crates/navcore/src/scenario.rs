@@ -50,6 +50,8 @@ pub struct Scenario {
     /// An upper bound on how far AUV j moves relative to the beacon from step t to t + 1:
     /// τ s_B + |x_j(t+1) − x_j(t)|, at `relative_step_m[t * n_auvs + j]`, for t in 0..T.
     relative_step_m: Vec<f64>,
+    /// AUV j's move from step t to t + 1, at `[t * n_auvs + j]`, for the bound.
+    auv_step_m: Vec<AuvStep>,
     /// AUV j receives the range of step t only when t ≡ j (mod this): 1 is every AUV at every step.
     range_turns: usize,
     /// The options beyond the paper (its defaults are the paper).
@@ -88,6 +90,18 @@ impl Scenario {
         let relative_step_m = (0..params.steps * n_auvs)
             .map(|k| beacon_step_m + (positions_m[k + n_auvs] - positions_m[k]).norm())
             .collect();
+        let auv_step_m = (0..params.steps * n_auvs)
+            .map(|k| {
+                let m = positions_m[k + n_auvs] - positions_m[k];
+                let norm = m.norm();
+                AuvStep {
+                    m,
+                    norm_m: norm,
+                    inv_norm_per_m: if norm > 0.0 { 1.0 / norm } else { 0.0 },
+                    delta_m: beacon_step_m + norm,
+                }
+            })
+            .collect();
         Self {
             params,
             turns: TurnSet::new(
@@ -100,6 +114,7 @@ impl Scenario {
             beacon_step_m,
             auv_positions_m: positions_m,
             relative_step_m,
+            auv_step_m,
             range_turns: 1,
             options: PlanningOptions::default(),
             paper_objective: true,
@@ -420,6 +435,121 @@ impl Scenario {
         (next, cost, violation)
     }
 
+    /// Whether [`Self::transition`] is the paper's alone: ellipse model, unit-weight sum, every AUV
+    /// ranged at every step, no geofence and no cost of violation (no cost-to-go). The planner's
+    /// fast paths ([`Self::least_transition_cost`]) hold only then.
+    #[inline]
+    pub(crate) fn is_plain_paper(&self) -> bool {
+        self.paper_objective
+            && self.range_turns == 1
+            && self.options.geofences.is_empty()
+            && self.tree_constraint_cost_m2_per_m == 0.0
+    }
+
+    /// [`Self::transition`] when [`Self::is_plain_paper`]: the same operations in the same order
+    /// (so the same bits), without the branches for the options.
+    #[inline(always)]
+    pub(crate) fn transition_plain(
+        &self,
+        t: usize,
+        beacon: &BeaconState,
+        turn: &Turn,
+        from: &[ErrorEllipse],
+        to: &mut [ErrorEllipse],
+        range_sq_m2: &mut [f64],
+    ) -> (BeaconState, f64, f64) {
+        let next = beacon.after(turn, self.beacon_step_m);
+        let (min_sq, max_sq) = (
+            self.params.min_range_m.powi(2),
+            self.params.max_range_m.powi(2),
+        );
+        let mut cost = 0.0;
+        let mut violation = 0.0;
+        let auvs = self.auv_positions_at(t + 1);
+        for (((auv, old), new), range_sq) in auvs.iter().zip(from).zip(to).zip(range_sq_m2) {
+            let beacon_to_auv = auv - next.position_m;
+            let r_sq = beacon_to_auv.norm_squared();
+            if r_sq < min_sq || r_sq > max_sq {
+                violation += self.violation_m(r_sq.sqrt());
+            }
+            *new = old.after_range(beacon_to_auv, self.sigma_sq_m2, self.alpha_tau_m2);
+            *range_sq = r_sq;
+            cost += new.cost_m2();
+        }
+        (next, cost, violation)
+    }
+
+    /// What the planner needs of a node whose children are leaves, without the children: the turn
+    /// of least cost among those that satisfy the range constraint (the lowest turn among equals), or
+    /// when none does the one that violates it least (the same tie rule as values), and that turn's
+    /// cost. Only when [`Self::is_plain_paper`]; each cost and violation is computed with the same
+    /// operations in the same order as [`Self::transition`]'s, so both are bit for bit the same. A
+    /// turn is left as soon as its partial cost (a sum of non-negative terms) reaches the best cost of
+    /// an allowed turn before it, since it could then neither be less nor win a tie.
+    pub(crate) fn least_transition_cost(
+        &self,
+        t: usize,
+        beacon: &BeaconState,
+        ellipses: &[ErrorEllipse],
+        violations_m: &mut [f64],
+    ) -> (usize, f64) {
+        debug_assert!(self.is_plain_paper());
+        let (min_sq, max_sq) = (
+            self.params.min_range_m.powi(2),
+            self.params.max_range_m.powi(2),
+        );
+        let auvs = self.auv_positions_at(t + 1);
+        let (sigma_sq, alpha_tau) = (self.sigma_sq_m2, self.alpha_tau_m2);
+        let mut best: Option<(usize, f64)> = None;
+        for (i, turn) in self.turns.turns().iter().enumerate() {
+            let heading = crate::geometry::rotate(beacon.heading, turn.rotation);
+            let position = beacon.position_m + heading * self.beacon_step_m;
+            let mut violation = 0.0;
+            for auv in auvs {
+                let r_sq = (auv - position).norm_squared();
+                if r_sq < min_sq || r_sq > max_sq {
+                    violation += self.violation_m(r_sq.sqrt());
+                }
+            }
+            violations_m[i] = violation;
+            if violation != 0.0 {
+                continue;
+            }
+            let bound = best.map_or(f64::INFINITY, |b| b.1);
+            let mut cost = 0.0;
+            for (auv, old) in auvs.iter().zip(ellipses) {
+                cost += old
+                    .after_range(auv - position, sigma_sq, alpha_tau)
+                    .cost_m2();
+                if cost >= bound {
+                    break;
+                }
+            }
+            if cost < bound {
+                best = Some((i, cost));
+            }
+        }
+        if let Some(best) = best {
+            return best;
+        }
+        // No turn is allowed: the least violation, as `Children::expand` picks it, and its cost.
+        let least = violations_m.iter().copied().fold(f64::INFINITY, f64::min);
+        let limit = least + crate::planner::TIE_RELATIVE * least;
+        let i = violations_m
+            .iter()
+            .position(|&v| v <= limit)
+            .expect("A ≥ 1");
+        let heading = crate::geometry::rotate(beacon.heading, self.turns.turns()[i].rotation);
+        let position = beacon.position_m + heading * self.beacon_step_m;
+        let mut cost = 0.0;
+        for (auv, old) in auvs.iter().zip(ellipses) {
+            cost += old
+                .after_range(auv - position, sigma_sq, alpha_tau)
+                .cost_m2();
+        }
+        (i, cost)
+    }
+
     /// A lower bound on the cost of the `remaining` steps after step `t`, from a node where the AUVs are
     /// at squared ranges `range_sq_m2` from the beacon with `ellipses`, whatever the beacon does.
     ///
@@ -453,6 +583,41 @@ impl Scenario {
             self.ellipse_lower_bound_into(t, remaining, j, ellipse, range_sq, &mut total);
         }
         total
+    }
+
+    /// Whether [`Self::one_step_lower_bounds`] applies: the paper's objective, every AUV ranged at
+    /// every step.
+    #[inline]
+    pub(crate) fn has_one_step_lower_bounds(&self) -> bool {
+        self.paper_objective && self.range_turns == 1
+    }
+
+    /// [`Self::future_cost_lower_bound`] for one step (`remaining` = 1) of each of the children of
+    /// a node at once (child i's ellipses `ellipses[i * N..(i + 1) * N]`, likewise its squared
+    /// ranges, at step `t`), into `out[i]`: the same bound, without branches, so that the
+    /// children's chains of square roots and divisions overlap. Only when
+    /// [`Self::has_one_step_lower_bounds`].
+    pub(crate) fn one_step_lower_bounds(
+        &self,
+        t: usize,
+        ellipses: &[ErrorEllipse],
+        range_sq_m2: &[f64],
+        out: &mut [f64],
+    ) {
+        let n = self.n_auvs;
+        let steps = &self.auv_step_m[t * n..(t + 1) * n];
+        let (s, sigma_sq, alpha_tau) = (self.beacon_step_m, self.sigma_sq_m2, self.alpha_tau_m2);
+        for ((out, ellipses), range_sq) in out
+            .iter_mut()
+            .zip(ellipses.chunks_exact(n))
+            .zip(range_sq_m2.chunks_exact(n))
+        {
+            let mut total = 0.0;
+            for ((e, &big_r), step) in ellipses.iter().zip(range_sq).zip(steps) {
+                total += sigma_sq + one_step_epsbar_sq_lower_bound(e, big_r, step, s, alpha_tau);
+            }
+            *out = total;
+        }
     }
 
     /// [`Self::future_cost_lower_bound`] with options beyond the paper: a lower bound on each AUV's
@@ -493,6 +658,25 @@ impl Scenario {
 
     /// Adds AUV `j`'s part of [`Self::future_cost_lower_bound`] for the ellipse model, every AUV
     /// ranged at every step, to `total`.
+    ///
+    /// The bound on the turn of the bearing is tighter than Δ / r where the AUV's own move is known.
+    /// Every AUV was ranged at the node's step, so `ellipse.axis` is the beacon-to-AUV vector b there
+    /// (range r = |b|; a zero b is taken as r = 0, which bounds nothing). Over one step b becomes
+    /// b + d with d = m − s u: m = x_j(t+1) − x_j(t) the AUV's move (known), s = τ s_B and u the
+    /// beacon's unit heading (unknown). With e = b / r and d = ρ e + p e⊥: |d| ≤ Δ = s + |m|,
+    /// |p| ≤ P = |e × m| + s, and sin γ = |p| / |b + d| = |p| / √((r + ρ)² + p²) ≤ |p| / √((r −
+    /// √(Δ² − p²))² + p²) =: f(|p|) when r > Δ. f rises on [0, p*] to its maximum Δ / r at the
+    /// tangent p* = Δ √(1 − Δ²/r²) and falls after it, so sin²γ ≤ f(P)² = P² / (r² + Δ² − 2r√(Δ² −
+    /// P²)) when P < p*, and ≤ Δ²/r² otherwise.
+    ///
+    /// At later steps the bearing e is no longer known, but it has turned by at most Θ, the sum of
+    /// the earlier steps' bounds on γ (each < π/2, as r > Δ): with ψ ∈ [0, π/2] the angle between the
+    /// node's bearing and the line of m, |e × m| ≤ |m| sin(ψ + Θ) while ψ + Θ ≤ π/2, and ≤ |m| once
+    /// it is beyond (or once a step bounds nothing). Θ is carried as (sin Θ, cos Θ).
+    ///
+    /// The range after a step: |b + d| ≥ e · (b + d) = r + e · m − s e · u ≥ r + e · m − s, and with
+    /// ψ' ∈ [0, π] the angle between the node's bearing and m, e · m ≥ |m| cos(ψ' + Θ) while
+    /// ψ' + Θ ≤ π (else −|m|): r − Δ when nothing better is known.
     #[inline]
     fn ellipse_lower_bound_into(
         &self,
@@ -505,18 +689,101 @@ impl Scenario {
     ) {
         let mut eps_sq = ellipse.eps_sq_m2;
         let mut epsbar_sq = ellipse.epsbar_sq_m2;
+        if remaining == 0 {
+            return;
+        }
         let mut range_m = range_sq.sqrt();
-        for k in 0..remaining {
-            let delta_m = self.relative_step_m[(t + k) * self.n_auvs + j];
-            let sin_sq_max = if range_m > delta_m {
-                (delta_m / range_m).powi(2)
-            } else {
-                1.0
+        let s = self.beacon_step_m;
+        let at = t * self.n_auvs + j;
+        let first = &self.auv_step_m[at];
+        let delta_m = first.delta_m;
+        if range_m <= delta_m {
+            // Nothing bounds the first turn, nor (Θ unbounded) the later ones' AUV parts.
+            for k in 0..remaining {
+                let at = (t + k) * self.n_auvs + j;
+                let delta_m = self.relative_step_m[at];
+                let sin_sq_max = turn_sin_sq_bound(range_m, delta_m, delta_m);
+                epsbar_sq = epsbar_sq_lower_bound(eps_sq, epsbar_sq, sin_sq_max, self.alpha_tau_m2);
+                eps_sq = self.sigma_sq_m2;
+                *total += eps_sq + epsbar_sq;
+                range_m = (range_m - delta_m).max(0.0);
+            }
+            return;
+        }
+        // The first step: the bearing is the node's, e = axis / r (Θ = 0).
+        let axis = ellipse.axis;
+        let m = first.m;
+        // [`turn_sin_sq_bound`] multiplied through by r² (|axis| = r), to save divisions on the
+        // hottest path: with P r = |axis × m| + s r and q r = r √(Δ² − P²) = √(Δ² r² − (P r)²),
+        // sin²γ ≤ (P r)² / (r² (r² + Δ² − 2 q r)) below the tangent, Δ² / r² beyond it.
+        let p_r = axis.perp(&m).abs() + s * range_m;
+        let p_r_sq = p_r * p_r;
+        let delta_sq = delta_m * delta_m;
+        let (num, den) = if p_r < delta_m * range_m && p_r_sq < delta_sq * (range_sq - delta_sq) {
+            let q_r = (delta_sq * range_sq - p_r_sq).max(0.0).sqrt();
+            (p_r_sq, range_sq * (range_sq + delta_sq - 2.0 * q_r))
+        } else {
+            (delta_sq, range_sq)
+        };
+        // `epsbar_sq_lower_bound` with sin²γ = num / den, multiplied through by den.
+        epsbar_sq = if epsbar_sq > eps_sq {
+            eps_sq * epsbar_sq * den / (eps_sq * den + (epsbar_sq - eps_sq) * num)
+        } else {
+            eps_sq * epsbar_sq / eps_sq
+        } + self.alpha_tau_m2;
+        eps_sq = self.sigma_sq_m2;
+        *total += eps_sq + epsbar_sq;
+        if remaining == 1 {
+            return;
+        }
+        let sin_sq_max = num / den;
+        let inv_node_range_m = 1.0 / range_m;
+        let auv_radial_m = axis.dot(&m) * inv_node_range_m;
+        // (sin Θ, cos Θ); None once Θ may reach π/2.
+        let mut theta = turned_by(Some((0.0, 1.0)), sin_sq_max);
+        range_m = (range_m + auv_radial_m - s).max(0.0);
+        for k in 1..remaining {
+            let step = &self.auv_step_m[(t + k) * self.n_auvs + j];
+            let (m, m_norm, inv_m_norm, delta_m) =
+                (step.m, step.norm_m, step.inv_norm_per_m, step.delta_m);
+            // Bounds on |e × m| and on e · m (from below) for the bearing e at this step.
+            let (auv_perp_m, auv_radial_m) = match theta {
+                Some((sin_t, cos_t)) if m_norm > 0.0 => {
+                    // ψ ∈ [0, π], the angle between the node's bearing and m.
+                    let scale = inv_node_range_m * inv_m_norm;
+                    let sin_psi = (axis.perp(&m).abs() * scale).min(1.0);
+                    let cos_psi = (axis.dot(&m) * scale).clamp(-1.0, 1.0);
+                    let cos_psi_abs = cos_psi.abs();
+                    let perp = if cos_psi_abs * cos_t - sin_psi * sin_t > 0.0 {
+                        m_norm * (sin_psi * cos_t + cos_psi_abs * sin_t).min(1.0)
+                    } else {
+                        m_norm
+                    };
+                    // cos(ψ + Θ) while ψ + Θ ≤ π, else −1.
+                    let radial = if sin_psi * cos_t + cos_psi * sin_t >= 0.0 {
+                        m_norm * (cos_psi * cos_t - sin_psi * sin_t).max(-1.0)
+                    } else {
+                        -m_norm
+                    };
+                    (perp, radial)
+                }
+                Some(_) => (0.0, 0.0),
+                None => (m_norm, -m_norm),
             };
-            epsbar_sq = epsbar_sq_lower_bound(eps_sq, epsbar_sq, sin_sq_max, self.alpha_tau_m2);
+            let (num, den) = turn_sin_sq_bound_ratio(range_m, delta_m, auv_perp_m + s);
+            epsbar_sq = if epsbar_sq > eps_sq {
+                eps_sq * epsbar_sq * den / (eps_sq * den + (epsbar_sq - eps_sq) * num)
+            } else {
+                eps_sq * epsbar_sq / eps_sq
+            } + self.alpha_tau_m2;
             eps_sq = self.sigma_sq_m2;
             *total += eps_sq + epsbar_sq;
-            range_m = (range_m - delta_m).max(0.0);
+            if k + 1 == remaining {
+                break;
+            }
+            theta = turned_by(theta, num / den);
+            // |b + d| ≥ e · (b + d) = r + e · m − s e · u.
+            range_m = (range_m + auv_radial_m - s).max(0.0);
         }
     }
 
@@ -601,6 +868,113 @@ impl Scenario {
             *total += eps_sq + epsbar_sq;
             axis = Some((range_m, 0.0));
         }
+    }
+}
+
+/// AUV j's move m = x_j(t+1) − x_j(t) over one step, and what the bound needs of it.
+#[derive(Clone, Copy, Debug)]
+struct AuvStep {
+    m: Vec2,
+    /// |m|.
+    norm_m: f64,
+    /// 1 / |m|, 0 when m = 0.
+    inv_norm_per_m: f64,
+    /// Δ = τ s_B + |m| (as `relative_step_m`).
+    delta_m: f64,
+}
+
+/// The first step of [`Scenario::ellipse_lower_bound_into`] (ε̄² after it), without branches: the
+/// turn bound as num / den (r² times [`turn_sin_sq_bound`]'s, or 1 / 1 when r ≤ Δ), then eq. 4's
+/// bound multiplied through by den.
+#[inline(always)]
+fn one_step_epsbar_sq_lower_bound(
+    e: &ErrorEllipse,
+    range_sq: f64,
+    step: &AuvStep,
+    s: f64,
+    alpha_tau: f64,
+) -> f64 {
+    let r = range_sq.sqrt();
+    let delta = step.delta_m;
+    let delta_sq = delta * delta;
+    let p_r = e.axis.perp(&step.m).abs() + s * r;
+    let p_r_sq = p_r * p_r;
+    let q_r = (delta_sq * range_sq - p_r_sq).max(0.0).sqrt();
+    let below_tangent = p_r < delta * r && p_r_sq < delta_sq * (range_sq - delta_sq);
+    let bounded = r > delta;
+    let num = if !bounded {
+        1.0
+    } else if below_tangent {
+        p_r_sq
+    } else {
+        delta_sq
+    };
+    let den = if !bounded {
+        1.0
+    } else if below_tangent {
+        range_sq * (range_sq + delta_sq - 2.0 * q_r)
+    } else {
+        range_sq
+    };
+    let (eps_sq, epsbar_sq) = (e.eps_sq_m2, e.epsbar_sq_m2);
+    let d = if epsbar_sq > eps_sq {
+        eps_sq * den + (epsbar_sq - eps_sq) * num
+    } else {
+        eps_sq * den
+    };
+    eps_sq * epsbar_sq * den / d + alpha_tau
+}
+
+/// The bound on sin²γ of [`Scenario::ellipse_lower_bound_into`] for one step from a range (at least)
+/// `range_m`, the relative move at most `delta_m` long and its part across the bearing at most
+/// `perp_m` (≤ `delta_m`): P² / (r² + Δ² − 2r√(Δ² − P²)) below the tangent, (Δ / r)² beyond it, and 1
+/// when r ≤ Δ.
+#[inline]
+fn turn_sin_sq_bound(range_m: f64, delta_m: f64, perp_m: f64) -> f64 {
+    if range_m <= delta_m {
+        return 1.0;
+    }
+    let tangent = (delta_m / range_m).powi(2);
+    let p_sq = perp_m * perp_m;
+    let delta_sq = delta_m * delta_m;
+    if perp_m < delta_m && p_sq < delta_sq - delta_sq * tangent {
+        let denom =
+            range_m * range_m + delta_sq - 2.0 * range_m * (delta_sq - p_sq).max(0.0).sqrt();
+        (p_sq / denom).min(tangent)
+    } else {
+        tangent
+    }
+}
+
+/// [`turn_sin_sq_bound`] as a ratio num / den (no division): (P², r² + Δ² − 2r√(Δ² − P²)) below
+/// the tangent, (Δ², r²) beyond it, (1, 1) when r ≤ Δ.
+#[inline]
+fn turn_sin_sq_bound_ratio(range_m: f64, delta_m: f64, perp_m: f64) -> (f64, f64) {
+    if range_m <= delta_m {
+        return (1.0, 1.0);
+    }
+    let range_sq = range_m * range_m;
+    let p_sq = perp_m * perp_m;
+    let delta_sq = delta_m * delta_m;
+    if perp_m < delta_m && p_sq * range_sq < delta_sq * (range_sq - delta_sq) {
+        let denom = range_sq + delta_sq - 2.0 * range_m * (delta_sq - p_sq).max(0.0).sqrt();
+        (p_sq, denom)
+    } else {
+        (delta_sq, range_sq)
+    }
+}
+
+/// (sin, cos) of Θ + γ with sin²γ ≤ `sin_sq_max`, or None when Θ was unbounded or Θ + γ may reach
+/// π/2.
+#[inline]
+fn turned_by(theta: Option<(f64, f64)>, sin_sq_max: f64) -> Option<(f64, f64)> {
+    match theta {
+        Some((sin_t, cos_t)) if sin_sq_max < 1.0 => {
+            let (sin_g, cos_g) = (sin_sq_max.sqrt(), (1.0 - sin_sq_max).sqrt());
+            let cos_next = cos_t * cos_g - sin_t * sin_g;
+            (cos_next > 0.0).then_some((sin_t * cos_g + cos_t * sin_g, cos_next))
+        }
+        _ => None,
     }
 }
 
