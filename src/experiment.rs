@@ -444,7 +444,7 @@ use navcore::options::{ErrorModel as M, Objective as O, RolloutPolicy};
 
 /// The paper's rows (ellipse, sum, K = 0) and beside each the new configurations, on both paper
 /// scenarios.
-const BEYOND: [BeyondConfig; 25] = [
+const BEYOND: [BeyondConfig; 26] = [
     cfg("1auv", 1.5, "la4", 3, M::Ellipse, O::Sum, 0),
     cfg("1auv", 1.5, "la8", 3, M::Ellipse, O::Sum, 0),
     cfg("1auv", 1.5, "la4", 3, M::Covariance, O::Sum, 0),
@@ -463,13 +463,14 @@ const BEYOND: [BeyondConfig; 25] = [
     cfg("2auv", 1.5, "la5", 3, M::Covariance, O::Sum, 16),
     cfg("2auv", 1.5, "la4", 5, M::Covariance, O::Sum, 16),
     greedy(cfg("2auv", 1.5, "la3", 3, M::Covariance, O::Sum, 16)),
-    greedy(cfg("2auv", 1.5, "la4", 3, M::Covariance, O::Sum, 16)),
+    greedy(cfg("2auv", 1.5, "la3", 5, M::Covariance, O::Sum, 16)),
     cfg("2auv", 2.0, "la5", 3, M::Ellipse, O::Sum, 0),
     cfg("2auv", 2.0, "la5", 3, M::Ellipse, O::Sum, 16),
     cfg("2auv", 2.0, "la5", 3, M::Covariance, O::Sum, 16),
     cfg("2auv", 2.0, "la5", 3, M::Covariance, O::Max, 16),
     cfg("2auv", 2.0, "la4", 3, M::Covariance, O::Sum, 16),
     greedy(cfg("2auv", 2.0, "la3", 3, M::Covariance, O::Sum, 16)),
+    greedy(cfg("2auv", 2.0, "la3", 5, M::Covariance, O::Sum, 16)),
 ];
 
 /// One configuration's result.

@@ -150,3 +150,49 @@ fn a_geofenced_run_keeps_the_beacon_out_and_draws_the_fences() {
     assert!(!plain_svg.contains("Geofence"));
     assert!(fenced_dir.join("run.png").is_file());
 }
+
+/// Issue 11's targets, met by the greedy rollout (straight on is worse in the same settings):
+/// one AUV at 1.5 m/s ≤ 3.15 m, two AUVs at 2 m/s ≤ 3.55 m each, in sqrt(trace P).
+#[test]
+fn the_greedy_rollout_meets_the_planning_targets() {
+    let plan = |mission: &str, extra: &[&str], policy: &str| {
+        let mut args = vec![
+            "plan",
+            mission,
+            "--json",
+            "--model",
+            "covariance",
+            "--cost-to-go-steps",
+            "16",
+            "--cost-to-go-policy",
+            policy,
+        ];
+        args.extend_from_slice(extra);
+        let v = json_of(&navstack(&args));
+        v["auvs"]
+            .as_array()
+            .expect("AUVs")
+            .iter()
+            .map(|a| a["rms_error_m"].as_f64().expect("an RMS error"))
+            .collect::<Vec<_>>()
+    };
+    let one = ["--strategy", "la6", "--actions", "3"];
+    let greedy = plan("config/paper-1auv.toml", &one, "greedy");
+    let straight = plan("config/paper-1auv.toml", &one, "straight");
+    assert!(greedy[0] <= 3.15, "{greedy:?}");
+    assert!(straight[0] > greedy[0] + 0.02, "{straight:?} vs {greedy:?}");
+
+    let two = [
+        "--strategy",
+        "la3",
+        "--actions",
+        "5",
+        "--beacon-speed",
+        "2.0",
+    ];
+    let greedy = plan("config/paper-2auv.toml", &two, "greedy");
+    assert!(greedy.iter().all(|&e| e <= 3.55), "{greedy:?}");
+    let bad = navstack(&["plan", "--cost-to-go-policy", "sideways"]);
+    assert_eq!(bad.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&bad.stderr).contains("expected \"straight\" or \"greedy\""));
+}
