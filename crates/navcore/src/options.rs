@@ -40,8 +40,9 @@ pub enum RolloutPolicy {
     /// Straight on at the leaf's heading (the study).
     #[default]
     Straight,
-    /// At each rollout step, the turn of the decision set whose step costs least (model cost plus
-    /// the constraint cost; the lowest turn on a tie): A times the work of `straight`.
+    /// At each rollout step, the one of the A turns whose step costs least (model cost plus the
+    /// constraint cost, so a turn that keeps the constraints wins over one that breaks them; the
+    /// lowest turn on a tie): A times the work of `straight`.
     Greedy,
 }
 
