@@ -6,7 +6,7 @@
 
 use std::f64::consts::PI;
 
-use navcore::beacon::BeaconState;
+use navcore::beacon::{BeaconState, Turn};
 use navcore::ellipse::ErrorEllipse;
 use navcore::options::{
     ErrorModel, Geofence, GeofenceKind, Objective, PlanningOptions, RolloutPolicy,
@@ -350,7 +350,7 @@ impl Brute<'_> {
         for i in 1..=k {
             // Straight on, or each turn tried and the cheapest step taken (the first on a tie).
             let turns: Vec<_> = match self.o.cost_to_go_policy {
-                RolloutPolicy::Straight => vec![beacon_ahead(&beacon, step_m)],
+                RolloutPolicy::Straight => vec![beacon.after(&STRAIGHT_ON, step_m)],
                 RolloutPolicy::Greedy => self
                     .s
                     .turns()
@@ -462,14 +462,12 @@ impl Brute<'_> {
     }
 }
 
-/// The beacon one step straight on. The straight rollout runs from the leaf's position, `i` steps
-/// of `step_m` at its heading: the same as stepping on one at a time, up to rounding.
-fn beacon_ahead(beacon: &BeaconState, step_m: f64) -> BeaconState {
-    BeaconState {
-        position_m: beacon.position_m + beacon.heading * step_m,
-        ..*beacon
-    }
-}
+/// No turn: the straight rollout's step. (navcore's straight rollout runs `i` steps of the leaf's heading
+/// from the leaf's position instead: the same up to rounding.)
+const STRAIGHT_ON: Turn = Turn {
+    angle_rad: 0.0,
+    rotation: Vec2::new(1.0, 0.0),
+};
 
 /// The brute force's own geofence: inside by the winding number, the distance to every edge.
 fn fence_violation(g: &Geofence, p: Vec2) -> f64 {
