@@ -1,27 +1,13 @@
 //! The `navstack` binary as users and scripts see it: the `plan --json` contract, the CSV output, exit
 //! statuses and messages for bad input, and the reproduction of the paper's tables.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
 use serde_json::Value;
 
-fn navstack(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_navstack"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("navstack runs")
-}
-
-fn json_of(out: &Output) -> Value {
-    assert!(
-        out.status.success(),
-        "navstack failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("stdout is JSON")
-}
+mod common;
+use common::{json_of, navstack_output as navstack, TestDir};
 
 fn case(name: &str) -> String {
     format!("crates/navcore/tests/missions/{name}")
@@ -109,11 +95,8 @@ fn exhaustive_search_plans_the_same_mission() {
     assert_eq!(fast["distance_m"], slow["distance_m"]);
 }
 
-fn temp_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("navstack-cli-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
-    dir
+fn temp_dir(name: &str) -> TestDir {
+    TestDir::new(&format!("cli-{name}"))
 }
 
 #[test]
@@ -155,7 +138,6 @@ fn plan_out_writes_one_csv_row_per_step() {
         // After every range ε = σ.
         assert!((w[1][5] - 1.0).abs() < 1e-12 && (w[1][8] - 1.0).abs() < 1e-12);
     }
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 #[test]
@@ -185,7 +167,6 @@ fn the_plan_does_not_depend_on_the_number_of_threads() {
         run("1") == run("2"),
         "one and two threads plan the same path, bit for bit"
     );
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 fn assert_bad_input(out: &Output, needles: &[&str]) {
@@ -288,7 +269,6 @@ fn experiment_paper_reproduces_tables_ii_to_iv_and_draws_the_figures() {
             assert!(String::from_utf8_lossy(&bytes).contains("Beacon path"));
         }
     }
-    std::fs::remove_dir_all(&dir).unwrap();
 }
 
 /// A process's bad arguments are refused before it touches the network: here there is no router at
@@ -571,7 +551,6 @@ fn field_processes_and_rehearse_refuse_bad_arguments_before_the_network() {
             "9.10 s of the 8 s period",
         ],
     );
-    std::fs::remove_dir_all(&dir).unwrap();
     assert_bad_input(
         &navstack(&["rehearse", "--modem-endpoint", "tcp:127.0.0.1:65535"]),
         &["--modem-endpoint", "65535"],

@@ -3,24 +3,16 @@
 
 use std::collections::BTreeSet;
 use std::io::{BufRead, BufReader};
-use std::path::PathBuf;
-use std::process::{Child, Command, Stdio};
+use std::process::{Child, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-fn navstack(args: &[&str]) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_navstack"));
-    c.args(args).current_dir(env!("CARGO_MANIFEST_DIR"));
-    c
-}
+mod common;
+use common::{free_port, navstack, TestDir};
 
 fn free_endpoint() -> String {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("a free port")
-        .port();
-    format!("tcp/127.0.0.1:{port}")
+    format!("tcp/127.0.0.1:{}", free_port())
 }
 
 /// Waits until something accepts TCP connections at `endpoint` (a router is up).
@@ -100,9 +92,8 @@ fn types(lines: &[Value]) -> BTreeSet<String> {
 #[test]
 fn echo_prints_a_running_missions_messages_decoded_with_their_frames() {
     let endpoint = free_endpoint();
-    let out: PathBuf =
-        std::env::temp_dir().join(format!("navstack-echo-run-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&out);
+    let dir = TestDir::new("echo-run");
+    let out = dir.join("out");
     let mut run = navstack(&["run", "--listen", &endpoint, "--out", out.to_str().unwrap()])
         .stdout(Stdio::null())
         .stderr(Stdio::null())

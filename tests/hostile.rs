@@ -27,6 +27,9 @@ use zenoh::qos::CongestionControl;
 use zenoh::sample::Locality;
 use zenoh::{Session, Wait};
 
+mod common;
+use common::{free_port, navstack, TestDir};
+
 /// Bad payloads per key: 18 keys in the attack, 10 800 payloads in all.
 const PER_KEY: usize = 600;
 
@@ -154,48 +157,6 @@ impl Drop for Guard {
     }
 }
 
-/// A directory for one test's files, removed when the test passes and kept (its path printed) when it
-/// fails.
-struct TestDir(PathBuf);
-
-impl TestDir {
-    fn new(name: &str) -> Self {
-        let dir =
-            std::env::temp_dir().join(format!("navstack-hostile-{name}-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).expect("creating the test directory");
-        Self(dir)
-    }
-
-    fn path(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for TestDir {
-    fn drop(&mut self) {
-        if std::thread::panicking() {
-            eprintln!("the test's files are kept in {}", self.0.display());
-        } else {
-            let _ = std::fs::remove_dir_all(&self.0);
-        }
-    }
-}
-
-fn navstack() -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_navstack"));
-    c.current_dir(env!("CARGO_MANIFEST_DIR"));
-    c
-}
-
-/// A loopback TCP port free a moment ago.
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("a free loopback port")
-        .port()
-}
-
 /// The logs of a `navstack run` out directory.
 fn run_logs(out: &Path) -> String {
     let mut all = String::new();
@@ -222,7 +183,7 @@ impl Run {
     fn start(dir: &Path, extra: &[&str]) -> Self {
         let out = dir.join("out");
         let stdout = dir.join("stdout.json");
-        let mut cmd = navstack();
+        let mut cmd = navstack(&[]);
         cmd.args(["run", "--out", out.to_str().unwrap(), "--json"])
             .args(extra);
         let mut guard = Guard::default();
@@ -991,7 +952,7 @@ fn attack_run(session: &Session, recorder: &Recorder, lockstep: bool, clean_step
 
 #[test]
 fn a_hostile_session_changes_nothing_in_lockstep_and_every_bad_payload_is_counted() {
-    let dir = TestDir::new("lockstep");
+    let dir = TestDir::new("hostile-lockstep");
     let t0 = Instant::now();
     let clean_dir = dir.path().join("clean");
     std::fs::create_dir_all(&clean_dir).unwrap();
@@ -1062,7 +1023,7 @@ fn a_hostile_session_changes_nothing_in_lockstep_and_every_bad_payload_is_counte
 
 #[test]
 fn a_hostile_session_on_the_wall_clock_is_refused_and_the_auv_stays_localised() {
-    let dir = TestDir::new("wall");
+    let dir = TestDir::new("hostile-wall");
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let t0 = Instant::now();
@@ -1118,7 +1079,7 @@ fn a_hostile_session_on_the_wall_clock_is_refused_and_the_auv_stays_localised() 
 
 #[test]
 fn joins_do_not_depend_on_who_else_subscribes() {
-    let dir = TestDir::new("joins");
+    let dir = TestDir::new("hostile-joins");
     let mission_name = "hostile-join";
     let default =
         std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("config/default.toml"))
@@ -1138,7 +1099,7 @@ fn joins_do_not_depend_on_who_else_subscribes() {
     let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let mut router = Guard::default();
-    let mut cmd = navstack();
+    let mut cmd = navstack(&[]);
     cmd.args(["router", "--listen", &endpoint]);
     router.spawn("navstack router", cmd, &dir.path().join("router.log"), None);
     // The outside subscriber is on the router before any process.

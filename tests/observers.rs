@@ -5,25 +5,18 @@
 //! can do.
 
 use std::collections::BTreeMap;
-use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::path::Path;
+use std::process::Stdio;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-fn out_dir(name: &str) -> PathBuf {
-    let dir =
-        std::env::temp_dir().join(format!("navstack-observers-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
+mod common;
+use common::{free_port, navstack, TestDir};
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .expect("a free port")
-        .port()
+fn out_dir(name: &str) -> TestDir {
+    TestDir::new(&format!("observers-{name}"))
 }
 
 /// Per (key, sender, incarnation): first and last origin sequence number seen, and how many samples.
@@ -46,11 +39,8 @@ impl Seen {
 }
 
 fn run(out: &Path, listen: Option<&str>) -> (Value, f64) {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_navstack"));
-    c.args(["run", "--out", out.to_str().unwrap(), "--json"])
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .stdout(Stdio::piped())
-        .stderr(Stdio::piped());
+    let mut c = navstack(&["run", "--out", out.to_str().unwrap(), "--json"]);
+    c.stdout(Stdio::piped()).stderr(Stdio::piped());
     if let Some(l) = listen {
         c.args(["--listen", l]);
     }
@@ -134,7 +124,7 @@ async fn a_subscriber_slow_on_every_sample_gets_less_but_the_run_keeps_its_pace_
     let endpoint = format!("tcp/127.0.0.1:{}", free_port());
     let out = out_dir("observed");
     let navstack = {
-        let out = out.clone();
+        let out = out.to_path_buf();
         let endpoint = endpoint.clone();
         tokio::task::spawn_blocking(move || run(&out, Some(&endpoint)))
     };

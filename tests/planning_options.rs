@@ -1,26 +1,10 @@
 //! `navstack plan` with the planning options of DESIGN 5.10 (`--model`, `--objective`,
 //! `--cost-to-go-steps`), and `navstack experiment beyond --json`, as users see them.
 
-use std::process::{Command, Output};
-
 use serde_json::Value;
 
-fn navstack(args: &[&str]) -> Output {
-    Command::new(env!("CARGO_BIN_EXE_navstack"))
-        .args(args)
-        .current_dir(env!("CARGO_MANIFEST_DIR"))
-        .output()
-        .expect("navstack runs")
-}
-
-fn json_of(out: &Output) -> Value {
-    assert!(
-        out.status.success(),
-        "navstack failed: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice(&out.stdout).expect("stdout is JSON")
-}
+mod common;
+use common::{json_of, navstack_output as navstack};
 
 fn rms(v: &Value) -> f64 {
     v["auvs"][0]["rms_error_m"].as_f64().expect("an RMS error")

@@ -1,8 +1,7 @@
 //! MCAP recordings: `navstack run`'s own `run.mcap`, and `navstack record` from outside on the same run.
 
 use std::collections::{BTreeMap, BTreeSet};
-use std::path::PathBuf;
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::time::{Duration, Instant};
 
 use navstack::recording::{raw_samples, Sample};
@@ -38,22 +37,14 @@ fn wait_for_port(port: u16) {
     }
 }
 
-fn navstack(args: &[&str]) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_navstack"));
-    c.args(args).current_dir(env!("CARGO_MANIFEST_DIR"));
-    c
-}
+mod common;
+use common::{free_port, navstack, TestDir};
 
 #[test]
 fn a_run_records_every_message_of_its_mission_and_record_from_outside_gets_the_same_bytes() {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .unwrap()
-        .port();
+    let port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let dir: PathBuf = std::env::temp_dir().join(format!("navstack-record-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = TestDir::new("record");
     let out = dir.join("run");
     let mut run = navstack(&[
         "run",

@@ -1,22 +1,17 @@
 //! System tests of `navstack run`: the real binaries as separate OS processes on the embedded Zenoh
 //! router. Every wait is on a fact (a process's exit, a line in its log) under a deadline.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output, Stdio};
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-fn out_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("navstack-run-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
+mod common;
+use common::{deterministic_part, logs, navstack, TestDir};
 
-fn navstack(args: &[&str]) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_navstack"));
-    c.args(args).current_dir(env!("CARGO_MANIFEST_DIR"));
-    c
+fn out_dir(name: &str) -> TestDir {
+    TestDir::new(&format!("run-{name}"))
 }
 
 fn run_mission(mission: Option<&str>, out: &Path, extra: &[&str]) -> Value {
@@ -40,37 +35,11 @@ fn run_mission(mission: Option<&str>, out: &Path, extra: &[&str]) -> Value {
     report
 }
 
-fn logs(out: &Path) -> String {
-    let mut all = String::new();
-    if let Ok(entries) = std::fs::read_dir(out.join("logs")) {
-        for e in entries.flatten() {
-            all += &format!(
-                "--- {}\n{}",
-                e.path().display(),
-                std::fs::read_to_string(e.path()).unwrap_or_default()
-            );
-        }
-    }
-    all
-}
-
 fn f(v: &Value) -> f64 {
     v.as_f64().unwrap_or_else(|| panic!("not a number: {v}"))
 }
 
 /// The report without the fields that depend on the wall clock or the OS.
-fn deterministic_part(report: &Value) -> Value {
-    let mut r = report.clone();
-    let o = r.as_object_mut().unwrap();
-    for key in ["wall_time_s", "real_time_factor"] {
-        o.remove(key);
-    }
-    for p in o["processes"].as_array_mut().unwrap() {
-        p.as_object_mut().unwrap().remove("pid");
-    }
-    r
-}
-
 #[test]
 fn the_default_mission_runs_through_separate_processes() {
     let out = out_dir("default");
@@ -122,7 +91,6 @@ fn the_default_mission_runs_through_separate_processes() {
         721,
         "a header and one row per step 1..=T"
     );
-    std::fs::remove_dir_all(&out).unwrap();
 }
 
 #[test]
@@ -136,7 +104,6 @@ fn two_auvs_are_both_kept_localised() {
         assert!(f(&auv["model_error_m"]["rms"]) < 8.0, "{auv}");
     }
     assert_eq!(r["processes"].as_array().unwrap().len(), 5);
-    std::fs::remove_dir_all(&out).unwrap();
 }
 
 #[test]
@@ -162,7 +129,6 @@ fn with_two_way_travel_time_the_auvs_take_turns_and_the_planner_models_it() {
             "model {model} vs true {truth}: {auv}"
         );
     }
-    std::fs::remove_dir_all(&out).unwrap();
 }
 
 #[test]
@@ -181,7 +147,6 @@ fn with_30_percent_dropout_the_error_stays_bounded() {
         .clone();
     let loss = f(&ping["dropped"]) / f(&ping["sent"]);
     assert!((0.22..0.38).contains(&loss), "loss {loss}");
-    std::fs::remove_dir_all(&out).unwrap();
 }
 
 #[test]
@@ -198,7 +163,6 @@ fn the_ideal_channel_brings_the_true_error_to_the_models() {
         (true_rms - model_rms).abs() < 2.0,
         "the EKF's error is of the order of the model's: {auv}"
     );
-    std::fs::remove_dir_all(&out).unwrap();
 }
 
 #[test]
@@ -235,9 +199,6 @@ fn the_same_mission_and_seed_give_the_same_report_whatever_the_start_order_and_l
         deterministic_part(&first)["auvs"],
         deterministic_part(&other)["auvs"]
     );
-    for d in ["det-a", "det-b", "det-c"] {
-        let _ = std::fs::remove_dir_all(out_dir(d));
-    }
 }
 
 /// The pid of the process whose command line holds all of `needles`.
@@ -316,7 +277,6 @@ fn ctrl_c_stops_every_process() {
     let stderr = String::from_utf8_lossy(&output.stderr);
     assert!(stderr.contains("interrupted"), "{stderr}");
     assert_no_process_of(&out);
-    std::fs::remove_dir_all(&out).unwrap();
 }
 
 #[test]
@@ -342,12 +302,12 @@ fn a_process_killed_mid_run_ends_the_run_with_an_error_naming_it() {
     assert!(!out.join("report.json").exists());
     // Every other process is gone too.
     assert_eq!(find_process(&["world-sim", out.to_str().unwrap()]), None);
-    std::fs::remove_dir_all(&out).unwrap();
 }
 
 #[test]
 fn a_bad_mission_file_is_refused_before_any_process_starts() {
-    let out = out_dir("bad");
+    let dir = out_dir("bad");
+    let out = dir.join("out");
     let output: Output = navstack(&[
         "run",
         "crates/navcore/tests/missions/invalid-min-range.toml",
@@ -416,7 +376,6 @@ fn offline_mode_follows_the_plan_the_model_predicts() {
         (last[2] - plan_last[2]).abs() < 1e-6 && (last[3] - plan_last[3]).abs() < 1e-6,
         "{last:?} vs {plan_last:?}"
     );
-    std::fs::remove_dir_all(&out).unwrap();
 }
 
 #[test]
@@ -450,8 +409,6 @@ fn the_default_mission_runs_on_the_wall_clock_with_the_error_of_lockstep() {
         // on a loaded machine (a command after its step, at 300 × a step is 33 ms): a few at most.
         assert!(f(&p["rejected_inputs"]) <= 10.0, "{p}");
     }
-    let _ = std::fs::remove_dir_all(&out);
-    let _ = std::fs::remove_dir_all(out_dir("wall-ref"));
 }
 
 /// Waits until `path` holds `needle`, or panics after `timeout` showing the run's logs.
@@ -537,7 +494,6 @@ fn on_the_wall_clock_a_killed_localizer_is_restarted_and_the_mission_completes()
     let auv = &r["auvs"][0];
     assert!(f(&auv["true_error_m"]["rms"]) < 8.0, "{auv}");
     assert!(f(&auv["true_error_m"]["max"]) < 25.0, "{auv}");
-    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]
@@ -569,7 +525,6 @@ fn sigterm_stops_the_run_and_every_process_and_writes_what_it_has() {
         assert_eq!(p["exit_code"], 0, "{p}");
     }
     assert_no_process_of(&out);
-    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]
@@ -597,7 +552,6 @@ fn a_process_stopped_by_sigterm_in_lockstep_ends_the_run_at_once_naming_it() {
         stderr.contains("localizer-auv1") && stderr.contains("stopped"),
         "{stderr}"
     );
-    let _ = std::fs::remove_dir_all(&out);
 }
 
 /// `[security] frame_key_file`: every ping and report crosses the emulator sealed and is checked by its

@@ -5,37 +5,18 @@
 use std::collections::BTreeMap;
 use std::future::IntoFuture;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::Arc;
 use std::time::{Duration, Instant};
 
 use serde_json::Value;
 
-fn out_dir(name: &str) -> PathBuf {
-    let dir = std::env::temp_dir().join(format!("navstack-secure-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    dir
-}
+mod common;
+use common::{deterministic_part, free_port, logs, navstack, TestDir};
 
-fn navstack(args: &[&str]) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_navstack"));
-    c.args(args).current_dir(env!("CARGO_MANIFEST_DIR"));
-    c
-}
-
-fn logs(out: &Path) -> String {
-    let mut all = String::new();
-    if let Ok(entries) = std::fs::read_dir(out.join("logs")) {
-        for e in entries.flatten() {
-            all += &format!(
-                "--- {}\n{}",
-                e.path().display(),
-                std::fs::read_to_string(e.path()).unwrap_or_default()
-            );
-        }
-    }
-    all
+fn out_dir(name: &str) -> TestDir {
+    TestDir::new(&format!("secure-{name}"))
 }
 
 fn run_json(args: &[&str], out: &Path) -> Value {
@@ -53,18 +34,6 @@ fn run_json(args: &[&str], out: &Path) -> Value {
 }
 
 /// The report without what depends on the wall clock or the OS.
-fn deterministic_part(report: &Value) -> Value {
-    let mut r = report.clone();
-    let o = r.as_object_mut().unwrap();
-    for key in ["wall_time_s", "real_time_factor"] {
-        o.remove(key);
-    }
-    for p in o["processes"].as_array_mut().unwrap() {
-        p.as_object_mut().unwrap().remove("pid");
-    }
-    r
-}
-
 fn credentials(out: &Path) -> BTreeMap<String, String> {
     std::fs::read_to_string(out.join("zenoh").join("credentials.txt"))
         .unwrap()
@@ -126,14 +95,6 @@ fn short_two_auv_mission(dir: &Path) -> PathBuf {
     std::fs::create_dir_all(dir).unwrap();
     std::fs::write(&path, text).unwrap();
     path
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
 }
 
 /// A client configuration for the router at `endpoint`, as `user` with `password` (or with none), that

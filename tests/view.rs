@@ -8,18 +8,8 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn navstack(args: &[&str]) -> Command {
-    let mut c = Command::new(env!("CARGO_BIN_EXE_navstack"));
-    c.args(args).current_dir(env!("CARGO_MANIFEST_DIR"));
-    c
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .unwrap()
-        .port()
-}
+mod common;
+use common::{free_port, navstack, TestDir};
 
 /// Kills the child when dropped, so that a failed assertion leaves nothing running.
 struct Running(Child);
@@ -161,9 +151,7 @@ fn the_live_view_shows_the_mission_in_a_real_browser() {
         eprintln!("SKIPPED: no chromium on PATH (apt-get install chromium)");
         return;
     };
-    let dir = std::env::temp_dir().join(format!("navstack-view-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = TestDir::new("view");
     let profile = dir.join("chromium");
     let bus_port = free_port();
     let endpoint = format!("tcp/127.0.0.1:{bus_port}");
