@@ -28,7 +28,7 @@ use zenoh::sample::Locality;
 use zenoh::{Session, Wait};
 
 mod common;
-use common::{free_port, navstack, TestDir};
+use common::{free_port, logs, navstack, TestDir};
 
 /// Bad payloads per key: 18 keys in the attack, 10 800 payloads in all.
 const PER_KEY: usize = 600;
@@ -157,21 +157,6 @@ impl Drop for Guard {
     }
 }
 
-/// The logs of a `navstack run` out directory.
-fn run_logs(out: &Path) -> String {
-    let mut all = String::new();
-    if let Ok(entries) = std::fs::read_dir(out.join("logs")) {
-        for e in entries.flatten() {
-            all += &format!(
-                "--- {}\n{}\n",
-                e.path().display(),
-                std::fs::read_to_string(e.path()).unwrap_or_default()
-            );
-        }
-    }
-    all
-}
-
 /// `navstack run` started in `dir` (results in `dir/out`), its report to `dir/stdout.json`.
 struct Run {
     guard: Guard,
@@ -198,7 +183,7 @@ impl Run {
             status.success(),
             "navstack run failed ({status}):\n{}\n{}",
             self.guard.logs(),
-            run_logs(&self.out)
+            logs(&self.out)
         );
         let text = std::fs::read_to_string(&self.stdout).unwrap();
         serde_json::from_str(&text).unwrap_or_else(|e| panic!("report JSON on stdout: {e}: {text}"))
