@@ -333,6 +333,13 @@ impl ObserverArgs {
     }
 }
 
+impl EvaluateArgs {
+    /// A client of the run's bus.
+    pub fn bus(&self) -> bus::session::BusArgs {
+        observer_bus(&self.connect, &self.zenoh_config)
+    }
+}
+
 impl ViewArgs {
     /// A client of the bus at `--connect`.
     pub fn bus(&self) -> bus::session::BusArgs {
@@ -468,8 +475,17 @@ pub struct EvaluateArgs {
     #[arg(long, value_name = "FILE")]
     pub mission: PathBuf,
     /// The run's router (repeatable).
-    #[arg(long = "connect", short = 'e', value_name = "ENDPOINT")]
+    #[arg(
+        long = "connect",
+        short = 'e',
+        value_name = "ENDPOINT",
+        required_unless_present = "zenoh_config"
+    )]
     pub connect: Vec<String>,
+    /// A Zenoh JSON5 configuration file (a secure bus's: its user, or its TLS certificates); `--connect`
+    /// overrides its endpoints. In lockstep its user must be allowed the clock member `evaluator`'s keys.
+    #[arg(long, value_name = "FILE", env = "ZENOH_CONFIG")]
+    pub zenoh_config: Option<PathBuf>,
     /// Directory for report.json, the tracks and the plots.
     #[arg(long, value_name = "DIR")]
     pub out: PathBuf,

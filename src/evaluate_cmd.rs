@@ -12,7 +12,6 @@ use bus::clock::Timing;
 use bus::driver::{drive, ClockMode, DriverConfig, WallClock};
 use bus::gate::{check_origin, Rejections};
 use bus::process::{mission_end_ns, parse_epoch, Clock, Shutdown};
-use bus::session::BusArgs;
 use wire::node::NodeStatus;
 
 use crate::cli::EvaluateArgs;
@@ -25,11 +24,6 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
     let mut mission = missions::load(Some(&args.mission))?;
     if let Some(seed) = args.seed {
         mission.seed = seed;
-    }
-    if args.connect.is_empty() {
-        return Err(
-            missions::BadInput("--connect: give the endpoint of the run's router".into()).into(),
-        );
     }
     let clock = match args.clock {
         Clock::Lockstep => {
@@ -73,11 +67,7 @@ pub fn run(args: &EvaluateArgs) -> anyhow::Result<()> {
         .build()?;
     let launched = runtime.block_on(async {
         let shutdown = Shutdown::on_signals();
-        let session = bus::session::open_waiting(&BusArgs {
-            connect: args.connect.clone(),
-            ..BusArgs::client("")
-        })
-        .await?;
+        let session = bus::session::open_waiting(&args.bus()).await?;
         // The processes' statuses, for their refusal counts.
         let members =
             wire::table::NodeTable::new(mission.auvs.iter().map(|a| a.id.as_str()))?.members();

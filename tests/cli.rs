@@ -564,3 +564,29 @@ fn field_processes_and_rehearse_refuse_bad_arguments_before_the_network() {
         "no waiting for a router or a modem"
     );
 }
+
+#[test]
+fn evaluate_reaches_its_bus_by_connect_or_by_a_zenoh_configuration() {
+    let dir = temp_dir("evaluate-bus");
+    let out = dir.join("out");
+    let out = out.to_str().unwrap();
+    // Neither: refused before anything is opened.
+    assert_bad_input(
+        &navstack(&["evaluate", "--mission", "config/default.toml", "--out", out]),
+        &["--connect"],
+    );
+    // A configuration file instead of --connect is taken, and a missing one named.
+    let missing = dir.join("no-such-client.json5");
+    let refused = navstack(&[
+        "evaluate",
+        "--mission",
+        "config/default.toml",
+        "--out",
+        out,
+        "--zenoh-config",
+        missing.to_str().unwrap(),
+    ]);
+    assert!(!refused.status.success());
+    let stderr = String::from_utf8_lossy(&refused.stderr);
+    assert!(stderr.contains("no-such-client.json5"), "{stderr}");
+}
