@@ -613,8 +613,11 @@ impl Scenario {
             .zip(range_sq_m2.chunks_exact(n))
         {
             let mut total = 0.0;
-            for ((e, &big_r), step) in ellipses.iter().zip(range_sq).zip(steps) {
-                total += sigma_sq + one_step_epsbar_sq_lower_bound(e, big_r, step, s, alpha_tau);
+            for ((e, &r_sq), step) in ellipses.iter().zip(range_sq).zip(steps) {
+                let turn = first_turn_sin_sq_ratio(e.axis, r_sq, step.m, s);
+                total += sigma_sq
+                    + epsbar_sq_lower_bound_ratio(e.eps_sq_m2, e.epsbar_sq_m2, turn.num, turn.den)
+                    + alpha_tau;
             }
             *out = total;
         }
@@ -659,24 +662,31 @@ impl Scenario {
     /// Adds AUV `j`'s part of [`Self::future_cost_lower_bound`] for the ellipse model, every AUV
     /// ranged at every step, to `total`.
     ///
-    /// The bound on the turn of the bearing is tighter than Δ / r where the AUV's own move is known.
-    /// Every AUV was ranged at the node's step, so `ellipse.axis` is the beacon-to-AUV vector b there
-    /// (range r = |b|; a zero b is taken as r = 0, which bounds nothing). Over one step b becomes
-    /// b + d with d = m − s u: m = x_j(t+1) − x_j(t) the AUV's move (known), s = τ s_B and u the
-    /// beacon's unit heading (unknown). With e = b / r and d = ρ e + p e⊥: |d| ≤ Δ = s + |m|,
-    /// |p| ≤ P = |e × m| + s, and sin γ = |p| / |b + d| = |p| / √((r + ρ)² + p²) ≤ |p| / √((r −
-    /// √(Δ² − p²))² + p²) =: f(|p|) when r > Δ. f rises on [0, p*] to its maximum Δ / r at the
-    /// tangent p* = Δ √(1 − Δ²/r²) and falls after it, so sin²γ ≤ f(P)² = P² / (r² + Δ² − 2r√(Δ² −
-    /// P²)) when P < p*, and ≤ Δ²/r² otherwise.
+    /// The first step's turn of the bearing is bounded exactly for a beacon that may head anywhere.
+    /// Every AUV was ranged at the node's step, so `ellipse.axis` is the beacon-to-AUV vector a there
+    /// (range r = |a|; a zero a, where the old axis was kept, bounds nothing). Over one step the
+    /// vector becomes b = c − s u: c = a + m with m = x_j(t+1) − x_j(t) the AUV's move (known),
+    /// s = τ s_B and u the beacon's unit heading (unknown, any direction here). b lies on the
+    /// circle of radius s about c, so when |c| > s its direction is within β = asin(s / |c|) of c's,
+    /// which is at α from a: the bearing turns by γ ∈ [α − β, α + β]. With α' = min(α, π − α)
+    /// (|cos α'| = |a · c| / (r |c|)), sin²γ ≤ sin²(α' + β) = (|a × c| √(|c|² − s²) + |a · c| s)²
+    /// / (r² |c|⁴) while α' + β < π/2, and ≤ 1 otherwise ([`first_turn_sin_sq_ratio`]).
     ///
-    /// At later steps the bearing e is no longer known, but it has turned by at most Θ, the sum of
-    /// the earlier steps' bounds on γ (each < π/2, as r > Δ): with ψ ∈ [0, π/2] the angle between the
-    /// node's bearing and the line of m, |e × m| ≤ |m| sin(ψ + Θ) while ψ + Θ ≤ π/2, and ≤ |m| once
-    /// it is beyond (or once a step bounds nothing). Θ is carried as (sin Θ, cos Θ).
+    /// At later steps the bearing e is no longer known, but it has turned by at most Θ from the
+    /// node's, the sum of the earlier steps' bounds on γ: α + β for the first (when a · c > 0 and
+    /// α + β < π/2, else nothing is known), asin(f) for a later one. With ψ ∈ [0, π/2] the angle
+    /// between the node's bearing and the line of m, |e × m| ≤ |m| sin(ψ + Θ) while ψ + Θ ≤ π/2, and
+    /// ≤ |m| once it is beyond (or once a step bounds nothing). Θ is carried as (sin Θ, cos Θ). A
+    /// later step's turn: with d = m − s u = ρ e + p e⊥, |d| ≤ Δ = s + |m|, |p| ≤ P = |e × m| + s,
+    /// and from a range r, sin γ = |p| / √((r + ρ)² + p²) ≤ |p| / √((r − √(Δ² − p²))² + p²) =:
+    /// f(|p|) when r > Δ. f rises on [0, p*] to its maximum Δ / r at the tangent p* = Δ √(1 −
+    /// Δ²/r²) and falls after it, so sin²γ ≤ f(P)² = P² / (r² + Δ² − 2r√(Δ² − P²)) when P < p*, and
+    /// ≤ Δ²/r² otherwise.
     ///
-    /// The range after a step: |b + d| ≥ e · (b + d) = r + e · m − s e · u ≥ r + e · m − s, and with
-    /// ψ' ∈ [0, π] the angle between the node's bearing and m, e · m ≥ |m| cos(ψ' + Θ) while
-    /// ψ' + Θ ≤ π (else −|m|): r − Δ when nothing better is known.
+    /// The range after the first step is |c − s u| ≥ |c| − s; after a later one, |b + d| ≥ e · (b +
+    /// d) = r + e · m − s e · u ≥ r + e · m − s, and with ψ' ∈ [0, π] the angle between the node's
+    /// bearing and m, e · m ≥ |m| cos(ψ' + Θ) while ψ' + Θ ≤ π (else −|m|): r − Δ when nothing
+    /// better is known.
     #[inline]
     fn ellipse_lower_bound_into(
         &self,
@@ -692,56 +702,28 @@ impl Scenario {
         if remaining == 0 {
             return;
         }
-        let mut range_m = range_sq.sqrt();
         let s = self.beacon_step_m;
-        let at = t * self.n_auvs + j;
-        let first = &self.auv_step_m[at];
-        let delta_m = first.delta_m;
-        if range_m <= delta_m {
-            // Nothing bounds the first turn, nor (Θ unbounded) the later ones' AUV parts.
-            for k in 0..remaining {
-                let at = (t + k) * self.n_auvs + j;
-                let delta_m = self.relative_step_m[at];
-                let sin_sq_max = turn_sin_sq_bound(range_m, delta_m, delta_m);
-                epsbar_sq = epsbar_sq_lower_bound(eps_sq, epsbar_sq, sin_sq_max, self.alpha_tau_m2);
-                eps_sq = self.sigma_sq_m2;
-                *total += eps_sq + epsbar_sq;
-                range_m = (range_m - delta_m).max(0.0);
-            }
-            return;
-        }
-        // The first step: the bearing is the node's, e = axis / r (Θ = 0).
         let axis = ellipse.axis;
-        let m = first.m;
-        // [`turn_sin_sq_bound`] multiplied through by r² (|axis| = r), to save divisions on the
-        // hottest path: with P r = |axis × m| + s r and q r = r √(Δ² − P²) = √(Δ² r² − (P r)²),
-        // sin²γ ≤ (P r)² / (r² (r² + Δ² − 2 q r)) below the tangent, Δ² / r² beyond it.
-        let p_r = axis.perp(&m).abs() + s * range_m;
-        let p_r_sq = p_r * p_r;
-        let delta_sq = delta_m * delta_m;
-        let (num, den) = if p_r < delta_m * range_m && p_r_sq < delta_sq * (range_sq - delta_sq) {
-            let q_r = (delta_sq * range_sq - p_r_sq).max(0.0).sqrt();
-            (p_r_sq, range_sq * (range_sq + delta_sq - 2.0 * q_r))
-        } else {
-            (delta_sq, range_sq)
-        };
-        // `epsbar_sq_lower_bound` with sin²γ = num / den, multiplied through by den.
-        epsbar_sq = if epsbar_sq > eps_sq {
-            eps_sq * epsbar_sq * den / (eps_sq * den + (epsbar_sq - eps_sq) * num)
-        } else {
-            eps_sq * epsbar_sq / eps_sq
-        } + self.alpha_tau_m2;
+        let first = &self.auv_step_m[t * self.n_auvs + j];
+        let turn = first_turn_sin_sq_ratio(axis, range_sq, first.m, s);
+        epsbar_sq =
+            epsbar_sq_lower_bound_ratio(eps_sq, epsbar_sq, turn.num, turn.den) + self.alpha_tau_m2;
         eps_sq = self.sigma_sq_m2;
         *total += eps_sq + epsbar_sq;
         if remaining == 1 {
             return;
         }
-        let sin_sq_max = num / den;
-        let inv_node_range_m = 1.0 / range_m;
-        let auv_radial_m = axis.dot(&m) * inv_node_range_m;
+        let node_range_m = range_sq.sqrt();
+        let inv_node_range_m = 1.0 / node_range_m;
         // (sin Θ, cos Θ); None once Θ may reach π/2.
-        let mut theta = turned_by(Some((0.0, 1.0)), sin_sq_max);
-        range_m = (range_m + auv_radial_m - s).max(0.0);
+        let mut theta = (turn.bounded && turn.dot > 0.0).then(|| {
+            let scale = inv_node_range_m / turn.c_sq;
+            (
+                (turn.cross * turn.q + turn.dot * s) * scale,
+                (turn.dot * turn.q - turn.cross * s) * scale,
+            )
+        });
+        let mut range_m = (turn.c_sq.sqrt() - s).max(0.0);
         for k in 1..remaining {
             let step = &self.auv_step_m[(t + k) * self.n_auvs + j];
             let (m, m_norm, inv_m_norm, delta_m) =
@@ -771,11 +753,8 @@ impl Scenario {
                 None => (m_norm, -m_norm),
             };
             let (num, den) = turn_sin_sq_bound_ratio(range_m, delta_m, auv_perp_m + s);
-            epsbar_sq = if epsbar_sq > eps_sq {
-                eps_sq * epsbar_sq * den / (eps_sq * den + (epsbar_sq - eps_sq) * num)
-            } else {
-                eps_sq * epsbar_sq / eps_sq
-            } + self.alpha_tau_m2;
+            epsbar_sq =
+                epsbar_sq_lower_bound_ratio(eps_sq, epsbar_sq, num, den) + self.alpha_tau_m2;
             eps_sq = self.sigma_sq_m2;
             *total += eps_sq + epsbar_sq;
             if k + 1 == remaining {
@@ -883,71 +862,67 @@ struct AuvStep {
     delta_m: f64,
 }
 
-/// The first step of [`Scenario::ellipse_lower_bound_into`] (ε̄² after it), without branches: the
-/// turn bound as num / den (r² times [`turn_sin_sq_bound`]'s, or 1 / 1 when r ≤ Δ), then eq. 4's
-/// bound multiplied through by den.
+/// The first step's bound on sin²γ of [`Scenario::ellipse_lower_bound_into`] as a ratio num /
+/// den, with what the later steps need of it.
+struct FirstTurn {
+    num: f64,
+    den: f64,
+    /// Whether the ratio bounds anything (else it is 1 / 1).
+    bounded: bool,
+    /// |a × c|, a · c, |c|² and √(|c|² − s²).
+    cross: f64,
+    dot: f64,
+    c_sq: f64,
+    q: f64,
+}
+
+/// [`Scenario::ellipse_lower_bound_into`]'s first turn bound from the node's beacon-to-AUV vector
+/// `axis` (squared length `range_sq`), the AUV's move `m` and the beacon's run `s`, without
+/// branches (so that the bounds of a node's children overlap): sin²γ ≤ (|a × c| √(|c|² − s²) +
+/// |a · c| s)² / (r² |c|⁴) with c = a + m, when r > 0, |c| > s and the turn stays below π/2.
 #[inline(always)]
-fn one_step_epsbar_sq_lower_bound(
-    e: &ErrorEllipse,
-    range_sq: f64,
-    step: &AuvStep,
-    s: f64,
-    alpha_tau: f64,
-) -> f64 {
-    let r = range_sq.sqrt();
-    let delta = step.delta_m;
-    let delta_sq = delta * delta;
-    let p_r = e.axis.perp(&step.m).abs() + s * r;
-    let p_r_sq = p_r * p_r;
-    let q_r = (delta_sq * range_sq - p_r_sq).max(0.0).sqrt();
-    let below_tangent = p_r < delta * r && p_r_sq < delta_sq * (range_sq - delta_sq);
-    let bounded = r > delta;
-    let num = if !bounded {
-        1.0
-    } else if below_tangent {
-        p_r_sq
+fn first_turn_sin_sq_ratio(axis: Vec2, range_sq: f64, m: Vec2, s: f64) -> FirstTurn {
+    let c = axis + m;
+    let c_sq = c.norm_squared();
+    let cross = axis.perp(&m).abs();
+    let dot = axis.dot(&c);
+    let s_sq = s * s;
+    let q = (c_sq - s_sq).max(0.0).sqrt();
+    let dot_abs = dot.abs();
+    let bounded = range_sq > 0.0 && c_sq > s_sq && dot_abs * q > cross * s;
+    let sin_scaled = cross * q + dot_abs * s;
+    let (num, den) = if bounded {
+        (sin_scaled * sin_scaled, range_sq * c_sq * c_sq)
     } else {
-        delta_sq
+        (1.0, 1.0)
     };
-    let den = if !bounded {
-        1.0
-    } else if below_tangent {
-        range_sq * (range_sq + delta_sq - 2.0 * q_r)
-    } else {
-        range_sq
-    };
-    let (eps_sq, epsbar_sq) = (e.eps_sq_m2, e.epsbar_sq_m2);
+    FirstTurn {
+        num,
+        den,
+        bounded,
+        cross,
+        dot,
+        c_sq,
+        q,
+    }
+}
+
+/// [`epsbar_sq_lower_bound`] without ατ, for sin²γ ≤ num / den, multiplied through by den (no
+/// division for the ratio).
+#[inline(always)]
+fn epsbar_sq_lower_bound_ratio(eps_sq: f64, epsbar_sq: f64, num: f64, den: f64) -> f64 {
     let d = if epsbar_sq > eps_sq {
         eps_sq * den + (epsbar_sq - eps_sq) * num
     } else {
         eps_sq * den
     };
-    eps_sq * epsbar_sq * den / d + alpha_tau
+    eps_sq * epsbar_sq * den / d
 }
 
-/// The bound on sin²γ of [`Scenario::ellipse_lower_bound_into`] for one step from a range (at least)
-/// `range_m`, the relative move at most `delta_m` long and its part across the bearing at most
-/// `perp_m` (≤ `delta_m`): P² / (r² + Δ² − 2r√(Δ² − P²)) below the tangent, (Δ / r)² beyond it, and 1
-/// when r ≤ Δ.
-#[inline]
-fn turn_sin_sq_bound(range_m: f64, delta_m: f64, perp_m: f64) -> f64 {
-    if range_m <= delta_m {
-        return 1.0;
-    }
-    let tangent = (delta_m / range_m).powi(2);
-    let p_sq = perp_m * perp_m;
-    let delta_sq = delta_m * delta_m;
-    if perp_m < delta_m && p_sq < delta_sq - delta_sq * tangent {
-        let denom =
-            range_m * range_m + delta_sq - 2.0 * range_m * (delta_sq - p_sq).max(0.0).sqrt();
-        (p_sq / denom).min(tangent)
-    } else {
-        tangent
-    }
-}
-
-/// [`turn_sin_sq_bound`] as a ratio num / den (no division): (P², r² + Δ² − 2r√(Δ² − P²)) below
-/// the tangent, (Δ², r²) beyond it, (1, 1) when r ≤ Δ.
+/// The bound on sin²γ of [`Scenario::ellipse_lower_bound_into`] for a later step from a range (at
+/// least) `range_m`, the relative move at most `delta_m` long and its part across the bearing at
+/// most `perp_m` (≤ `delta_m`), as a ratio num / den (no division): (P², r² + Δ² − 2r√(Δ² − P²))
+/// below the tangent, (Δ², r²) beyond it, (1, 1) when r ≤ Δ.
 #[inline]
 fn turn_sin_sq_bound_ratio(range_m: f64, delta_m: f64, perp_m: f64) -> (f64, f64) {
     if range_m <= delta_m {
