@@ -527,6 +527,7 @@ impl RootJob<'_> {
                 + scenario.future_cost_lower_bound(
                     t,
                     depth - 1,
+                    &root.beacons[i],
                     root.ellipses_of(i),
                     root.range_sq_of(i),
                 );
@@ -625,6 +626,7 @@ fn search(
     if remaining == 2 && scenario.has_one_step_lower_bounds() {
         scenario.one_step_lower_bounds(
             node.t + 1,
+            &here.beacons,
             &here.ellipses,
             &here.range_sq_m2,
             &mut here.lower_m2,
@@ -635,6 +637,7 @@ fn search(
             here.lower_m2[i] = scenario.future_cost_lower_bound(
                 node.t + 1,
                 remaining - 1,
+                &here.beacons[i],
                 here.ellipses_of(i),
                 here.range_sq_of(i),
             );
@@ -766,6 +769,7 @@ mod tests {
                     let mut one_step = vec![0.0; scenario.turns().len()];
                     scenario.one_step_lower_bounds(
                         t + 1,
+                        &root.beacons,
                         &root.ellipses,
                         &root.range_sq_m2,
                         &mut one_step,
@@ -794,6 +798,7 @@ mod tests {
                             let lower = scenario.future_cost_lower_bound(
                                 t + 1,
                                 remaining,
+                                &root.beacons[i],
                                 root.ellipses_of(i),
                                 root.range_sq_of(i),
                             );

@@ -52,6 +52,9 @@ pub struct Scenario {
     relative_step_m: Vec<f64>,
     /// AUV j's move from step t to t + 1, at `[t * n_auvs + j]`, for the bound.
     auv_step_m: Vec<AuvStep>,
+    /// cos δ for δ the largest turn, and whether δ ≥ π (any heading can be reached), for the bound.
+    max_turn_cos: f64,
+    turns_all_round: bool,
     /// AUV j receives the range of step t only when t ≡ j (mod this): 1 is every AUV at every step.
     range_turns: usize,
     /// The options beyond the paper (its defaults are the paper).
@@ -102,12 +105,16 @@ impl Scenario {
                 }
             })
             .collect();
+        let turns = TurnSet::new(
+            params.actions,
+            params.max_turn_rate_rad_per_s * params.tau_s,
+        );
+        let largest_turn = turns.turns()[turns.len() - 1];
         Self {
             params,
-            turns: TurnSet::new(
-                params.actions,
-                params.max_turn_rate_rad_per_s * params.tau_s,
-            ),
+            max_turn_cos: largest_turn.rotation.x,
+            turns_all_round: largest_turn.angle_rad >= std::f64::consts::PI,
+            turns,
             n_auvs,
             sigma_sq_m2: params.range_sigma_m * params.range_sigma_m,
             alpha_tau_m2: params.alpha_m2_per_s * params.tau_s,
@@ -551,7 +558,8 @@ impl Scenario {
     }
 
     /// A lower bound on the cost of the `remaining` steps after step `t`, from a node where the AUVs are
-    /// at squared ranges `range_sq_m2` from the beacon with `ellipses`, whatever the beacon does.
+    /// at squared ranges `range_sq_m2` from the beacon in `beacon` with `ellipses`, whatever turns the
+    /// beacon takes.
     ///
     /// Over one step an AUV moves at most Δ = τ s_B + |x_j(t+1) − x_j(t)| relative to the beacon, so from a
     /// range r its bearing turns by at most asin(Δ / r): sin²γ ≤ S = (Δ / r)² (or 1 when Δ ≥ r). Eq. 4 is
@@ -569,20 +577,43 @@ impl Scenario {
         &self,
         t: usize,
         remaining: usize,
+        beacon: &BeaconState,
         ellipses: &[ErrorEllipse],
         range_sq_m2: &[f64],
     ) -> f64 {
         if !self.paper_objective {
-            return self.future_cost_lower_bound_with_options(t, remaining, ellipses, range_sq_m2);
+            return self.future_cost_lower_bound_with_options(
+                t,
+                remaining,
+                beacon,
+                ellipses,
+                range_sq_m2,
+            );
         }
         if self.range_turns > 1 {
             return self.future_cost_lower_bound_taking_turns(t, remaining, ellipses, range_sq_m2);
         }
+        let runs = self.next_runs(beacon);
         let mut total = 0.0;
         for (j, (ellipse, &range_sq)) in ellipses.iter().zip(range_sq_m2).enumerate() {
-            self.ellipse_lower_bound_into(t, remaining, j, ellipse, range_sq, &mut total);
+            self.ellipse_lower_bound_into(t, remaining, j, &runs, ellipse, range_sq, &mut total);
         }
         total
+    }
+
+    /// What the first step of [`Self::ellipse_lower_bound_into`] needs of the beacon in `beacon`:
+    /// its run s u over the next step for u at either end of its turns.
+    #[inline(always)]
+    fn next_runs(&self, beacon: &BeaconState) -> NextRuns {
+        let turns = self.turns.turns();
+        let run = |turn: &Turn| {
+            crate::geometry::rotate(beacon.heading, turn.rotation) * self.beacon_step_m
+        };
+        NextRuns {
+            heading: beacon.heading,
+            clockwise: run(&turns[0]),
+            anticlockwise: run(&turns[turns.len() - 1]),
+        }
     }
 
     /// Whether [`Self::one_step_lower_bounds`] applies: the paper's objective, every AUV ranged at
@@ -593,28 +624,31 @@ impl Scenario {
     }
 
     /// [`Self::future_cost_lower_bound`] for one step (`remaining` = 1) of each of the children of
-    /// a node at once (child i's ellipses `ellipses[i * N..(i + 1) * N]`, likewise its squared
-    /// ranges, at step `t`), into `out[i]`: the same bound, without branches, so that the
+    /// a node at once (child i's beacon `beacons[i]`, its ellipses `ellipses[i * N..(i + 1) * N]`,
+    /// likewise its squared ranges, at step `t`), into `out[i]`: the same bound, without branches, so that the
     /// children's chains of square roots and divisions overlap. Only when
     /// [`Self::has_one_step_lower_bounds`].
     pub(crate) fn one_step_lower_bounds(
         &self,
         t: usize,
+        beacons: &[BeaconState],
         ellipses: &[ErrorEllipse],
         range_sq_m2: &[f64],
         out: &mut [f64],
     ) {
         let n = self.n_auvs;
         let steps = &self.auv_step_m[t * n..(t + 1) * n];
-        let (s, sigma_sq, alpha_tau) = (self.beacon_step_m, self.sigma_sq_m2, self.alpha_tau_m2);
-        for ((out, ellipses), range_sq) in out
+        let (sigma_sq, alpha_tau) = (self.sigma_sq_m2, self.alpha_tau_m2);
+        for (((out, beacon), ellipses), range_sq) in out
             .iter_mut()
+            .zip(beacons)
             .zip(ellipses.chunks_exact(n))
             .zip(range_sq_m2.chunks_exact(n))
         {
+            let runs = self.next_runs(beacon);
             let mut total = 0.0;
             for ((e, &r_sq), step) in ellipses.iter().zip(range_sq).zip(steps) {
-                let turn = first_turn_sin_sq_ratio(e.axis, r_sq, step.m, s);
+                let turn = self.first_turn_sin_sq_ratio(&runs, e.axis, r_sq, step.m);
                 total += sigma_sq
                     + epsbar_sq_lower_bound_ratio(e.eps_sq_m2, e.epsbar_sq_m2, turn.num, turn.den)
                     + alpha_tau;
@@ -631,9 +665,11 @@ impl Scenario {
         &self,
         t: usize,
         remaining: usize,
+        beacon: &BeaconState,
         ellipses: &[ErrorEllipse],
         range_sq_m2: &[f64],
     ) -> f64 {
+        let runs = self.next_runs(beacon);
         let mut total = 0.0;
         for (j, (ellipse, &range_sq)) in ellipses.iter().zip(range_sq_m2).enumerate() {
             let one = match self.options.model {
@@ -644,7 +680,9 @@ impl Scenario {
                             t, remaining, j, ellipse, range_sq, &mut one,
                         );
                     } else {
-                        self.ellipse_lower_bound_into(t, remaining, j, ellipse, range_sq, &mut one);
+                        self.ellipse_lower_bound_into(
+                            t, remaining, j, &runs, ellipse, range_sq, &mut one,
+                        );
                     }
                     one
                 }
@@ -662,19 +700,24 @@ impl Scenario {
     /// Adds AUV `j`'s part of [`Self::future_cost_lower_bound`] for the ellipse model, every AUV
     /// ranged at every step, to `total`.
     ///
-    /// The first step's turn of the bearing is bounded exactly for a beacon that may head anywhere.
-    /// Every AUV was ranged at the node's step, so `ellipse.axis` is the beacon-to-AUV vector a there
-    /// (range r = |a|; a zero a, where the old axis was kept, bounds nothing). Over one step the
-    /// vector becomes b = c − s u: c = a + m with m = x_j(t+1) − x_j(t) the AUV's move (known),
-    /// s = τ s_B and u the beacon's unit heading (unknown, any direction here). b lies on the
-    /// circle of radius s about c, so when |c| > s its direction is within β = asin(s / |c|) of c's,
-    /// which is at α from a: the bearing turns by γ ∈ [α − β, α + β]. With α' = min(α, π − α)
-    /// (|cos α'| = |a · c| / (r |c|)), sin²γ ≤ sin²(α' + β) = (|a × c| √(|c|² − s²) + |a · c| s)²
-    /// / (r² |c|⁴) while α' + β < π/2, and ≤ 1 otherwise ([`first_turn_sin_sq_ratio`]).
+    /// The first step's turn of the bearing is bounded exactly for a beacon that may take any turn
+    /// within its largest, ±δ. Every AUV was ranged at the node's step, so `ellipse.axis` is the
+    /// beacon-to-AUV vector a there (range r = |a|; a zero a, where the old axis was kept, bounds
+    /// nothing). Over one step the vector becomes b = c − s u: c = a + m with m = x_j(t+1) − x_j(t)
+    /// the AUV's move (known), s = τ s_B and u the beacon's unit heading after its turn, within δ
+    /// of its heading h (`beacon.heading`; every turn of the decision set is). b lies on the circle
+    /// of radius s about c; when |c| > s its direction, seen from c's, rises monotonically from its
+    /// least (−β, β = asin(s / |c|), at the tangent from the origin) to its largest (+β, the other
+    /// tangent) and falls back around the circle, so over the arc of reachable u it spans an
+    /// interval whose ends are the tangents' bearings where their u can be reached and otherwise
+    /// the bearings at the ends of the arc. The interval is narrower than π, so sin² of its angle
+    /// from a is largest at one of its ends unless a perpendicular to a lies inside it, where it is
+    /// 1 ([`Self::first_turn_sin_sq_ratio`]).
     ///
     /// At later steps the bearing e is no longer known, but it has turned by at most Θ from the
-    /// node's, the sum of the earlier steps' bounds on γ: α + β for the first (when a · c > 0 and
-    /// α + β < π/2, else nothing is known), asin(f) for a later one. With ψ ∈ [0, π/2] the angle
+    /// node's, the sum of the earlier steps' bounds on γ: for the first, the angle of the end of
+    /// the interval further from a (when both ends are within π/2 of a, else nothing is known),
+    /// asin(f) for a later one. With ψ ∈ [0, π/2] the angle
     /// between the node's bearing and the line of m, |e × m| ≤ |m| sin(ψ + Θ) while ψ + Θ ≤ π/2, and
     /// ≤ |m| once it is beyond (or once a step bounds nothing). Θ is carried as (sin Θ, cos Θ). A
     /// later step's turn: with d = m − s u = ρ e + p e⊥, |d| ≤ Δ = s + |m|, |p| ≤ P = |e × m| + s,
@@ -688,11 +731,13 @@ impl Scenario {
     /// bearing and m, e · m ≥ |m| cos(ψ' + Θ) while ψ' + Θ ≤ π (else −|m|): r − Δ when nothing
     /// better is known.
     #[inline]
+    #[allow(clippy::too_many_arguments)]
     fn ellipse_lower_bound_into(
         &self,
         t: usize,
         remaining: usize,
         j: usize,
+        runs: &NextRuns,
         ellipse: &ErrorEllipse,
         range_sq: f64,
         total: &mut f64,
@@ -705,7 +750,7 @@ impl Scenario {
         let s = self.beacon_step_m;
         let axis = ellipse.axis;
         let first = &self.auv_step_m[t * self.n_auvs + j];
-        let turn = first_turn_sin_sq_ratio(axis, range_sq, first.m, s);
+        let turn = self.first_turn_sin_sq_ratio(runs, axis, range_sq, first.m);
         epsbar_sq =
             epsbar_sq_lower_bound_ratio(eps_sq, epsbar_sq, turn.num, turn.den) + self.alpha_tau_m2;
         eps_sq = self.sigma_sq_m2;
@@ -716,12 +761,9 @@ impl Scenario {
         let node_range_m = range_sq.sqrt();
         let inv_node_range_m = 1.0 / node_range_m;
         // (sin Θ, cos Θ); None once Θ may reach π/2.
-        let mut theta = (turn.bounded && turn.dot > 0.0).then(|| {
-            let scale = inv_node_range_m / turn.c_sq;
-            (
-                (turn.cross * turn.q + turn.dot * s) * scale,
-                (turn.dot * turn.q - turn.cross * s) * scale,
-            )
+        let mut theta = (turn.num < turn.den && turn.dot > 0.0).then(|| {
+            let scale = 1.0 / turn.den.sqrt();
+            (turn.cross * scale, turn.dot * scale)
         });
         let mut range_m = (turn.c_sq.sqrt() - s).max(0.0);
         for k in 1..remaining {
@@ -763,6 +805,76 @@ impl Scenario {
             theta = turned_by(theta, num / den);
             // |b + d| ≥ e · (b + d) = r + e · m − s e · u.
             range_m = (range_m + auv_radial_m - s).max(0.0);
+        }
+    }
+
+    /// [`Self::ellipse_lower_bound_into`]'s first turn bound from the node's beacon-to-AUV vector
+    /// `axis` = a (squared length `range_sq`), the AUV's move `m` and the beacon's next runs, without
+    /// branches (so that the bounds of a node's children overlap). With c = a + m and q = √(|c|² −
+    /// s²), the bearing b = c − s u is at a tangent of the circle about c for u = (s c ± q c⊥) / |c|²,
+    /// along q c ∓ s c⊥; such a u is within the turns of the heading h when u · h ≥ cos δ. The
+    /// bearings at the ends of the interval are the tangents' where they can be reached, else the
+    /// bearing of the end of the turns that lies further that way (compared by tan, (c × b) / (c · b),
+    /// c · b > 0 as |c| > s). sin²γ is (a × b)² / (r² |b|²) at the end where it is larger, or 1 when
+    /// a · b changes sign between the ends (a perpendicular lies between them), or when r = 0 or
+    /// |c| ≤ s.
+    #[inline(always)]
+    fn first_turn_sin_sq_ratio(
+        &self,
+        runs: &NextRuns,
+        axis: Vec2,
+        range_sq: f64,
+        m: Vec2,
+    ) -> FirstTurn {
+        let s = self.beacon_step_m;
+        let c = axis + m;
+        let c_sq = c.norm_squared();
+        let s_sq = s * s;
+        let q = (c_sq - s_sq).max(0.0).sqrt();
+        let c_perp = Vec2::new(-c.y, c.x);
+        let (c_dot_h, c_cross_h) = (c.dot(&runs.heading), c.perp(&runs.heading));
+        let reach = c_sq * self.max_turn_cos;
+        // The tangent turning the bearing clockwise (offset −β from c), and anticlockwise (+β).
+        let clockwise_tangent = self.turns_all_round || s * c_dot_h + q * c_cross_h >= reach;
+        let anticlockwise_tangent = self.turns_all_round || s * c_dot_h - q * c_cross_h >= reach;
+        let (end_cw, end_acw) = (c - runs.clockwise, c - runs.anticlockwise);
+        // Whether end_cw's offset from c is anticlockwise of end_acw's.
+        let cw_further_anticlockwise =
+            c.perp(&end_cw) * c.dot(&end_acw) > c.perp(&end_acw) * c.dot(&end_cw);
+        let (end_low, end_high) = if cw_further_anticlockwise {
+            (end_acw, end_cw)
+        } else {
+            (end_cw, end_acw)
+        };
+        let low = if clockwise_tangent {
+            c * q - c_perp * s
+        } else {
+            end_low
+        };
+        let high = if anticlockwise_tangent {
+            c * q + c_perp * s
+        } else {
+            end_high
+        };
+        let (cross_low, dot_low) = (axis.perp(&low), axis.dot(&low));
+        let (cross_high, dot_high) = (axis.perp(&high), axis.dot(&high));
+        let (num_low, den_low) = (cross_low * cross_low, range_sq * low.norm_squared());
+        let (num_high, den_high) = (cross_high * cross_high, range_sq * high.norm_squared());
+        let low_larger = num_low * den_high >= num_high * den_low;
+        let bounded = range_sq > 0.0 && c_sq > s_sq && dot_low * dot_high > 0.0;
+        let (num, den, cross, dot) = if !bounded {
+            (1.0, 1.0, 0.0, 0.0)
+        } else if low_larger {
+            (num_low, den_low, cross_low.abs(), dot_low)
+        } else {
+            (num_high, den_high, cross_high.abs(), dot_high)
+        };
+        FirstTurn {
+            num,
+            den,
+            cross,
+            dot,
+            c_sq,
         }
     }
 
@@ -862,49 +974,24 @@ struct AuvStep {
     delta_m: f64,
 }
 
+/// The beacon's run s u over the next step for u at either end of its turns from `heading`.
+#[derive(Clone, Copy)]
+struct NextRuns {
+    heading: Vec2,
+    clockwise: Vec2,
+    anticlockwise: Vec2,
+}
+
 /// The first step's bound on sin²γ of [`Scenario::ellipse_lower_bound_into`] as a ratio num /
-/// den, with what the later steps need of it.
+/// den, with what the later steps need of it: the bearing b it was taken at, as |a × b| and a · b
+/// (whose ratios to √den are sin γ and cos γ).
 struct FirstTurn {
     num: f64,
     den: f64,
-    /// Whether the ratio bounds anything (else it is 1 / 1).
-    bounded: bool,
-    /// |a × c|, a · c, |c|² and √(|c|² − s²).
     cross: f64,
     dot: f64,
+    /// |c|².
     c_sq: f64,
-    q: f64,
-}
-
-/// [`Scenario::ellipse_lower_bound_into`]'s first turn bound from the node's beacon-to-AUV vector
-/// `axis` (squared length `range_sq`), the AUV's move `m` and the beacon's run `s`, without
-/// branches (so that the bounds of a node's children overlap): sin²γ ≤ (|a × c| √(|c|² − s²) +
-/// |a · c| s)² / (r² |c|⁴) with c = a + m, when r > 0, |c| > s and the turn stays below π/2.
-#[inline(always)]
-fn first_turn_sin_sq_ratio(axis: Vec2, range_sq: f64, m: Vec2, s: f64) -> FirstTurn {
-    let c = axis + m;
-    let c_sq = c.norm_squared();
-    let cross = axis.perp(&m).abs();
-    let dot = axis.dot(&c);
-    let s_sq = s * s;
-    let q = (c_sq - s_sq).max(0.0).sqrt();
-    let dot_abs = dot.abs();
-    let bounded = range_sq > 0.0 && c_sq > s_sq && dot_abs * q > cross * s;
-    let sin_scaled = cross * q + dot_abs * s;
-    let (num, den) = if bounded {
-        (sin_scaled * sin_scaled, range_sq * c_sq * c_sq)
-    } else {
-        (1.0, 1.0)
-    };
-    FirstTurn {
-        num,
-        den,
-        bounded,
-        cross,
-        dot,
-        c_sq,
-        q,
-    }
 }
 
 /// [`epsbar_sq_lower_bound`] without ατ, for sin²γ ≤ num / den, multiplied through by den (no
