@@ -623,9 +623,10 @@ fn search(
     here.order_for_search(pv.first().copied());
     // Every child's bound in one loop, before any is searched: the bounds are chains of divisions
     // and square roots, which overlap when computed side by side.
-    if remaining == 2 && scenario.has_one_step_lower_bounds() {
-        scenario.one_step_lower_bounds(
+    if remaining <= 3 && scenario.has_children_lower_bounds() {
+        scenario.children_lower_bounds(
             node.t + 1,
+            remaining - 1,
             &here.beacons,
             &here.ellipses,
             &here.range_sq_m2,
@@ -733,8 +734,8 @@ mod tests {
     use crate::mission::Mission;
     use crate::plan::{plan_mission, SearchMethod};
 
-    /// The bounds the search prunes with (and the one-step bounds of a node's children at once) never
-    /// exceed the exact cost of the rest, on states of both paper missions (and the same states with
+    /// The bounds the search prunes with (and the one- and two-step bounds of a node's children at
+    /// once, which are the same) never exceed the exact cost of the rest, on states of both paper missions (and the same states with
     /// their ellipses stretched), 1–4 steps on, A = 5.
     #[test]
     fn the_lower_bound_is_admissible_on_the_paper_missions() {
@@ -766,27 +767,22 @@ mod tests {
                         .collect();
                     let mut root = Children::new(&scenario, 0);
                     root.expand(&scenario, t, &plan.beacon[t], &ellipses);
-                    let mut one_step = vec![0.0; scenario.turns().len()];
-                    scenario.one_step_lower_bounds(
-                        t + 1,
-                        &root.beacons,
-                        &root.ellipses,
-                        &root.range_sq_m2,
-                        &mut one_step,
-                    );
+                    // The children's bounds at once, for one and two steps.
+                    let batched: Vec<Vec<f64>> = (1..=2)
+                        .map(|remaining| {
+                            let mut out = vec![0.0; scenario.turns().len()];
+                            scenario.children_lower_bounds(
+                                t + 1,
+                                remaining,
+                                &root.beacons,
+                                &root.ellipses,
+                                &root.range_sq_m2,
+                                &mut out,
+                            );
+                            out
+                        })
+                        .collect();
                     for &i in &root.allowed {
-                        let exact = exhaustive_value(
-                            &scenario,
-                            t + 1,
-                            1,
-                            &root.beacons[i],
-                            root.ellipses_of(i),
-                        );
-                        assert!(
-                            one_step[i] <= exact * (1.0 + 1e-12),
-                            "t {t}, child {i}: one-step bound {} > exact {exact}",
-                            one_step[i]
-                        );
                         for remaining in 1..=4 {
                             let exact = exhaustive_value(
                                 &scenario,
@@ -806,6 +802,13 @@ mod tests {
                                 lower <= exact * (1.0 + 1e-12),
                                 "t {t}, child {i}, {remaining} steps: bound {lower} > exact {exact}"
                             );
+                            if let Some(batched) = batched.get(remaining - 1) {
+                                assert!(
+                                    (batched[i] - lower).abs() <= 1e-12 * lower,
+                                    "t {t}, child {i}, {remaining} steps: batched bound {} != {lower}",
+                                    batched[i]
+                                );
+                            }
                             checked += 1;
                         }
                     }

@@ -100,7 +100,6 @@ impl Scenario {
                 AuvStep {
                     m,
                     norm_m: norm,
-                    inv_norm_per_m: if norm > 0.0 { 1.0 / norm } else { 0.0 },
                     delta_m: beacon_step_m + norm,
                 }
             })
@@ -616,29 +615,37 @@ impl Scenario {
         }
     }
 
-    /// Whether [`Self::one_step_lower_bounds`] applies: the paper's objective, every AUV ranged at
+    /// Whether [`Self::children_lower_bounds`] applies: the paper's objective, every AUV ranged at
     /// every step.
     #[inline]
-    pub(crate) fn has_one_step_lower_bounds(&self) -> bool {
+    pub(crate) fn has_children_lower_bounds(&self) -> bool {
         self.paper_objective && self.range_turns == 1
     }
 
-    /// [`Self::future_cost_lower_bound`] for one step (`remaining` = 1) of each of the children of
+    /// [`Self::future_cost_lower_bound`] for `remaining` = 1 or 2 steps of each of the children of
     /// a node at once (child i's beacon `beacons[i]`, its ellipses `ellipses[i * N..(i + 1) * N]`,
-    /// likewise its squared ranges, at step `t`), into `out[i]`: the same bound, without branches, so that the
-    /// children's chains of square roots and divisions overlap. Only when
-    /// [`Self::has_one_step_lower_bounds`].
-    pub(crate) fn one_step_lower_bounds(
+    /// likewise its squared ranges, at step `t`), into `out[i]`: the same bound, without branches,
+    /// so that the children's chains of square roots and divisions overlap (they are most of the
+    /// search's time, and one chain alone leaves the processor waiting). Only when
+    /// [`Self::has_children_lower_bounds`].
+    pub(crate) fn children_lower_bounds(
         &self,
         t: usize,
+        remaining: usize,
         beacons: &[BeaconState],
         ellipses: &[ErrorEllipse],
         range_sq_m2: &[f64],
         out: &mut [f64],
     ) {
+        debug_assert!(remaining == 1 || remaining == 2);
         let n = self.n_auvs;
         let steps = &self.auv_step_m[t * n..(t + 1) * n];
-        let (sigma_sq, alpha_tau) = (self.sigma_sq_m2, self.alpha_tau_m2);
+        // The second step's moves (unused, and perhaps past the mission's end, for one step).
+        let next_steps = self
+            .auv_step_m
+            .get((t + 1) * n..(t + 2) * n)
+            .unwrap_or(steps);
+        let (s, sigma_sq, alpha_tau) = (self.beacon_step_m, self.sigma_sq_m2, self.alpha_tau_m2);
         for (((out, beacon), ellipses), range_sq) in out
             .iter_mut()
             .zip(beacons)
@@ -647,11 +654,25 @@ impl Scenario {
         {
             let runs = self.next_runs(beacon);
             let mut total = 0.0;
-            for ((e, &r_sq), step) in ellipses.iter().zip(range_sq).zip(steps) {
+            for (((e, &r_sq), step), next) in
+                ellipses.iter().zip(range_sq).zip(steps).zip(next_steps)
+            {
                 let turn = self.first_turn_sin_sq_ratio(&runs, e.axis, r_sq, step.m);
-                total += sigma_sq
-                    + epsbar_sq_lower_bound_ratio(e.eps_sq_m2, e.epsbar_sq_m2, turn.num, turn.den)
-                    + alpha_tau;
+                let first =
+                    epsbar_sq_lower_bound_ratio(e.eps_sq_m2, e.epsbar_sq_m2, turn.num, turn.den)
+                        + alpha_tau;
+                total += sigma_sq + first;
+                if remaining == 2 {
+                    // As `ellipse_lower_bound_into`'s loop for its last step.
+                    let inv_r_l = 1.0 / (r_sq * turn.den).sqrt();
+                    let (perp_m, _) =
+                        auv_move_bounds(turn.theta(), e.axis, next.m, next.norm_m, inv_r_l);
+                    let range_m = (turn.c_sq.sqrt() - s).max(0.0);
+                    let (num, den) = turn_sin_sq_bound_ratio(range_m, next.delta_m, perp_m + s);
+                    total += sigma_sq
+                        + epsbar_sq_lower_bound_ratio(sigma_sq, first, num, den)
+                        + alpha_tau;
+                }
             }
             *out = total;
         }
@@ -758,42 +779,13 @@ impl Scenario {
         if remaining == 1 {
             return;
         }
-        let node_range_m = range_sq.sqrt();
-        let inv_node_range_m = 1.0 / node_range_m;
-        // (sin Θ, cos Θ); None once Θ may reach π/2.
-        let mut theta = (turn.num < turn.den && turn.dot > 0.0).then(|| {
-            let scale = 1.0 / turn.den.sqrt();
-            (turn.cross * scale, turn.dot * scale)
-        });
+        let mut theta = turn.theta();
+        let inv_r_l = 1.0 / (range_sq * turn.den).sqrt();
         let mut range_m = (turn.c_sq.sqrt() - s).max(0.0);
         for k in 1..remaining {
             let step = &self.auv_step_m[(t + k) * self.n_auvs + j];
-            let (m, m_norm, inv_m_norm, delta_m) =
-                (step.m, step.norm_m, step.inv_norm_per_m, step.delta_m);
-            // Bounds on |e × m| and on e · m (from below) for the bearing e at this step.
-            let (auv_perp_m, auv_radial_m) = match theta {
-                Some((sin_t, cos_t)) if m_norm > 0.0 => {
-                    // ψ ∈ [0, π], the angle between the node's bearing and m.
-                    let scale = inv_node_range_m * inv_m_norm;
-                    let sin_psi = (axis.perp(&m).abs() * scale).min(1.0);
-                    let cos_psi = (axis.dot(&m) * scale).clamp(-1.0, 1.0);
-                    let cos_psi_abs = cos_psi.abs();
-                    let perp = if cos_psi_abs * cos_t - sin_psi * sin_t > 0.0 {
-                        m_norm * (sin_psi * cos_t + cos_psi_abs * sin_t).min(1.0)
-                    } else {
-                        m_norm
-                    };
-                    // cos(ψ + Θ) while ψ + Θ ≤ π, else −1.
-                    let radial = if sin_psi * cos_t + cos_psi * sin_t >= 0.0 {
-                        m_norm * (cos_psi * cos_t - sin_psi * sin_t).max(-1.0)
-                    } else {
-                        -m_norm
-                    };
-                    (perp, radial)
-                }
-                Some(_) => (0.0, 0.0),
-                None => (m_norm, -m_norm),
-            };
+            let (m, m_norm, delta_m) = (step.m, step.norm_m, step.delta_m);
+            let (auv_perp_m, auv_radial_m) = auv_move_bounds(theta, axis, m, m_norm, inv_r_l);
             let (num, den) = turn_sin_sq_bound_ratio(range_m, delta_m, auv_perp_m + s);
             epsbar_sq =
                 epsbar_sq_lower_bound_ratio(eps_sq, epsbar_sq, num, den) + self.alpha_tau_m2;
@@ -968,8 +960,6 @@ struct AuvStep {
     m: Vec2,
     /// |m|.
     norm_m: f64,
-    /// 1 / |m|, 0 when m = 0.
-    inv_norm_per_m: f64,
     /// Δ = τ s_B + |m| (as `relative_step_m`).
     delta_m: f64,
 }
@@ -994,6 +984,15 @@ struct FirstTurn {
     c_sq: f64,
 }
 
+impl FirstTurn {
+    /// Θ for the later steps of [`Scenario::ellipse_lower_bound_into`], as L (sin Θ, cos Θ) with
+    /// L = r |b| = √den; None when the first step bounds nothing or may turn by π/2 or more.
+    #[inline(always)]
+    fn theta(&self) -> Option<(f64, f64)> {
+        (self.num < self.den && self.dot > 0.0).then_some((self.cross, self.dot))
+    }
+}
+
 /// [`epsbar_sq_lower_bound`] without ατ, for sin²γ ≤ num / den, multiplied through by den (no
 /// division for the ratio).
 #[inline(always)]
@@ -1010,24 +1009,57 @@ fn epsbar_sq_lower_bound_ratio(eps_sq: f64, epsbar_sq: f64, num: f64, den: f64) 
 /// least) `range_m`, the relative move at most `delta_m` long and its part across the bearing at
 /// most `perp_m` (≤ `delta_m`), as a ratio num / den (no division): (P², r² + Δ² − 2r√(Δ² − P²))
 /// below the tangent, (Δ², r²) beyond it, (1, 1) when r ≤ Δ.
-#[inline]
+/// Without branches.
+#[inline(always)]
 fn turn_sin_sq_bound_ratio(range_m: f64, delta_m: f64, perp_m: f64) -> (f64, f64) {
-    if range_m <= delta_m {
-        return (1.0, 1.0);
-    }
     let range_sq = range_m * range_m;
     let p_sq = perp_m * perp_m;
     let delta_sq = delta_m * delta_m;
-    if perp_m < delta_m && p_sq * range_sq < delta_sq * (range_sq - delta_sq) {
-        let denom = range_sq + delta_sq - 2.0 * range_m * (delta_sq - p_sq).max(0.0).sqrt();
-        (p_sq, denom)
+    let below_tangent = perp_m < delta_m && p_sq * range_sq < delta_sq * (range_sq - delta_sq);
+    let below_den = range_sq + delta_sq - 2.0 * range_m * (delta_sq - p_sq).max(0.0).sqrt();
+    if range_m <= delta_m {
+        (1.0, 1.0)
+    } else if below_tangent {
+        (p_sq, below_den)
     } else {
         (delta_sq, range_sq)
     }
 }
 
-/// (sin, cos) of Θ + γ with sin²γ ≤ `sin_sq_max`, or None when Θ was unbounded or Θ + γ may reach
-/// π/2.
+/// Bounds on |e × m| and on e · m (from below) for the bearing e at a later step of
+/// [`Scenario::ellipse_lower_bound_into`], turned by at most Θ from the node's bearing `axis` = a:
+/// with ψ ∈ [0, π] the angle between a and m, |m| sin(ψ + Θ) (taking ψ across the line of m)
+/// while the sum is below π/2, else |m|; and |m| cos(ψ + Θ) while ψ + Θ ≤ π, else −|m|. `theta` is
+/// L (sin Θ, cos Θ), and (|a × m|, a · m) = r |m| (sin ψ, cos ψ), so the products are r L |m|
+/// times the sums' sines and cosines, which `inv_r_l` = 1 / (r L) scales back. Without branches.
+#[inline(always)]
+fn auv_move_bounds(
+    theta: Option<(f64, f64)>,
+    axis: Vec2,
+    m: Vec2,
+    m_norm: f64,
+    inv_r_l: f64,
+) -> (f64, f64) {
+    let (known, (sin_t, cos_t)) = (theta.is_some(), theta.unwrap_or((0.0, 1.0)));
+    let (sin_psi, cos_psi) = (axis.perp(&m).abs(), axis.dot(&m));
+    let cos_psi_abs = cos_psi.abs();
+    let perp_turned = ((sin_psi * cos_t + cos_psi_abs * sin_t) * inv_r_l).min(m_norm);
+    let radial_turned = ((cos_psi * cos_t - sin_psi * sin_t) * inv_r_l).max(-m_norm);
+    let perp = if known && cos_psi_abs * cos_t - sin_psi * sin_t > 0.0 {
+        perp_turned
+    } else {
+        m_norm
+    };
+    let radial = if known && sin_psi * cos_t + cos_psi * sin_t >= 0.0 {
+        radial_turned
+    } else {
+        -m_norm
+    };
+    (perp, radial)
+}
+
+/// (sin, cos) of Θ + γ with sin²γ ≤ `sin_sq_max` (scaled as Θ's are, by any positive factor), or
+/// None when Θ was unbounded or Θ + γ may reach π/2.
 #[inline]
 fn turned_by(theta: Option<(f64, f64)>, sin_sq_max: f64) -> Option<(f64, f64)> {
     match theta {
