@@ -623,7 +623,8 @@ fn search(
     here.order_for_search(pv.first().copied());
     // Every child's bound in one loop, before any is searched: the bounds are chains of divisions
     // and square roots, which overlap when computed side by side.
-    if remaining <= 3 && scenario.has_children_lower_bounds() {
+    let batched = remaining <= 3 && scenario.has_children_lower_bounds();
+    if batched {
         scenario.children_lower_bounds(
             node.t + 1,
             remaining - 1,
@@ -653,6 +654,20 @@ fn search(
         let lower = reached_child + here.lower_m2[i];
         if exceeds(lower, limit) {
             continue;
+        }
+        // The batched one-step bounds are the quick ones: the full bound where they do not prune.
+        if batched && remaining == 2 {
+            let lower = reached_child
+                + scenario.future_cost_lower_bound(
+                    node.t + 1,
+                    1,
+                    &here.beacons[i],
+                    here.ellipses_of(i),
+                    here.range_sq_of(i),
+                );
+            if exceeds(lower, limit) {
+                continue;
+            }
         }
         let child_pv = match pv.split_first() {
             Some((&first, tail)) if first == i => tail,
@@ -735,7 +750,7 @@ mod tests {
     use crate::plan::{plan_mission, SearchMethod};
 
     /// The bounds the search prunes with (and the one- and two-step bounds of a node's children at
-    /// once, which are the same) never exceed the exact cost of the rest, on states of both paper missions (and the same states with
+    /// once: the same for two steps, a looser one for one) never exceed the exact cost of the rest, on states of both paper missions (and the same states with
     /// their ellipses stretched), 1–4 steps on, A = 5.
     #[test]
     fn the_lower_bound_is_admissible_on_the_paper_missions() {
@@ -802,10 +817,13 @@ mod tests {
                                 lower <= exact * (1.0 + 1e-12),
                                 "t {t}, child {i}, {remaining} steps: bound {lower} > exact {exact}"
                             );
+                            // The batched bound is the same for two steps, a looser one for one.
                             if let Some(batched) = batched.get(remaining - 1) {
+                                let same = (batched[i] - lower).abs() <= 1e-12 * lower;
+                                let looser = batched[i] <= lower * (1.0 + 1e-12);
                                 assert!(
-                                    (batched[i] - lower).abs() <= 1e-12 * lower,
-                                    "t {t}, child {i}, {remaining} steps: batched bound {} != {lower}",
+                                    if remaining == 2 { same } else { looser },
+                                    "t {t}, child {i}, {remaining} steps: batched bound {} vs {lower}",
                                     batched[i]
                                 );
                             }

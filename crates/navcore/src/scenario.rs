@@ -624,10 +624,13 @@ impl Scenario {
 
     /// [`Self::future_cost_lower_bound`] for `remaining` = 1 or 2 steps of each of the children of
     /// a node at once (child i's beacon `beacons[i]`, its ellipses `ellipses[i * N..(i + 1) * N]`,
-    /// likewise its squared ranges, at step `t`), into `out[i]`: the same bound, without branches,
-    /// so that the children's chains of square roots and divisions overlap (they are most of the
-    /// search's time, and one chain alone leaves the processor waiting). Only when
-    /// [`Self::has_children_lower_bounds`].
+    /// likewise its squared ranges, at step `t`), into `out[i]`: the same bound for two steps, and
+    /// for one a looser and cheaper one, which takes the beacon's next heading as free (both
+    /// tangents of [`Self::first_turn_sin_sq_ratio`] reachable: sin²γ ≤ sin²(α' + β)), for the
+    /// search to refine where it does not prune (it prunes most children of a node two steps from
+    /// the leaves). Without branches, so that the children's chains of square roots and divisions
+    /// overlap (they are most of the search's time, and one chain alone leaves the processor
+    /// waiting). Only when [`Self::has_children_lower_bounds`].
     pub(crate) fn children_lower_bounds(
         &self,
         t: usize,
@@ -652,6 +655,17 @@ impl Scenario {
             .zip(ellipses.chunks_exact(n))
             .zip(range_sq_m2.chunks_exact(n))
         {
+            if remaining == 1 {
+                let mut total = 0.0;
+                for ((e, &r_sq), step) in ellipses.iter().zip(range_sq).zip(steps) {
+                    let (num, den) = any_heading_turn_sin_sq_ratio(e.axis, r_sq, step.m, s);
+                    total += sigma_sq
+                        + epsbar_sq_lower_bound_ratio(e.eps_sq_m2, e.epsbar_sq_m2, num, den)
+                        + alpha_tau;
+                }
+                *out = total;
+                continue;
+            }
             let runs = self.next_runs(beacon);
             let mut total = 0.0;
             for (((e, &r_sq), step), next) in
@@ -661,18 +675,17 @@ impl Scenario {
                 let first =
                     epsbar_sq_lower_bound_ratio(e.eps_sq_m2, e.epsbar_sq_m2, turn.num, turn.den)
                         + alpha_tau;
-                total += sigma_sq + first;
-                if remaining == 2 {
-                    // As `ellipse_lower_bound_into`'s loop for its last step.
-                    let inv_r_l = 1.0 / (r_sq * turn.den).sqrt();
-                    let (perp_m, _) =
-                        auv_move_bounds(turn.theta(), e.axis, next.m, next.norm_m, inv_r_l);
-                    let range_m = (turn.c_sq.sqrt() - s).max(0.0);
-                    let (num, den) = turn_sin_sq_bound_ratio(range_m, next.delta_m, perp_m + s);
-                    total += sigma_sq
-                        + epsbar_sq_lower_bound_ratio(sigma_sq, first, num, den)
-                        + alpha_tau;
-                }
+                // As `ellipse_lower_bound_into`'s loop for its last step.
+                let inv_r_l = 1.0 / (r_sq * turn.den).sqrt();
+                let (perp_m, _) =
+                    auv_move_bounds(turn.theta(), e.axis, next.m, next.norm_m, inv_r_l);
+                let range_m = (turn.c_sq.sqrt() - s).max(0.0);
+                let (num, den) = turn_sin_sq_bound_ratio(range_m, next.delta_m, perp_m + s);
+                total += sigma_sq
+                    + first
+                    + sigma_sq
+                    + epsbar_sq_lower_bound_ratio(sigma_sq, first, num, den)
+                    + alpha_tau;
             }
             *out = total;
         }
@@ -990,6 +1003,27 @@ impl FirstTurn {
     #[inline(always)]
     fn theta(&self) -> Option<(f64, f64)> {
         (self.num < self.den && self.dot > 0.0).then_some((self.cross, self.dot))
+    }
+}
+
+/// The first step's bound on sin²γ of [`Scenario::ellipse_lower_bound_into`] for a beacon that may
+/// head anywhere (b anywhere on the circle of radius `s` about c = a + m), as a ratio num / den:
+/// with α' = min(α, π − α) for α the angle between a and c, and β = asin(s / |c|),
+/// sin²(α' + β) = (|a × c| √(|c|² − s²) + |a · c| s)² / (r² |c|⁴) while α' + β < π/2, else 1 / 1
+/// (and when r = 0 or |c| ≤ s). Without branches.
+#[inline(always)]
+fn any_heading_turn_sin_sq_ratio(axis: Vec2, range_sq: f64, m: Vec2, s: f64) -> (f64, f64) {
+    let c = axis + m;
+    let c_sq = c.norm_squared();
+    let cross = axis.perp(&m).abs();
+    let dot = axis.dot(&c).abs();
+    let s_sq = s * s;
+    let q = (c_sq - s_sq).max(0.0).sqrt();
+    let sin_scaled = cross * q + dot * s;
+    if range_sq > 0.0 && c_sq > s_sq && dot * q > cross * s {
+        (sin_scaled * sin_scaled, range_sq * c_sq * c_sq)
+    } else {
+        (1.0, 1.0)
     }
 }
 
