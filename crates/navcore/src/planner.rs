@@ -158,20 +158,23 @@ impl Children {
         self.t = t + 1;
         self.allowed.clear();
         let plain = scenario.is_plain_paper();
-        for (i, turn) in scenario.turns().turns().iter().enumerate() {
-            let (to, range_sq) = (
-                &mut self.ellipses[i * n..(i + 1) * n],
-                &mut self.range_sq_m2[i * n..(i + 1) * n],
-            );
-            let (next, cost, violation) = if plain {
+        let children = scenario
+            .turns()
+            .turns()
+            .iter()
+            .zip(self.ellipses.chunks_exact_mut(n))
+            .zip(self.range_sq_m2.chunks_exact_mut(n))
+            .zip(&mut self.beacons)
+            .zip(&mut self.costs_m2)
+            .zip(&mut self.violations_m)
+            .enumerate();
+        for (i, (((((turn, to), range_sq), next), cost), violation)) in children {
+            (*next, *cost, *violation) = if plain {
                 scenario.transition_plain(t, beacon, turn, ellipses, to, range_sq)
             } else {
                 scenario.transition(t, beacon, turn, ellipses, to, range_sq)
             };
-            self.beacons[i] = next;
-            self.costs_m2[i] = cost;
-            self.violations_m[i] = violation;
-            if violation == 0.0 {
+            if *violation == 0.0 {
                 self.allowed.push(i);
             }
         }
@@ -241,7 +244,7 @@ impl Children {
         for k in 1..order.len() {
             let i = order[k];
             let mut at = k;
-            while at > 0 && costs[order[at - 1]].total_cmp(&costs[i]).is_gt() {
+            while at > 0 && costs[order[at - 1]] > costs[i] {
                 order[at] = order[at - 1];
                 at -= 1;
             }
