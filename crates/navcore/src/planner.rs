@@ -169,12 +169,13 @@ impl Children {
             .zip(&mut self.violations_m)
             .enumerate();
         for (i, (((((turn, to), range_sq), next), cost), violation)) in children {
-            (*next, *cost, *violation) = if plain {
+            let child = if plain {
                 scenario.transition_plain(t, beacon, turn, ellipses, to, range_sq)
             } else {
                 scenario.transition(t, beacon, turn, ellipses, to, range_sq)
             };
-            if *violation == 0.0 {
+            (*next, *cost, *violation) = child;
+            if child.2 == 0.0 {
                 self.allowed.push(i);
             }
         }
@@ -753,8 +754,9 @@ mod tests {
     use crate::plan::{plan_mission, SearchMethod};
 
     /// The bounds the search prunes with (and the one- and two-step bounds of a node's children at
-    /// once: the same for two steps, a looser one for one) never exceed the exact cost of the rest, on states of both paper missions (and the same states with
-    /// their ellipses stretched), 1–4 steps on, A = 5.
+    /// once: the same for two steps, a looser one for one) never exceed the exact cost of the rest,
+    /// on states of both paper missions (and the same states with their ellipses stretched), 1–4
+    /// steps on, A = 5.
     #[test]
     fn the_lower_bound_is_admissible_on_the_paper_missions() {
         let missions = [

@@ -478,9 +478,11 @@ impl Scenario {
             if r_sq < min_sq || r_sq > max_sq {
                 violation += self.violation_m(r_sq.sqrt());
             }
-            *new = old.after_range(beacon_to_auv, self.sigma_sq_m2, self.alpha_tau_m2);
+            // Summed from the register, not read back from `new`.
+            let after = old.after_range(beacon_to_auv, self.sigma_sq_m2, self.alpha_tau_m2);
+            cost += after.cost_m2();
+            *new = after;
             *range_sq = r_sq;
-            cost += new.cost_m2();
         }
         (next, cost, violation)
     }
