@@ -753,9 +753,9 @@ impl Scenario {
     /// At later steps the bearing e is no longer known, but it has turned by at most Θ from the
     /// node's, the sum of the earlier steps' bounds on γ: for the first, the angle of the end of
     /// the interval further from a (when both ends are within π/2 of a, else nothing is known),
-    /// asin(f) for a later one. With ψ ∈ [0, π/2] the angle
-    /// between the node's bearing and the line of m, |e × m| ≤ |m| sin(ψ + Θ) while ψ + Θ ≤ π/2, and
-    /// ≤ |m| once it is beyond (or once a step bounds nothing). Θ is carried as (sin Θ, cos Θ). A
+    /// asin(f) for a later one. With ψ ∈ [0, π/2] the angle between the node's bearing and the
+    /// line of m, |e × m| ≤ |m| sin(ψ + Θ) while ψ + Θ ≤ π/2, and ≤ |m| once it is beyond (or once
+    /// a step bounds nothing). Θ is carried as (sin Θ, cos Θ), scaled ([`auv_move_bounds`]). A
     /// later step's turn: with d = m − s u = ρ e + p e⊥, |d| ≤ Δ = s + |m|, |p| ≤ P = |e × m| + s,
     /// and from a range r, sin γ = |p| / √((r + ρ)² + p²) ≤ |p| / √((r − √(Δ² − p²))² + p²) =:
     /// f(|p|) when r > Δ. f rises on [0, p*] to its maximum Δ / r at the tangent p* = Δ √(1 −
