@@ -673,16 +673,11 @@ impl Scenario {
             for (((e, &r_sq), step), next) in
                 ellipses.iter().zip(range_sq).zip(steps).zip(next_steps)
             {
-                let turn = self.first_turn_sin_sq_ratio(&runs, e.axis, r_sq, step.m);
+                let (num, den) = self.first_turn_sin_sq_ratio(&runs, e.axis, r_sq, step.m);
                 let first =
-                    epsbar_sq_lower_bound_ratio(e.eps_sq_m2, e.epsbar_sq_m2, turn.num, turn.den)
-                        + alpha_tau;
+                    epsbar_sq_lower_bound_ratio(e.eps_sq_m2, e.epsbar_sq_m2, num, den) + alpha_tau;
                 // As `ellipse_lower_bound_into`'s loop for its last step.
-                let inv_r_l = 1.0 / (r_sq * turn.den).sqrt();
-                let (perp_m, _) =
-                    auv_move_bounds(turn.theta(), e.axis, next.m, next.norm_m, inv_r_l);
-                let range_m = (turn.c_sq.sqrt() - s).max(0.0);
-                let (num, den) = turn_sin_sq_bound_ratio(range_m, next.delta_m, perp_m + s);
+                let (num, den) = later_turn_sin_sq_ratio(e.axis + step.m, s, next, s);
                 total += sigma_sq
                     + first
                     + sigma_sq
@@ -750,22 +745,9 @@ impl Scenario {
     /// from a is largest at one of its ends unless a perpendicular to a lies inside it, where it is
     /// 1 ([`Self::first_turn_sin_sq_ratio`]).
     ///
-    /// At later steps the bearing e is no longer known, but it has turned by at most Θ from the
-    /// node's, the sum of the earlier steps' bounds on γ: for the first, the angle of the end of
-    /// the interval further from a (when both ends are within π/2 of a, else nothing is known),
-    /// asin(f) for a later one. With ψ ∈ [0, π/2] the angle between the node's bearing and the
-    /// line of m, |e × m| ≤ |m| sin(ψ + Θ) while ψ + Θ ≤ π/2, and ≤ |m| once it is beyond (or once
-    /// a step bounds nothing). Θ is carried as (sin Θ, cos Θ), scaled ([`auv_move_bounds`]). A
-    /// later step's turn: with d = m − s u = ρ e + p e⊥, |d| ≤ Δ = s + |m|, |p| ≤ P = |e × m| + s,
-    /// and from a range r, sin γ = |p| / √((r + ρ)² + p²) ≤ |p| / √((r − √(Δ² − p²))² + p²) =:
-    /// f(|p|) when r > Δ. f rises on [0, p*] to its maximum Δ / r at the tangent p* = Δ √(1 −
-    /// Δ²/r²) and falls after it, so sin²γ ≤ f(P)² = P² / (r² + Δ² − 2r√(Δ² − P²)) when P < p*, and
-    /// ≤ Δ²/r² otherwise.
-    ///
-    /// The range after the first step is |c − s u| ≥ |c| − s; after a later one, |b + d| ≥ e · (b +
-    /// d) = r + e · m − s e · u ≥ r + e · m − s, and with ψ' ∈ [0, π] the angle between the node's
-    /// bearing and m, e · m ≥ |m| cos(ψ' + Θ) while ψ' + Θ ≤ π (else −|m|): r − Δ when nothing
-    /// better is known.
+    /// At a later step k the bearing is no longer known, but the AUV's positions are, and the
+    /// beacon has run at most k s since the node: [`later_turn_sin_sq_ratio`] bounds the turn from
+    /// them alone, so that no step's bound waits on the one before it.
     #[inline]
     #[allow(clippy::too_many_arguments)]
     fn ellipse_lower_bound_into(
@@ -786,32 +768,23 @@ impl Scenario {
         let s = self.beacon_step_m;
         let axis = ellipse.axis;
         let first = &self.auv_step_m[t * self.n_auvs + j];
-        let turn = self.first_turn_sin_sq_ratio(runs, axis, range_sq, first.m);
-        epsbar_sq =
-            epsbar_sq_lower_bound_ratio(eps_sq, epsbar_sq, turn.num, turn.den) + self.alpha_tau_m2;
+        let (num, den) = self.first_turn_sin_sq_ratio(runs, axis, range_sq, first.m);
+        epsbar_sq = epsbar_sq_lower_bound_ratio(eps_sq, epsbar_sq, num, den) + self.alpha_tau_m2;
         eps_sq = self.sigma_sq_m2;
         *total += eps_sq + epsbar_sq;
         if remaining == 1 {
             return;
         }
-        let mut theta = turn.theta();
-        let inv_r_l = 1.0 / (range_sq * turn.den).sqrt();
-        let mut range_m = (turn.c_sq.sqrt() - s).max(0.0);
+        // c_k = a + m_0 + … + m_(k−1): the AUV at step t + k less the beacon at the node.
+        let mut c = axis + first.m;
         for k in 1..remaining {
             let step = &self.auv_step_m[(t + k) * self.n_auvs + j];
-            let (m, m_norm, delta_m) = (step.m, step.norm_m, step.delta_m);
-            let (auv_perp_m, auv_radial_m) = auv_move_bounds(theta, axis, m, m_norm, inv_r_l);
-            let (num, den) = turn_sin_sq_bound_ratio(range_m, delta_m, auv_perp_m + s);
+            let (num, den) = later_turn_sin_sq_ratio(c, k as f64 * s, step, s);
             epsbar_sq =
                 epsbar_sq_lower_bound_ratio(eps_sq, epsbar_sq, num, den) + self.alpha_tau_m2;
             eps_sq = self.sigma_sq_m2;
             *total += eps_sq + epsbar_sq;
-            if k + 1 == remaining {
-                break;
-            }
-            theta = turned_by(theta, num / den);
-            // |b + d| ≥ e · (b + d) = r + e · m − s e · u.
-            range_m = (range_m + auv_radial_m - s).max(0.0);
+            c += step.m;
         }
     }
 
@@ -832,7 +805,7 @@ impl Scenario {
         axis: Vec2,
         range_sq: f64,
         m: Vec2,
-    ) -> FirstTurn {
+    ) -> (f64, f64) {
         let s = self.beacon_step_m;
         let c = axis + m;
         let c_sq = c.norm_squared();
@@ -869,19 +842,12 @@ impl Scenario {
         let (num_high, den_high) = (cross_high * cross_high, range_sq * high.norm_squared());
         let low_larger = num_low * den_high >= num_high * den_low;
         let bounded = range_sq > 0.0 && c_sq > s_sq && dot_low * dot_high > 0.0;
-        let (num, den, cross, dot) = if !bounded {
-            (1.0, 1.0, 0.0, 0.0)
+        if !bounded {
+            (1.0, 1.0)
         } else if low_larger {
-            (num_low, den_low, cross_low.abs(), dot_low)
+            (num_low, den_low)
         } else {
-            (num_high, den_high, cross_high.abs(), dot_high)
-        };
-        FirstTurn {
-            num,
-            den,
-            cross,
-            dot,
-            c_sq,
+            (num_high, den_high)
         }
     }
 
@@ -987,27 +953,6 @@ struct NextRuns {
     anticlockwise: Vec2,
 }
 
-/// The first step's bound on sin²γ of [`Scenario::ellipse_lower_bound_into`] as a ratio num /
-/// den, with what the later steps need of it: the bearing b it was taken at, as |a × b| and a · b
-/// (whose ratios to √den are sin γ and cos γ).
-struct FirstTurn {
-    num: f64,
-    den: f64,
-    cross: f64,
-    dot: f64,
-    /// |c|².
-    c_sq: f64,
-}
-
-impl FirstTurn {
-    /// Θ for the later steps of [`Scenario::ellipse_lower_bound_into`], as L (sin Θ, cos Θ) with
-    /// L = r |b| = √den; None when the first step bounds nothing or may turn by π/2 or more.
-    #[inline(always)]
-    fn theta(&self) -> Option<(f64, f64)> {
-        (self.num < self.den && self.dot > 0.0).then_some((self.cross, self.dot))
-    }
-}
-
 /// The first step's bound on sin²γ of [`Scenario::ellipse_lower_bound_into`] for a beacon that may
 /// head anywhere (b anywhere on the circle of radius `s` about c = a + m), as a ratio num / den:
 /// with α' = min(α, π − α) for α the angle between a and c, and β = asin(s / |c|),
@@ -1062,50 +1007,30 @@ fn turn_sin_sq_bound_ratio(range_m: f64, delta_m: f64, perp_m: f64) -> (f64, f64
     }
 }
 
-/// Bounds on |e × m| and on e · m (from below) for the bearing e at a later step of
-/// [`Scenario::ellipse_lower_bound_into`], turned by at most Θ from the node's bearing `axis` = a:
-/// with ψ ∈ [0, π] the angle between a and m, |m| sin(ψ + Θ) (taking ψ across the line of m)
-/// while the sum is below π/2, else |m|; and |m| cos(ψ + Θ) while ψ + Θ ≤ π, else −|m|. `theta` is
-/// L (sin Θ, cos Θ), and (|a × m|, a · m) = r |m| (sin ψ, cos ψ), so the products are r L |m|
-/// times the sums' sines and cosines, which `inv_r_l` = 1 / (r L) scales back. Without branches.
+/// The bound on sin²γ at a later step k ≥ 1 of [`Scenario::ellipse_lower_bound_into`] as a ratio
+/// num / den, from `c` = c_k = a + m_0 + … + m_(k−1), the AUV at step t + k less the beacon at
+/// the node (known), `reach` = k s, how far the beacon may have run since, the step's AUV move
+/// `step` and the beacon's run `s`. The bearing before the step is b = c − D with |D| ≤ k s, so
+/// |b| ≥ |c| − k s and its direction e is within ω = asin(k s / |c|) of c's: with ψ ∈ [0, π/2]
+/// the angle between c and the line of m, |e × m| ≤ |m| sin(ψ + ω) = (|c × m| cos ω + |c · m|
+/// sin ω) / |c| while ψ + ω < π/2, else ≤ |m|. Over the step b becomes b + d, d = m − s u = ρ e +
+/// p e⊥, |d| ≤ Δ = s + |m| and |p| ≤ P = |e × m| + s; from a range r > Δ, sin γ = |p| / √((r +
+/// ρ)² + p²) ≤ |p| / √((r − √(Δ² − p²))² + p²) =: f(|p|). f rises on [0, p*] to its maximum Δ / r
+/// at the tangent p* = Δ √(1 − Δ²/r²) and falls after it, so sin²γ ≤ f(P)² = P² / (r² + Δ² −
+/// 2r√(Δ² − P²)) when P < p*, (Δ / r)² otherwise, and 1 when r ≤ Δ. Without branches.
 #[inline(always)]
-fn auv_move_bounds(
-    theta: Option<(f64, f64)>,
-    axis: Vec2,
-    m: Vec2,
-    m_norm: f64,
-    inv_r_l: f64,
-) -> (f64, f64) {
-    let (known, (sin_t, cos_t)) = (theta.is_some(), theta.unwrap_or((0.0, 1.0)));
-    let (sin_psi, cos_psi) = (axis.perp(&m).abs(), axis.dot(&m));
-    let cos_psi_abs = cos_psi.abs();
-    let perp_turned = ((sin_psi * cos_t + cos_psi_abs * sin_t) * inv_r_l).min(m_norm);
-    let radial_turned = ((cos_psi * cos_t - sin_psi * sin_t) * inv_r_l).max(-m_norm);
-    let perp = if known && cos_psi_abs * cos_t - sin_psi * sin_t > 0.0 {
-        perp_turned
+fn later_turn_sin_sq_ratio(c: Vec2, reach: f64, step: &AuvStep, s: f64) -> (f64, f64) {
+    let c_norm = c.norm();
+    let inv_c = 1.0 / c_norm;
+    let sin_w = (reach * inv_c).min(1.0);
+    let cos_w = (1.0 - sin_w * sin_w).sqrt();
+    let (cross, dot) = (c.perp(&step.m).abs(), c.dot(&step.m).abs());
+    let auv_perp_m = if sin_w < 1.0 && dot * cos_w - cross * sin_w > 0.0 {
+        ((cross * cos_w + dot * sin_w) * inv_c).min(step.norm_m)
     } else {
-        m_norm
+        step.norm_m
     };
-    let radial = if known && sin_psi * cos_t + cos_psi * sin_t >= 0.0 {
-        radial_turned
-    } else {
-        -m_norm
-    };
-    (perp, radial)
-}
-
-/// (sin, cos) of Θ + γ with sin²γ ≤ `sin_sq_max` (scaled as Θ's are, by any positive factor), or
-/// None when Θ was unbounded or Θ + γ may reach π/2.
-#[inline]
-fn turned_by(theta: Option<(f64, f64)>, sin_sq_max: f64) -> Option<(f64, f64)> {
-    match theta {
-        Some((sin_t, cos_t)) if sin_sq_max < 1.0 => {
-            let (sin_g, cos_g) = (sin_sq_max.sqrt(), (1.0 - sin_sq_max).sqrt());
-            let cos_next = cos_t * cos_g - sin_t * sin_g;
-            (cos_next > 0.0).then_some((sin_t * cos_g + cos_t * sin_g, cos_next))
-        }
-        _ => None,
-    }
+    turn_sin_sq_bound_ratio((c_norm - reach).max(0.0), step.delta_m, auv_perp_m + s)
 }
 
 /// The least ε̄'² of eq. 4 over a bearing turned by γ with sin²γ ≤ `sin_sq_max`, from ε² and ε̄²: when
