@@ -627,7 +627,7 @@ fn search(
     here.order_for_search(pv.first().copied());
     // Every child's bound in one loop, before any is searched: the bounds are chains of divisions
     // and square roots, which overlap when computed side by side.
-    let batched = remaining <= 3 && scenario.has_children_lower_bounds();
+    let batched = scenario.has_children_lower_bounds();
     if batched {
         scenario.children_lower_bounds(
             node.t + 1,
@@ -753,8 +753,8 @@ mod tests {
     use crate::mission::Mission;
     use crate::plan::{plan_mission, SearchMethod};
 
-    /// The bounds the search prunes with (and the one- and two-step bounds of a node's children at
-    /// once: the same for two steps, a looser one for one) never exceed the exact cost of the rest,
+    /// The bounds the search prunes with (and the bounds of a node's children at once: the same for
+    /// two steps or more, a looser one for one) never exceed the exact cost of the rest,
     /// on states of both paper missions (and the same states with their ellipses stretched), 1–4
     /// steps on, A = 5.
     #[test]
@@ -787,8 +787,8 @@ mod tests {
                         .collect();
                     let mut root = Children::new(&scenario, 0);
                     root.expand(&scenario, t, &plan.beacon[t], &ellipses);
-                    // The children's bounds at once, for one and two steps.
-                    let batched: Vec<Vec<f64>> = (1..=2)
+                    // The children's bounds at once, for one to four steps.
+                    let batched: Vec<Vec<f64>> = (1..=4)
                         .map(|remaining| {
                             let mut out = vec![0.0; scenario.turns().len()];
                             scenario.children_lower_bounds(
@@ -822,12 +822,13 @@ mod tests {
                                 lower <= exact * (1.0 + 1e-12),
                                 "t {t}, child {i}, {remaining} steps: bound {lower} > exact {exact}"
                             );
-                            // The batched bound is the same for two steps, a looser one for one.
+                            // The batched bound is the same for two steps or more, a looser one
+                            // for one.
                             if let Some(batched) = batched.get(remaining - 1) {
                                 let same = (batched[i] - lower).abs() <= 1e-12 * lower;
                                 let looser = batched[i] <= lower * (1.0 + 1e-12);
                                 assert!(
-                                    if remaining == 2 { same } else { looser },
+                                    if remaining >= 2 { same } else { looser },
                                     "t {t}, child {i}, {remaining} steps: batched bound {} vs {lower}",
                                     batched[i]
                                 );

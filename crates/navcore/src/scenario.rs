@@ -624,13 +624,13 @@ impl Scenario {
         self.paper_objective && self.range_turns == 1
     }
 
-    /// [`Self::future_cost_lower_bound`] for `remaining` = 1 or 2 steps of each of the children of
-    /// a node at once (child i's beacon `beacons[i]`, its ellipses `ellipses[i * N..(i + 1) * N]`,
-    /// likewise its squared ranges, at step `t`), into `out[i]`: the same bound for two steps, and
-    /// for one a looser and cheaper one, which takes the beacon's next heading as free (both
-    /// tangents of [`Self::first_turn_sin_sq_ratio`] reachable: sin²γ ≤ sin²(α' + β)), for the
-    /// search to refine where it does not prune (it prunes most children of a node two steps from
-    /// the leaves). Without branches, so that the children's chains of square roots and divisions
+    /// [`Self::future_cost_lower_bound`] for `remaining` ≥ 1 steps of each of the children of a
+    /// node at once (child i's beacon `beacons[i]`, its ellipses `ellipses[i * N..(i + 1) * N]`,
+    /// likewise its squared ranges, at step `t`), into `out[i]`: the same bound for two steps or
+    /// more, and for one a looser and cheaper one, which takes the beacon's next heading as free
+    /// (both tangents of [`Self::first_turn_sin_sq_ratio`] reachable: sin²γ ≤ sin²(α' + β)), for
+    /// the search to refine where it does not prune (it prunes most children of a node two steps
+    /// from the leaves). Side by side, so that the children's chains of square roots and divisions
     /// overlap (they are most of the search's time, and one chain alone leaves the processor
     /// waiting). Only when [`Self::has_children_lower_bounds`].
     pub(crate) fn children_lower_bounds(
@@ -642,7 +642,6 @@ impl Scenario {
         range_sq_m2: &[f64],
         out: &mut [f64],
     ) {
-        debug_assert!(remaining == 1 || remaining == 2);
         let n = self.n_auvs;
         let steps = &self.auv_step_m[t * n..(t + 1) * n];
         // The second step's moves (unused, and perhaps past the mission's end, for one step).
@@ -670,6 +669,13 @@ impl Scenario {
             }
             let runs = self.next_runs(beacon);
             let mut total = 0.0;
+            if remaining > 2 {
+                for (j, (e, &r_sq)) in ellipses.iter().zip(range_sq).enumerate() {
+                    self.ellipse_lower_bound_into(t, remaining, j, &runs, e, r_sq, &mut total);
+                }
+                *out = total;
+                continue;
+            }
             for (((e, &r_sq), step), next) in
                 ellipses.iter().zip(range_sq).zip(steps).zip(next_steps)
             {
@@ -748,7 +754,7 @@ impl Scenario {
     /// At a later step k the bearing is no longer known, but the AUV's positions are, and the
     /// beacon has run at most k s since the node: [`later_turn_sin_sq_ratio`] bounds the turn from
     /// them alone, so that no step's bound waits on the one before it.
-    #[inline]
+    #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn ellipse_lower_bound_into(
         &self,
