@@ -841,4 +841,66 @@ mod tests {
         }
         assert!(checked > 1000, "{checked} checks");
     }
+
+    /// A child right on top of an AUV keeps the AUV's old axis at a zero range, so its axis is not
+    /// its bearing: the bounds must take the bearing as unknown and stay admissible.
+    #[test]
+    fn a_beacon_on_an_auv_is_bounded_admissibly() {
+        use crate::geometry::Vec2;
+        use crate::scenario::ScenarioParams;
+        let params = ScenarioParams {
+            tau_s: 10.0,
+            steps: 6,
+            range_sigma_m: 1.0,
+            alpha_m2_per_s: 0.1,
+            beacon_speed_mps: 2.0,
+            max_turn_rate_rad_per_s: 0.07,
+            actions: 3,
+            min_range_m: 0.0,
+            max_range_m: 1000.0,
+        };
+        // One AUV holding still at the origin; the beacon runs straight onto it.
+        let scenario = Scenario::from_positions(params, 1, vec![Vec2::zeros(); 7]);
+        let beacon = BeaconState::new(Vec2::new(-20.0, 0.0), 0.0);
+        let ellipses = [ErrorEllipse {
+            eps_sq_m2: 1.0,
+            epsbar_sq_m2: 50.0,
+            axis: Vec2::new(0.0, 500.0),
+        }];
+        let mut root = Children::new(&scenario, 0);
+        root.expand(&scenario, 0, &beacon, &ellipses);
+        let straight = 1;
+        assert_eq!(root.range_sq_m2[straight], 0.0);
+        for remaining in 1..=4 {
+            let exact = exhaustive_value(
+                &scenario,
+                1,
+                remaining,
+                &root.beacons[straight],
+                root.ellipses_of(straight),
+            );
+            let lower = scenario.future_cost_lower_bound(
+                1,
+                remaining,
+                &root.beacons[straight],
+                root.ellipses_of(straight),
+                root.range_sq_of(straight),
+            );
+            let mut batched = vec![0.0; scenario.turns().len()];
+            scenario.children_lower_bounds(
+                1,
+                remaining,
+                &root.beacons,
+                &root.ellipses,
+                &root.range_sq_m2,
+                &mut batched,
+            );
+            for bound in [lower, batched[straight]] {
+                assert!(
+                    bound <= exact * (1.0 + 1e-12),
+                    "{remaining} steps: bound {bound} > exact {exact}"
+                );
+            }
+        }
+    }
 }

@@ -683,7 +683,8 @@ impl Scenario {
                 let first =
                     epsbar_sq_lower_bound_ratio(e.eps_sq_m2, e.epsbar_sq_m2, num, den) + alpha_tau;
                 // As `ellipse_lower_bound_into`'s loop for its last step.
-                let (num, den) = later_turn_sin_sq_ratio(e.axis + step.m, s, next, s);
+                let c = node_to_auv(e.axis, r_sq) + step.m;
+                let (num, den) = later_turn_sin_sq_ratio(c, s, next, s);
                 total += sigma_sq
                     + first
                     + sigma_sq
@@ -782,7 +783,7 @@ impl Scenario {
             return;
         }
         // c_k = a + m_0 + … + m_(k−1): the AUV at step t + k less the beacon at the node.
-        let mut c = axis + first.m;
+        let mut c = node_to_auv(axis, range_sq) + first.m;
         for k in 1..remaining {
             let step = &self.auv_step_m[(t + k) * self.n_auvs + j];
             let (num, den) = later_turn_sin_sq_ratio(c, k as f64 * s, step, s);
@@ -1010,6 +1011,17 @@ fn turn_sin_sq_bound_ratio(range_m: f64, delta_m: f64, perp_m: f64) -> (f64, f64
         (p_sq, below_den)
     } else {
         (delta_sq, range_sq)
+    }
+}
+
+/// The beacon-to-AUV vector a at a node from an AUV's `axis` and squared range: the axis, unless
+/// the range is zero, where the axis is the AUV's old one and a is zero.
+#[inline(always)]
+fn node_to_auv(axis: Vec2, range_sq: f64) -> Vec2 {
+    if range_sq > 0.0 {
+        axis
+    } else {
+        Vec2::zeros()
     }
 }
 
