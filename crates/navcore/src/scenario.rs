@@ -682,7 +682,8 @@ impl Scenario {
                 let (num, den) = self.first_turn_sin_sq_ratio(&runs, e.axis, r_sq, step.m);
                 let first =
                     epsbar_sq_lower_bound_ratio(e.eps_sq_m2, e.epsbar_sq_m2, num, den) + alpha_tau;
-                // As `ellipse_lower_bound_into`'s loop for its last step.
+                // Two steps, as `ellipse_lower_bound_into` takes them, unrolled: the most frequent
+                // bound (3 % fewer instructions than through its loop).
                 let c = node_to_auv(e.axis, r_sq) + step.m;
                 let (num, den) = later_turn_sin_sq_ratio(c, s, next, s);
                 total += sigma_sq
