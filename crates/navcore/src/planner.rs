@@ -158,20 +158,24 @@ impl Children {
         self.t = t + 1;
         self.allowed.clear();
         let plain = scenario.is_plain_paper();
-        for (i, turn) in scenario.turns().turns().iter().enumerate() {
-            let (to, range_sq) = (
-                &mut self.ellipses[i * n..(i + 1) * n],
-                &mut self.range_sq_m2[i * n..(i + 1) * n],
-            );
-            let (next, cost, violation) = if plain {
+        let children = scenario
+            .turns()
+            .turns()
+            .iter()
+            .zip(self.ellipses.chunks_exact_mut(n))
+            .zip(self.range_sq_m2.chunks_exact_mut(n))
+            .zip(&mut self.beacons)
+            .zip(&mut self.costs_m2)
+            .zip(&mut self.violations_m)
+            .enumerate();
+        for (i, (((((turn, to), range_sq), next), cost), violation)) in children {
+            let child = if plain {
                 scenario.transition_plain(t, beacon, turn, ellipses, to, range_sq)
             } else {
                 scenario.transition(t, beacon, turn, ellipses, to, range_sq)
             };
-            self.beacons[i] = next;
-            self.costs_m2[i] = cost;
-            self.violations_m[i] = violation;
-            if violation == 0.0 {
+            (*next, *cost, *violation) = child;
+            if child.2 == 0.0 {
                 self.allowed.push(i);
             }
         }
@@ -241,7 +245,7 @@ impl Children {
         for k in 1..order.len() {
             let i = order[k];
             let mut at = k;
-            while at > 0 && costs[order[at - 1]].total_cmp(&costs[i]).is_gt() {
+            while at > 0 && costs[order[at - 1]] > costs[i] {
                 order[at] = order[at - 1];
                 at -= 1;
             }
@@ -527,6 +531,7 @@ impl RootJob<'_> {
                 + scenario.future_cost_lower_bound(
                     t,
                     depth - 1,
+                    &root.beacons[i],
                     root.ellipses_of(i),
                     root.range_sq_of(i),
                 );
@@ -622,9 +627,12 @@ fn search(
     here.order_for_search(pv.first().copied());
     // Every child's bound in one loop, before any is searched: the bounds are chains of divisions
     // and square roots, which overlap when computed side by side.
-    if remaining == 2 && scenario.has_one_step_lower_bounds() {
-        scenario.one_step_lower_bounds(
+    let batched = scenario.has_children_lower_bounds();
+    if batched {
+        scenario.children_lower_bounds(
             node.t + 1,
+            remaining - 1,
+            &here.beacons,
             &here.ellipses,
             &here.range_sq_m2,
             &mut here.lower_m2,
@@ -635,6 +643,7 @@ fn search(
             here.lower_m2[i] = scenario.future_cost_lower_bound(
                 node.t + 1,
                 remaining - 1,
+                &here.beacons[i],
                 here.ellipses_of(i),
                 here.range_sq_of(i),
             );
@@ -649,6 +658,20 @@ fn search(
         let lower = reached_child + here.lower_m2[i];
         if exceeds(lower, limit) {
             continue;
+        }
+        // The batched one-step bounds are the quick ones: the full bound where they do not prune.
+        if batched && remaining == 2 {
+            let lower = reached_child
+                + scenario.future_cost_lower_bound(
+                    node.t + 1,
+                    1,
+                    &here.beacons[i],
+                    here.ellipses_of(i),
+                    here.range_sq_of(i),
+                );
+            if exceeds(lower, limit) {
+                continue;
+            }
         }
         let child_pv = match pv.split_first() {
             Some((&first, tail)) if first == i => tail,
@@ -730,9 +753,10 @@ mod tests {
     use crate::mission::Mission;
     use crate::plan::{plan_mission, SearchMethod};
 
-    /// The bounds the search prunes with (and the one-step bounds of a node's children at once) never
-    /// exceed the exact cost of the rest, on states of both paper missions (and the same states with
-    /// their ellipses stretched), 1–4 steps on, A = 5.
+    /// The bounds the search prunes with (and the bounds of a node's children at once: the same for
+    /// two steps or more, a looser one for one) never exceed the exact cost of the rest,
+    /// on states of both paper missions (and the same states with their ellipses stretched), 1–4
+    /// steps on, A = 5.
     #[test]
     fn the_lower_bound_is_admissible_on_the_paper_missions() {
         let missions = [
@@ -763,26 +787,22 @@ mod tests {
                         .collect();
                     let mut root = Children::new(&scenario, 0);
                     root.expand(&scenario, t, &plan.beacon[t], &ellipses);
-                    let mut one_step = vec![0.0; scenario.turns().len()];
-                    scenario.one_step_lower_bounds(
-                        t + 1,
-                        &root.ellipses,
-                        &root.range_sq_m2,
-                        &mut one_step,
-                    );
+                    // The children's bounds at once, for one to four steps.
+                    let batched: Vec<Vec<f64>> = (1..=4)
+                        .map(|remaining| {
+                            let mut out = vec![0.0; scenario.turns().len()];
+                            scenario.children_lower_bounds(
+                                t + 1,
+                                remaining,
+                                &root.beacons,
+                                &root.ellipses,
+                                &root.range_sq_m2,
+                                &mut out,
+                            );
+                            out
+                        })
+                        .collect();
                     for &i in &root.allowed {
-                        let exact = exhaustive_value(
-                            &scenario,
-                            t + 1,
-                            1,
-                            &root.beacons[i],
-                            root.ellipses_of(i),
-                        );
-                        assert!(
-                            one_step[i] <= exact * (1.0 + 1e-12),
-                            "t {t}, child {i}: one-step bound {} > exact {exact}",
-                            one_step[i]
-                        );
                         for remaining in 1..=4 {
                             let exact = exhaustive_value(
                                 &scenario,
@@ -794,6 +814,7 @@ mod tests {
                             let lower = scenario.future_cost_lower_bound(
                                 t + 1,
                                 remaining,
+                                &root.beacons[i],
                                 root.ellipses_of(i),
                                 root.range_sq_of(i),
                             );
@@ -801,6 +822,17 @@ mod tests {
                                 lower <= exact * (1.0 + 1e-12),
                                 "t {t}, child {i}, {remaining} steps: bound {lower} > exact {exact}"
                             );
+                            // The batched bound is the same for two steps or more, a looser one
+                            // for one.
+                            if let Some(batched) = batched.get(remaining - 1) {
+                                let same = (batched[i] - lower).abs() <= 1e-12 * lower;
+                                let looser = batched[i] <= lower * (1.0 + 1e-12);
+                                assert!(
+                                    if remaining >= 2 { same } else { looser },
+                                    "t {t}, child {i}, {remaining} steps: batched bound {} vs {lower}",
+                                    batched[i]
+                                );
+                            }
                             checked += 1;
                         }
                     }
@@ -808,5 +840,67 @@ mod tests {
             }
         }
         assert!(checked > 1000, "{checked} checks");
+    }
+
+    /// A child right on top of an AUV keeps the AUV's old axis at a zero range, so its axis is not
+    /// its bearing: the bounds must take the bearing as unknown and stay admissible.
+    #[test]
+    fn a_beacon_on_an_auv_is_bounded_admissibly() {
+        use crate::geometry::Vec2;
+        use crate::scenario::ScenarioParams;
+        let params = ScenarioParams {
+            tau_s: 10.0,
+            steps: 6,
+            range_sigma_m: 1.0,
+            alpha_m2_per_s: 0.1,
+            beacon_speed_mps: 2.0,
+            max_turn_rate_rad_per_s: 0.07,
+            actions: 3,
+            min_range_m: 0.0,
+            max_range_m: 1000.0,
+        };
+        // One AUV holding still at the origin; the beacon runs straight onto it.
+        let scenario = Scenario::from_positions(params, 1, vec![Vec2::zeros(); 7]);
+        let beacon = BeaconState::new(Vec2::new(-20.0, 0.0), 0.0);
+        let ellipses = [ErrorEllipse {
+            eps_sq_m2: 1.0,
+            epsbar_sq_m2: 50.0,
+            axis: Vec2::new(0.0, 500.0),
+        }];
+        let mut root = Children::new(&scenario, 0);
+        root.expand(&scenario, 0, &beacon, &ellipses);
+        let straight = 1;
+        assert_eq!(root.range_sq_m2[straight], 0.0);
+        for remaining in 1..=4 {
+            let exact = exhaustive_value(
+                &scenario,
+                1,
+                remaining,
+                &root.beacons[straight],
+                root.ellipses_of(straight),
+            );
+            let lower = scenario.future_cost_lower_bound(
+                1,
+                remaining,
+                &root.beacons[straight],
+                root.ellipses_of(straight),
+                root.range_sq_of(straight),
+            );
+            let mut batched = vec![0.0; scenario.turns().len()];
+            scenario.children_lower_bounds(
+                1,
+                remaining,
+                &root.beacons,
+                &root.ellipses,
+                &root.range_sq_m2,
+                &mut batched,
+            );
+            for bound in [lower, batched[straight]] {
+                assert!(
+                    bound <= exact * (1.0 + 1e-12),
+                    "{remaining} steps: bound {bound} > exact {exact}"
+                );
+            }
+        }
     }
 }

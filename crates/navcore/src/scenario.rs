@@ -52,6 +52,9 @@ pub struct Scenario {
     relative_step_m: Vec<f64>,
     /// AUV j's move from step t to t + 1, at `[t * n_auvs + j]`, for the bound.
     auv_step_m: Vec<AuvStep>,
+    /// cos δ for δ the largest turn, and whether δ ≥ π (any heading can be reached), for the bound.
+    max_turn_cos: f64,
+    turns_all_round: bool,
     /// AUV j receives the range of step t only when t ≡ j (mod this): 1 is every AUV at every step.
     range_turns: usize,
     /// The options beyond the paper (its defaults are the paper).
@@ -97,17 +100,20 @@ impl Scenario {
                 AuvStep {
                     m,
                     norm_m: norm,
-                    inv_norm_per_m: if norm > 0.0 { 1.0 / norm } else { 0.0 },
                     delta_m: beacon_step_m + norm,
                 }
             })
             .collect();
+        let turns = TurnSet::new(
+            params.actions,
+            params.max_turn_rate_rad_per_s * params.tau_s,
+        );
+        let largest_turn = turns.turns()[turns.len() - 1];
         Self {
             params,
-            turns: TurnSet::new(
-                params.actions,
-                params.max_turn_rate_rad_per_s * params.tau_s,
-            ),
+            max_turn_cos: largest_turn.rotation.x,
+            turns_all_round: largest_turn.angle_rad >= std::f64::consts::PI,
+            turns,
             n_auvs,
             sigma_sq_m2: params.range_sigma_m * params.range_sigma_m,
             alpha_tau_m2: params.alpha_m2_per_s * params.tau_s,
@@ -472,9 +478,11 @@ impl Scenario {
             if r_sq < min_sq || r_sq > max_sq {
                 violation += self.violation_m(r_sq.sqrt());
             }
-            *new = old.after_range(beacon_to_auv, self.sigma_sq_m2, self.alpha_tau_m2);
+            // Summed from the register, not read back from `new`.
+            let after = old.after_range(beacon_to_auv, self.sigma_sq_m2, self.alpha_tau_m2);
+            cost += after.cost_m2();
+            *new = after;
             *range_sq = r_sq;
-            cost += new.cost_m2();
         }
         (next, cost, violation)
     }
@@ -551,7 +559,8 @@ impl Scenario {
     }
 
     /// A lower bound on the cost of the `remaining` steps after step `t`, from a node where the AUVs are
-    /// at squared ranges `range_sq_m2` from the beacon with `ellipses`, whatever the beacon does.
+    /// at squared ranges `range_sq_m2` from the beacon in `beacon` with `ellipses`, whatever turns the
+    /// beacon takes.
     ///
     /// Over one step an AUV moves at most Δ = τ s_B + |x_j(t+1) − x_j(t)| relative to the beacon, so from a
     /// range r its bearing turns by at most asin(Δ / r): sin²γ ≤ S = (Δ / r)² (or 1 when Δ ≥ r). Eq. 4 is
@@ -569,52 +578,119 @@ impl Scenario {
         &self,
         t: usize,
         remaining: usize,
+        beacon: &BeaconState,
         ellipses: &[ErrorEllipse],
         range_sq_m2: &[f64],
     ) -> f64 {
         if !self.paper_objective {
-            return self.future_cost_lower_bound_with_options(t, remaining, ellipses, range_sq_m2);
+            return self.future_cost_lower_bound_with_options(
+                t,
+                remaining,
+                beacon,
+                ellipses,
+                range_sq_m2,
+            );
         }
         if self.range_turns > 1 {
             return self.future_cost_lower_bound_taking_turns(t, remaining, ellipses, range_sq_m2);
         }
+        let runs = self.next_runs(beacon);
         let mut total = 0.0;
         for (j, (ellipse, &range_sq)) in ellipses.iter().zip(range_sq_m2).enumerate() {
-            self.ellipse_lower_bound_into(t, remaining, j, ellipse, range_sq, &mut total);
+            self.ellipse_lower_bound_into(t, remaining, j, &runs, ellipse, range_sq, &mut total);
         }
         total
     }
 
-    /// Whether [`Self::one_step_lower_bounds`] applies: the paper's objective, every AUV ranged at
+    /// What the first step of [`Self::ellipse_lower_bound_into`] needs of the beacon in `beacon`:
+    /// its run s u over the next step for u at either end of its turns.
+    #[inline(always)]
+    fn next_runs(&self, beacon: &BeaconState) -> NextRuns {
+        let turns = self.turns.turns();
+        let run = |turn: &Turn| {
+            crate::geometry::rotate(beacon.heading, turn.rotation) * self.beacon_step_m
+        };
+        NextRuns {
+            heading: beacon.heading,
+            clockwise: run(&turns[0]),
+            anticlockwise: run(&turns[turns.len() - 1]),
+        }
+    }
+
+    /// Whether [`Self::children_lower_bounds`] applies: the paper's objective, every AUV ranged at
     /// every step.
     #[inline]
-    pub(crate) fn has_one_step_lower_bounds(&self) -> bool {
+    pub(crate) fn has_children_lower_bounds(&self) -> bool {
         self.paper_objective && self.range_turns == 1
     }
 
-    /// [`Self::future_cost_lower_bound`] for one step (`remaining` = 1) of each of the children of
-    /// a node at once (child i's ellipses `ellipses[i * N..(i + 1) * N]`, likewise its squared
-    /// ranges, at step `t`), into `out[i]`: the same bound, without branches, so that the
-    /// children's chains of square roots and divisions overlap. Only when
-    /// [`Self::has_one_step_lower_bounds`].
-    pub(crate) fn one_step_lower_bounds(
+    /// [`Self::future_cost_lower_bound`] for `remaining` ≥ 1 steps of each of the children of a
+    /// node at once (child i's beacon `beacons[i]`, its ellipses `ellipses[i * N..(i + 1) * N]`,
+    /// likewise its squared ranges, at step `t`), into `out[i]`: the same bound for two steps or
+    /// more, and for one a looser and cheaper one, which takes the beacon's next heading as free
+    /// (both tangents of [`Self::first_turn_sin_sq_ratio`] reachable: sin²γ ≤ sin²(α' + β)), for
+    /// the search to refine where it does not prune (it prunes most children of a node two steps
+    /// from the leaves). Side by side, so that the children's chains of square roots and divisions
+    /// overlap (they are most of the search's time, and one chain alone leaves the processor
+    /// waiting). Only when [`Self::has_children_lower_bounds`].
+    pub(crate) fn children_lower_bounds(
         &self,
         t: usize,
+        remaining: usize,
+        beacons: &[BeaconState],
         ellipses: &[ErrorEllipse],
         range_sq_m2: &[f64],
         out: &mut [f64],
     ) {
         let n = self.n_auvs;
         let steps = &self.auv_step_m[t * n..(t + 1) * n];
+        // The second step's moves (unused, and perhaps past the mission's end, for one step).
+        let next_steps = self
+            .auv_step_m
+            .get((t + 1) * n..(t + 2) * n)
+            .unwrap_or(steps);
         let (s, sigma_sq, alpha_tau) = (self.beacon_step_m, self.sigma_sq_m2, self.alpha_tau_m2);
-        for ((out, ellipses), range_sq) in out
+        for (((out, beacon), ellipses), range_sq) in out
             .iter_mut()
+            .zip(beacons)
             .zip(ellipses.chunks_exact(n))
             .zip(range_sq_m2.chunks_exact(n))
         {
+            if remaining == 1 {
+                let mut total = 0.0;
+                for ((e, &r_sq), step) in ellipses.iter().zip(range_sq).zip(steps) {
+                    let (num, den) = any_heading_turn_sin_sq_ratio(e.axis, r_sq, step.m, s);
+                    total += sigma_sq
+                        + epsbar_sq_lower_bound_ratio(e.eps_sq_m2, e.epsbar_sq_m2, num, den)
+                        + alpha_tau;
+                }
+                *out = total;
+                continue;
+            }
+            let runs = self.next_runs(beacon);
             let mut total = 0.0;
-            for ((e, &big_r), step) in ellipses.iter().zip(range_sq).zip(steps) {
-                total += sigma_sq + one_step_epsbar_sq_lower_bound(e, big_r, step, s, alpha_tau);
+            if remaining > 2 {
+                for (j, (e, &r_sq)) in ellipses.iter().zip(range_sq).enumerate() {
+                    self.ellipse_lower_bound_into(t, remaining, j, &runs, e, r_sq, &mut total);
+                }
+                *out = total;
+                continue;
+            }
+            for (((e, &r_sq), step), next) in
+                ellipses.iter().zip(range_sq).zip(steps).zip(next_steps)
+            {
+                let (num, den) = self.first_turn_sin_sq_ratio(&runs, e.axis, r_sq, step.m);
+                let first =
+                    epsbar_sq_lower_bound_ratio(e.eps_sq_m2, e.epsbar_sq_m2, num, den) + alpha_tau;
+                // Two steps, as `ellipse_lower_bound_into` takes them, unrolled: the most frequent
+                // bound (3 % fewer instructions than through its loop).
+                let c = node_to_auv(e.axis, r_sq) + step.m;
+                let (num, den) = later_turn_sin_sq_ratio(c, s, next, s);
+                total += sigma_sq
+                    + first
+                    + sigma_sq
+                    + epsbar_sq_lower_bound_ratio(sigma_sq, first, num, den)
+                    + alpha_tau;
             }
             *out = total;
         }
@@ -628,9 +704,11 @@ impl Scenario {
         &self,
         t: usize,
         remaining: usize,
+        beacon: &BeaconState,
         ellipses: &[ErrorEllipse],
         range_sq_m2: &[f64],
     ) -> f64 {
+        let runs = self.next_runs(beacon);
         let mut total = 0.0;
         for (j, (ellipse, &range_sq)) in ellipses.iter().zip(range_sq_m2).enumerate() {
             let one = match self.options.model {
@@ -641,7 +719,9 @@ impl Scenario {
                             t, remaining, j, ellipse, range_sq, &mut one,
                         );
                     } else {
-                        self.ellipse_lower_bound_into(t, remaining, j, ellipse, range_sq, &mut one);
+                        self.ellipse_lower_bound_into(
+                            t, remaining, j, &runs, ellipse, range_sq, &mut one,
+                        );
                     }
                     one
                 }
@@ -659,30 +739,31 @@ impl Scenario {
     /// Adds AUV `j`'s part of [`Self::future_cost_lower_bound`] for the ellipse model, every AUV
     /// ranged at every step, to `total`.
     ///
-    /// The bound on the turn of the bearing is tighter than Δ / r where the AUV's own move is known.
-    /// Every AUV was ranged at the node's step, so `ellipse.axis` is the beacon-to-AUV vector b there
-    /// (range r = |b|; a zero b is taken as r = 0, which bounds nothing). Over one step b becomes
-    /// b + d with d = m − s u: m = x_j(t+1) − x_j(t) the AUV's move (known), s = τ s_B and u the
-    /// beacon's unit heading (unknown). With e = b / r and d = ρ e + p e⊥: |d| ≤ Δ = s + |m|,
-    /// |p| ≤ P = |e × m| + s, and sin γ = |p| / |b + d| = |p| / √((r + ρ)² + p²) ≤ |p| / √((r −
-    /// √(Δ² − p²))² + p²) =: f(|p|) when r > Δ. f rises on [0, p*] to its maximum Δ / r at the
-    /// tangent p* = Δ √(1 − Δ²/r²) and falls after it, so sin²γ ≤ f(P)² = P² / (r² + Δ² − 2r√(Δ² −
-    /// P²)) when P < p*, and ≤ Δ²/r² otherwise.
+    /// The first step's turn of the bearing is bounded exactly for a beacon that may take any turn
+    /// within its largest, ±δ. Every AUV was ranged at the node's step, so `ellipse.axis` is the
+    /// beacon-to-AUV vector a there (range r = |a|; a zero a, where the old axis was kept, bounds
+    /// nothing). Over one step the vector becomes b = c − s u: c = a + m with m = x_j(t+1) − x_j(t)
+    /// the AUV's move (known), s = τ s_B and u the beacon's unit heading after its turn, within δ
+    /// of its heading h (`beacon.heading`; every turn of the decision set is). b lies on the circle
+    /// of radius s about c; when |c| > s its direction, seen from c's, rises monotonically from its
+    /// least (−β, β = asin(s / |c|), at the tangent from the origin) to its largest (+β, the other
+    /// tangent) and falls back around the circle, so over the arc of reachable u it spans an
+    /// interval whose ends are the tangents' bearings where their u can be reached and otherwise
+    /// the bearings at the ends of the arc. The interval is narrower than π, so sin² of its angle
+    /// from a is largest at one of its ends unless a perpendicular to a lies inside it, where it is
+    /// 1 ([`Self::first_turn_sin_sq_ratio`]).
     ///
-    /// At later steps the bearing e is no longer known, but it has turned by at most Θ, the sum of
-    /// the earlier steps' bounds on γ (each < π/2, as r > Δ): with ψ ∈ [0, π/2] the angle between the
-    /// node's bearing and the line of m, |e × m| ≤ |m| sin(ψ + Θ) while ψ + Θ ≤ π/2, and ≤ |m| once
-    /// it is beyond (or once a step bounds nothing). Θ is carried as (sin Θ, cos Θ).
-    ///
-    /// The range after a step: |b + d| ≥ e · (b + d) = r + e · m − s e · u ≥ r + e · m − s, and with
-    /// ψ' ∈ [0, π] the angle between the node's bearing and m, e · m ≥ |m| cos(ψ' + Θ) while
-    /// ψ' + Θ ≤ π (else −|m|): r − Δ when nothing better is known.
-    #[inline]
+    /// At a later step k the bearing is no longer known, but the AUV's positions are, and the
+    /// beacon has run at most k s since the node: [`later_turn_sin_sq_ratio`] bounds the turn from
+    /// them alone, so that no step's bound waits on the one before it.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
     fn ellipse_lower_bound_into(
         &self,
         t: usize,
         remaining: usize,
         j: usize,
+        runs: &NextRuns,
         ellipse: &ErrorEllipse,
         range_sq: f64,
         total: &mut f64,
@@ -692,98 +773,89 @@ impl Scenario {
         if remaining == 0 {
             return;
         }
-        let mut range_m = range_sq.sqrt();
         let s = self.beacon_step_m;
-        let at = t * self.n_auvs + j;
-        let first = &self.auv_step_m[at];
-        let delta_m = first.delta_m;
-        if range_m <= delta_m {
-            // Nothing bounds the first turn, nor (Θ unbounded) the later ones' AUV parts.
-            for k in 0..remaining {
-                let at = (t + k) * self.n_auvs + j;
-                let delta_m = self.relative_step_m[at];
-                let sin_sq_max = turn_sin_sq_bound(range_m, delta_m, delta_m);
-                epsbar_sq = epsbar_sq_lower_bound(eps_sq, epsbar_sq, sin_sq_max, self.alpha_tau_m2);
-                eps_sq = self.sigma_sq_m2;
-                *total += eps_sq + epsbar_sq;
-                range_m = (range_m - delta_m).max(0.0);
-            }
-            return;
-        }
-        // The first step: the bearing is the node's, e = axis / r (Θ = 0).
         let axis = ellipse.axis;
-        let m = first.m;
-        // [`turn_sin_sq_bound`] multiplied through by r² (|axis| = r), to save divisions on the
-        // hottest path: with P r = |axis × m| + s r and q r = r √(Δ² − P²) = √(Δ² r² − (P r)²),
-        // sin²γ ≤ (P r)² / (r² (r² + Δ² − 2 q r)) below the tangent, Δ² / r² beyond it.
-        let p_r = axis.perp(&m).abs() + s * range_m;
-        let p_r_sq = p_r * p_r;
-        let delta_sq = delta_m * delta_m;
-        let (num, den) = if p_r < delta_m * range_m && p_r_sq < delta_sq * (range_sq - delta_sq) {
-            let q_r = (delta_sq * range_sq - p_r_sq).max(0.0).sqrt();
-            (p_r_sq, range_sq * (range_sq + delta_sq - 2.0 * q_r))
-        } else {
-            (delta_sq, range_sq)
-        };
-        // `epsbar_sq_lower_bound` with sin²γ = num / den, multiplied through by den.
-        epsbar_sq = if epsbar_sq > eps_sq {
-            eps_sq * epsbar_sq * den / (eps_sq * den + (epsbar_sq - eps_sq) * num)
-        } else {
-            eps_sq * epsbar_sq / eps_sq
-        } + self.alpha_tau_m2;
+        let first = &self.auv_step_m[t * self.n_auvs + j];
+        let (num, den) = self.first_turn_sin_sq_ratio(runs, axis, range_sq, first.m);
+        epsbar_sq = epsbar_sq_lower_bound_ratio(eps_sq, epsbar_sq, num, den) + self.alpha_tau_m2;
         eps_sq = self.sigma_sq_m2;
         *total += eps_sq + epsbar_sq;
         if remaining == 1 {
             return;
         }
-        let sin_sq_max = num / den;
-        let inv_node_range_m = 1.0 / range_m;
-        let auv_radial_m = axis.dot(&m) * inv_node_range_m;
-        // (sin Θ, cos Θ); None once Θ may reach π/2.
-        let mut theta = turned_by(Some((0.0, 1.0)), sin_sq_max);
-        range_m = (range_m + auv_radial_m - s).max(0.0);
+        // c_k = a + m_0 + … + m_(k−1): the AUV at step t + k less the beacon at the node.
+        let mut c = node_to_auv(axis, range_sq) + first.m;
         for k in 1..remaining {
             let step = &self.auv_step_m[(t + k) * self.n_auvs + j];
-            let (m, m_norm, inv_m_norm, delta_m) =
-                (step.m, step.norm_m, step.inv_norm_per_m, step.delta_m);
-            // Bounds on |e × m| and on e · m (from below) for the bearing e at this step.
-            let (auv_perp_m, auv_radial_m) = match theta {
-                Some((sin_t, cos_t)) if m_norm > 0.0 => {
-                    // ψ ∈ [0, π], the angle between the node's bearing and m.
-                    let scale = inv_node_range_m * inv_m_norm;
-                    let sin_psi = (axis.perp(&m).abs() * scale).min(1.0);
-                    let cos_psi = (axis.dot(&m) * scale).clamp(-1.0, 1.0);
-                    let cos_psi_abs = cos_psi.abs();
-                    let perp = if cos_psi_abs * cos_t - sin_psi * sin_t > 0.0 {
-                        m_norm * (sin_psi * cos_t + cos_psi_abs * sin_t).min(1.0)
-                    } else {
-                        m_norm
-                    };
-                    // cos(ψ + Θ) while ψ + Θ ≤ π, else −1.
-                    let radial = if sin_psi * cos_t + cos_psi * sin_t >= 0.0 {
-                        m_norm * (cos_psi * cos_t - sin_psi * sin_t).max(-1.0)
-                    } else {
-                        -m_norm
-                    };
-                    (perp, radial)
-                }
-                Some(_) => (0.0, 0.0),
-                None => (m_norm, -m_norm),
-            };
-            let (num, den) = turn_sin_sq_bound_ratio(range_m, delta_m, auv_perp_m + s);
-            epsbar_sq = if epsbar_sq > eps_sq {
-                eps_sq * epsbar_sq * den / (eps_sq * den + (epsbar_sq - eps_sq) * num)
-            } else {
-                eps_sq * epsbar_sq / eps_sq
-            } + self.alpha_tau_m2;
+            let (num, den) = later_turn_sin_sq_ratio(c, k as f64 * s, step, s);
+            epsbar_sq =
+                epsbar_sq_lower_bound_ratio(eps_sq, epsbar_sq, num, den) + self.alpha_tau_m2;
             eps_sq = self.sigma_sq_m2;
             *total += eps_sq + epsbar_sq;
-            if k + 1 == remaining {
-                break;
-            }
-            theta = turned_by(theta, num / den);
-            // |b + d| ≥ e · (b + d) = r + e · m − s e · u.
-            range_m = (range_m + auv_radial_m - s).max(0.0);
+            c += step.m;
+        }
+    }
+
+    /// [`Self::ellipse_lower_bound_into`]'s first turn bound from the node's beacon-to-AUV vector
+    /// `axis` = a (squared length `range_sq`), the AUV's move `m` and the beacon's next runs, without
+    /// branches (so that the bounds of a node's children overlap). With c = a + m and q = √(|c|² −
+    /// s²), the bearing b = c − s u is at a tangent of the circle about c for u = (s c ± q c⊥) / |c|²,
+    /// along q c ∓ s c⊥; such a u is within the turns of the heading h when u · h ≥ cos δ. The
+    /// bearings at the ends of the interval are the tangents' where they can be reached, else the
+    /// bearing of the end of the turns that lies further that way (compared by tan, (c × b) / (c · b),
+    /// c · b > 0 as |c| > s). sin²γ is (a × b)² / (r² |b|²) at the end where it is larger, or 1 when
+    /// a · b changes sign between the ends (a perpendicular lies between them), or when r = 0 or
+    /// |c| ≤ s.
+    #[inline(always)]
+    fn first_turn_sin_sq_ratio(
+        &self,
+        runs: &NextRuns,
+        axis: Vec2,
+        range_sq: f64,
+        m: Vec2,
+    ) -> (f64, f64) {
+        let s = self.beacon_step_m;
+        let c = axis + m;
+        let c_sq = c.norm_squared();
+        let s_sq = s * s;
+        let q = (c_sq - s_sq).max(0.0).sqrt();
+        let c_perp = Vec2::new(-c.y, c.x);
+        let (c_dot_h, c_cross_h) = (c.dot(&runs.heading), c.perp(&runs.heading));
+        let reach = c_sq * self.max_turn_cos;
+        // The tangent turning the bearing clockwise (offset −β from c), and anticlockwise (+β).
+        let clockwise_tangent = self.turns_all_round || s * c_dot_h + q * c_cross_h >= reach;
+        let anticlockwise_tangent = self.turns_all_round || s * c_dot_h - q * c_cross_h >= reach;
+        let (end_cw, end_acw) = (c - runs.clockwise, c - runs.anticlockwise);
+        // Whether end_cw's offset from c is anticlockwise of end_acw's.
+        let cw_further_anticlockwise =
+            c.perp(&end_cw) * c.dot(&end_acw) > c.perp(&end_acw) * c.dot(&end_cw);
+        let (end_low, end_high) = if cw_further_anticlockwise {
+            (end_acw, end_cw)
+        } else {
+            (end_cw, end_acw)
+        };
+        let low = if clockwise_tangent {
+            c * q - c_perp * s
+        } else {
+            end_low
+        };
+        let high = if anticlockwise_tangent {
+            c * q + c_perp * s
+        } else {
+            end_high
+        };
+        let (cross_low, dot_low) = (axis.perp(&low), axis.dot(&low));
+        let (cross_high, dot_high) = (axis.perp(&high), axis.dot(&high));
+        let (num_low, den_low) = (cross_low * cross_low, range_sq * low.norm_squared());
+        let (num_high, den_high) = (cross_high * cross_high, range_sq * high.norm_squared());
+        let low_larger = num_low * den_high >= num_high * den_low;
+        let bounded = range_sq > 0.0 && c_sq > s_sq && dot_low * dot_high > 0.0;
+        if !bounded {
+            (1.0, 1.0)
+        } else if low_larger {
+            (num_low, den_low)
+        } else {
+            (num_high, den_high)
         }
     }
 
@@ -877,105 +949,107 @@ struct AuvStep {
     m: Vec2,
     /// |m|.
     norm_m: f64,
-    /// 1 / |m|, 0 when m = 0.
-    inv_norm_per_m: f64,
     /// Δ = τ s_B + |m| (as `relative_step_m`).
     delta_m: f64,
 }
 
-/// The first step of [`Scenario::ellipse_lower_bound_into`] (ε̄² after it), without branches: the
-/// turn bound as num / den (r² times [`turn_sin_sq_bound`]'s, or 1 / 1 when r ≤ Δ), then eq. 4's
-/// bound multiplied through by den.
+/// The beacon's run s u over the next step for u at either end of its turns from `heading`.
+#[derive(Clone, Copy)]
+struct NextRuns {
+    heading: Vec2,
+    clockwise: Vec2,
+    anticlockwise: Vec2,
+}
+
+/// The first step's bound on sin²γ of [`Scenario::ellipse_lower_bound_into`] for a beacon that may
+/// head anywhere (b anywhere on the circle of radius `s` about c = a + m), as a ratio num / den:
+/// with α' = min(α, π − α) for α the angle between a and c, and β = asin(s / |c|),
+/// sin²(α' + β) = (|a × c| √(|c|² − s²) + |a · c| s)² / (r² |c|⁴) while α' + β < π/2, else 1 / 1
+/// (and when r = 0 or |c| ≤ s). Without branches.
 #[inline(always)]
-fn one_step_epsbar_sq_lower_bound(
-    e: &ErrorEllipse,
-    range_sq: f64,
-    step: &AuvStep,
-    s: f64,
-    alpha_tau: f64,
-) -> f64 {
-    let r = range_sq.sqrt();
-    let delta = step.delta_m;
-    let delta_sq = delta * delta;
-    let p_r = e.axis.perp(&step.m).abs() + s * r;
-    let p_r_sq = p_r * p_r;
-    let q_r = (delta_sq * range_sq - p_r_sq).max(0.0).sqrt();
-    let below_tangent = p_r < delta * r && p_r_sq < delta_sq * (range_sq - delta_sq);
-    let bounded = r > delta;
-    let num = if !bounded {
-        1.0
-    } else if below_tangent {
-        p_r_sq
+fn any_heading_turn_sin_sq_ratio(axis: Vec2, range_sq: f64, m: Vec2, s: f64) -> (f64, f64) {
+    let c = axis + m;
+    let c_sq = c.norm_squared();
+    let cross = axis.perp(&m).abs();
+    let dot = axis.dot(&c).abs();
+    let s_sq = s * s;
+    let q = (c_sq - s_sq).max(0.0).sqrt();
+    let sin_scaled = cross * q + dot * s;
+    if range_sq > 0.0 && c_sq > s_sq && dot * q > cross * s {
+        (sin_scaled * sin_scaled, range_sq * c_sq * c_sq)
     } else {
-        delta_sq
-    };
-    let den = if !bounded {
-        1.0
-    } else if below_tangent {
-        range_sq * (range_sq + delta_sq - 2.0 * q_r)
-    } else {
-        range_sq
-    };
-    let (eps_sq, epsbar_sq) = (e.eps_sq_m2, e.epsbar_sq_m2);
+        (1.0, 1.0)
+    }
+}
+
+/// [`epsbar_sq_lower_bound`] without ατ, for sin²γ ≤ num / den, multiplied through by den (no
+/// division for the ratio).
+#[inline(always)]
+fn epsbar_sq_lower_bound_ratio(eps_sq: f64, epsbar_sq: f64, num: f64, den: f64) -> f64 {
     let d = if epsbar_sq > eps_sq {
         eps_sq * den + (epsbar_sq - eps_sq) * num
     } else {
         eps_sq * den
     };
-    eps_sq * epsbar_sq * den / d + alpha_tau
+    eps_sq * epsbar_sq * den / d
 }
 
-/// The bound on sin²γ of [`Scenario::ellipse_lower_bound_into`] for one step from a range (at least)
-/// `range_m`, the relative move at most `delta_m` long and its part across the bearing at most
-/// `perp_m` (≤ `delta_m`): P² / (r² + Δ² − 2r√(Δ² − P²)) below the tangent, (Δ / r)² beyond it, and 1
-/// when r ≤ Δ.
-#[inline]
-fn turn_sin_sq_bound(range_m: f64, delta_m: f64, perp_m: f64) -> f64 {
-    if range_m <= delta_m {
-        return 1.0;
-    }
-    let tangent = (delta_m / range_m).powi(2);
-    let p_sq = perp_m * perp_m;
-    let delta_sq = delta_m * delta_m;
-    if perp_m < delta_m && p_sq < delta_sq - delta_sq * tangent {
-        let denom =
-            range_m * range_m + delta_sq - 2.0 * range_m * (delta_sq - p_sq).max(0.0).sqrt();
-        (p_sq / denom).min(tangent)
-    } else {
-        tangent
-    }
-}
-
-/// [`turn_sin_sq_bound`] as a ratio num / den (no division): (P², r² + Δ² − 2r√(Δ² − P²)) below
-/// the tangent, (Δ², r²) beyond it, (1, 1) when r ≤ Δ.
-#[inline]
+/// The bound on sin²γ of [`Scenario::ellipse_lower_bound_into`] for a later step from a range (at
+/// least) `range_m`, the relative move at most `delta_m` long and its part across the bearing at
+/// most `perp_m` (≤ `delta_m`), as a ratio num / den (no division): (P², r² + Δ² − 2r√(Δ² − P²))
+/// below the tangent, (Δ², r²) beyond it, (1, 1) when r ≤ Δ.
+/// Without branches.
+#[inline(always)]
 fn turn_sin_sq_bound_ratio(range_m: f64, delta_m: f64, perp_m: f64) -> (f64, f64) {
-    if range_m <= delta_m {
-        return (1.0, 1.0);
-    }
     let range_sq = range_m * range_m;
     let p_sq = perp_m * perp_m;
     let delta_sq = delta_m * delta_m;
-    if perp_m < delta_m && p_sq * range_sq < delta_sq * (range_sq - delta_sq) {
-        let denom = range_sq + delta_sq - 2.0 * range_m * (delta_sq - p_sq).max(0.0).sqrt();
-        (p_sq, denom)
+    let below_tangent = perp_m < delta_m && p_sq * range_sq < delta_sq * (range_sq - delta_sq);
+    let below_den = range_sq + delta_sq - 2.0 * range_m * (delta_sq - p_sq).max(0.0).sqrt();
+    if range_m <= delta_m {
+        (1.0, 1.0)
+    } else if below_tangent {
+        (p_sq, below_den)
     } else {
         (delta_sq, range_sq)
     }
 }
 
-/// (sin, cos) of Θ + γ with sin²γ ≤ `sin_sq_max`, or None when Θ was unbounded or Θ + γ may reach
-/// π/2.
-#[inline]
-fn turned_by(theta: Option<(f64, f64)>, sin_sq_max: f64) -> Option<(f64, f64)> {
-    match theta {
-        Some((sin_t, cos_t)) if sin_sq_max < 1.0 => {
-            let (sin_g, cos_g) = (sin_sq_max.sqrt(), (1.0 - sin_sq_max).sqrt());
-            let cos_next = cos_t * cos_g - sin_t * sin_g;
-            (cos_next > 0.0).then_some((sin_t * cos_g + cos_t * sin_g, cos_next))
-        }
-        _ => None,
+/// The beacon-to-AUV vector a at a node from an AUV's `axis` and squared range: the axis, unless
+/// the range is zero, where the axis is the AUV's old one and a is zero.
+#[inline(always)]
+fn node_to_auv(axis: Vec2, range_sq: f64) -> Vec2 {
+    if range_sq > 0.0 {
+        axis
+    } else {
+        Vec2::zeros()
     }
+}
+
+/// The bound on sin²γ at a later step k ≥ 1 of [`Scenario::ellipse_lower_bound_into`] as a ratio
+/// num / den, from `c` = c_k = a + m_0 + … + m_(k−1), the AUV at step t + k less the beacon at
+/// the node (known), `reach` = k s, how far the beacon may have run since, the step's AUV move
+/// `step` and the beacon's run `s`. The bearing before the step is b = c − D with |D| ≤ k s, so
+/// |b| ≥ |c| − k s and its direction e is within ω = asin(k s / |c|) of c's: with ψ ∈ [0, π/2]
+/// the angle between c and the line of m, |e × m| ≤ |m| sin(ψ + ω) = (|c × m| cos ω + |c · m|
+/// sin ω) / |c| while ψ + ω < π/2, else ≤ |m|. Over the step b becomes b + d, d = m − s u = ρ e +
+/// p e⊥, |d| ≤ Δ = s + |m| and |p| ≤ P = |e × m| + s; from a range r > Δ, sin γ = |p| / √((r +
+/// ρ)² + p²) ≤ |p| / √((r − √(Δ² − p²))² + p²) =: f(|p|). f rises on [0, p*] to its maximum Δ / r
+/// at the tangent p* = Δ √(1 − Δ²/r²) and falls after it, so sin²γ ≤ f(P)² = P² / (r² + Δ² −
+/// 2r√(Δ² − P²)) when P < p*, (Δ / r)² otherwise, and 1 when r ≤ Δ. Without branches.
+#[inline(always)]
+fn later_turn_sin_sq_ratio(c: Vec2, reach: f64, step: &AuvStep, s: f64) -> (f64, f64) {
+    let c_norm = c.norm();
+    let inv_c = 1.0 / c_norm;
+    let sin_w = (reach * inv_c).min(1.0);
+    let cos_w = (1.0 - sin_w * sin_w).sqrt();
+    let (cross, dot) = (c.perp(&step.m).abs(), c.dot(&step.m).abs());
+    let auv_perp_m = if sin_w < 1.0 && dot * cos_w - cross * sin_w > 0.0 {
+        ((cross * cos_w + dot * sin_w) * inv_c).min(step.norm_m)
+    } else {
+        step.norm_m
+    };
+    turn_sin_sq_bound_ratio((c_norm - reach).max(0.0), step.delta_m, auv_perp_m + s)
 }
 
 /// The least ε̄'² of eq. 4 over a bearing turned by γ with sin²γ ≤ `sin_sq_max`, from ε² and ε̄²: when
