@@ -42,7 +42,8 @@ pub enum RolloutPolicy {
     Straight,
     /// At each rollout step, the one of the A turns whose step costs least (model cost plus the
     /// constraint cost, so a turn that keeps the constraints wins over one that breaks them; the
-    /// lowest turn on a tie): A times the work of `straight`.
+    /// lowest turn on a tie, costs within [`GREEDY_TIE_RELATIVE`] of each other counting as one):
+    /// A times the work of `straight`.
     Greedy,
 }
 
@@ -138,6 +139,12 @@ impl FromStr for Objective {
 
 /// The longest cost-to-go rollout accepted (steps): the study found 16 best, 24 and 32 worse.
 pub const MAX_COST_TO_GO_STEPS: usize = 256;
+
+/// In the greedy rollout, a turn replaces the cheapest one found so far only if its step costs less
+/// by more than this fraction. Costs that are equal in exact arithmetic (a step whose cost does not
+/// depend on the turn: AUVs taking turns, a step that ranges none) differ in their last bits, and
+/// rounding must not choose the rollout's path: the lowest such turn wins.
+pub const GREEDY_TIE_RELATIVE: f64 = 1e-9;
 
 /// The cost of violating a constraint, per metre outside [Dmin, Dmax] or a geofence, in each step of
 /// the cost-to-go rollout and (with a cost-to-go) of the tree (m² per m): the study.

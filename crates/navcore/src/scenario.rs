@@ -6,6 +6,7 @@ use crate::ellipse::ErrorEllipse;
 use crate::geometry::Vec2;
 use crate::options::{
     ErrorModel, Objective, PlanningOptions, RolloutPolicy, CONSTRAINT_COST_M2_PER_M,
+    GREEDY_TIE_RELATIVE,
 };
 use crate::survey::SurveyPath;
 
@@ -258,7 +259,10 @@ impl Scenario {
                         let next = state.after(turn, self.beacon_step_m);
                         trial.copy_from_slice(models);
                         let cost = self.rollout_step(t + k, next.position_m, trial);
-                        if cost < least.0 {
+                        // The first turn is taken; a later one if it is cheaper beyond a tie.
+                        if least.0.is_infinite()
+                            || cost < least.0 - GREEDY_TIE_RELATIVE * least.0.abs()
+                        {
                             least = (cost, next);
                             best.copy_from_slice(trial);
                         }

@@ -10,7 +10,7 @@ use navcore::beacon::{BeaconState, Turn};
 use navcore::ellipse::ErrorEllipse;
 use navcore::options::{
     ErrorModel, Geofence, GeofenceKind, Objective, PlanningOptions, RolloutPolicy,
-    CONSTRAINT_COST_M2_PER_M,
+    CONSTRAINT_COST_M2_PER_M, GREEDY_TIE_RELATIVE,
 };
 use navcore::plan::{plan_mission, SearchMethod};
 use navcore::planner::{decide_exhaustive, Planner, Strategy};
@@ -183,7 +183,8 @@ impl Brute<'_> {
         let mut beacon = *beacon;
         let mut total = 0.0;
         for i in 1..=k {
-            // Straight on, or each turn tried and the cheapest step taken (the first on a tie).
+            // Straight on, or each turn tried and the cheapest step taken (the first on a tie, costs
+            // within GREEDY_TIE_RELATIVE of the cheapest so far counting as ties).
             let turns: Vec<_> = match self.o.cost_to_go_policy {
                 RolloutPolicy::Straight => vec![beacon.after(&STRAIGHT_ON, step_m)],
                 RolloutPolicy::Greedy => self
@@ -206,7 +207,7 @@ impl Brute<'_> {
                 .fold(
                     None,
                     |best: Option<(f64, BeaconState, Vec<State>)>, c| match best {
-                        Some(b) if b.0 <= c.0 => Some(b),
+                        Some(b) if c.0 >= b.0 - GREEDY_TIE_RELATIVE * b.0.abs() => Some(b),
                         _ => Some(c),
                     },
                 )
