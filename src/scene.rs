@@ -8,8 +8,9 @@
 //! - `estimate/<auv>`: each localizer's estimate (green) and its 1-σ error ellipse, from the estimate's
 //!   covariance;
 //! - `beacon-path/<n>`: the beacon's path, one segment per truth after the first, kept for good;
-//! - `ping/<seq>`: each ping as rays from where the beacon sent it to every AUV's true position then,
-//!   shown for [`PING_SHOWN_S`] of mission time.
+//! - `ping/<seq>`: each ping as rays from where the beacon sent it to every AUV's true position then
+//!   (a dot where it was sent, before any AUV's truth is known), shown for [`PING_SHOWN_S`] of
+//!   mission time.
 
 use std::collections::BTreeMap;
 
@@ -342,15 +343,18 @@ impl Scene {
                         rays.extend([from, *p]);
                     }
                 }
-                if rays.is_empty() {
-                    return None;
-                }
                 let mut e = entity(
                     t_ns,
                     format!("ping/{}", ping["seq"].as_u64().unwrap_or(0)),
                     PING_SHOWN_S,
                 );
-                e.lines.push(line(2, rays, 1.5, RAY_COLOR));
+                if rays.is_empty() {
+                    // No AUV's truth heard yet: a recorder may get the first ping before the first
+                    // truths (they come from other processes). The ping is drawn where it was sent.
+                    e.spheres.push(sphere(from, 6.0, RAY_COLOR));
+                } else {
+                    e.lines.push(line(2, rays, 1.5, RAY_COLOR));
+                }
                 Some((t_ns, update(vec![e])))
             }
             _ => None,
@@ -478,6 +482,32 @@ mod tests {
         assert_eq!(ray[0]["x"], 15.0);
         assert_eq!(ray[1]["x"], 100.0);
         assert_eq!(updates[4].1["entities"][0]["lifetime"]["sec"], 3);
+    }
+
+    #[test]
+    fn a_ping_heard_before_any_auvs_truth_is_drawn_where_it_was_sent() {
+        let mut scene = Scene::default();
+        let ping = json!({"header": {"t_ns": 0, "seq": 0}, "from": 0,
+                          "frame": {"Ping": {"beacon": 0, "seq": 0, "tx_time_us": 0,
+                                             "position_cm": [1500, 200], "velocity_cm_s": [150, 0]}},
+                          "frame_error": null});
+        let (_, update) = scene
+            .on_message(&Key::AcousticTx("beacon"), &ping)
+            .expect("every ping is drawn");
+        let update = serde_json::to_value(&update).unwrap();
+        let e = &update["entities"][0];
+        assert_eq!(e["id"], "ping/0");
+        assert_eq!(
+            e["lines"].as_array().map_or(0, Vec::len),
+            0,
+            "no AUV to draw a ray to"
+        );
+        assert_eq!(e["spheres"][0]["pose"]["position"]["x"], 15.0);
+        check(
+            &serde_json::from_str(SCHEMA).unwrap(),
+            &update,
+            "the ping's update",
+        );
     }
 
     #[test]
