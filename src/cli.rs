@@ -228,7 +228,7 @@ pub struct VehicleBusArgs {
     pub status_file: Option<PathBuf>,
 }
 
-#[derive(Debug, Args)]
+#[derive(Clone, Debug, Args)]
 pub struct RunArgs {
     /// Mission file (TOML). Without one, the built-in default mission (config/default.toml).
     pub mission: Option<PathBuf>,

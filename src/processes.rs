@@ -46,7 +46,7 @@ pub fn world_sim(args: WorldSimArgs) -> ExitCode {
         "world-sim",
         args.process,
         |mission| table(mission).map(|_| ()),
-        |ctx| async move {
+        move |ctx| async move {
             let mut node = WorldNode::new(&ctx.mission);
             let ClockMode::Lockstep(timing) = ctx.driver.clock else {
                 return drive_node(node, ctx).await;
@@ -270,7 +270,7 @@ pub fn acoustic_modem_gateway(args: GatewayArgs) -> ExitCode {
             }
             Ok(())
         },
-        |ctx| async move {
+        move |ctx| async move {
             let ClockMode::Wall(wall) = ctx.driver.clock else {
                 return Err(ProcessError::BadInput("--clock wall is needed".into()));
             };

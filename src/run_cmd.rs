@@ -306,6 +306,15 @@ pub(crate) fn run_layout(args: &RunArgs, rehearsal: Option<&Rehearsal>) -> anyho
     .with_context(|| format!("writing `{}`", mission_file.display()))?;
     copy_frame_key(args.mission.as_deref(), &mission, &out)?;
 
+    // A lockstep run's peers talk to one another directly, so the router carries little: its zenoh
+    // runs on one thread, as every process's does, and the evaluator runs on that thread too (see
+    // `block_on_zenoh_thread`; the default mission's launcher: 4.6 s → 2.5 s of CPU with ten AUVs).
+    // Elsewhere every message crosses the router, which keeps zenoh's threads.
+    let one_thread =
+        args.clock == Clock::Lockstep && !args.secure && rehearsal.is_none() && !args.in_process;
+    if one_thread {
+        bus::session::configure_zenoh_runtime();
+    }
     let runtime = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
@@ -325,7 +334,20 @@ pub(crate) fn run_layout(args: &RunArgs, rehearsal: Option<&Rehearsal>) -> anyho
             completed: true,
         }
     } else {
-        runtime.block_on(launch(&mission, &mission_file, &out, args, rehearsal))?
+        if one_thread {
+            let work = {
+                let (mission, mission_file, out, args) = (
+                    mission.clone(),
+                    mission_file.clone(),
+                    out.clone(),
+                    args.clone(),
+                );
+                async move { launch(&mission, &mission_file, &out, &args, None).await }
+            };
+            bus::session::block_on_zenoh_thread(&runtime, work).map_err(anyhow::Error::msg)??
+        } else {
+            runtime.block_on(launch(&mission, &mission_file, &out, args, rehearsal))?
+        }
     };
     let wall_time_s = started.elapsed().as_secs_f64();
     let report = write_outputs(
@@ -570,19 +592,25 @@ pub fn vehicle_bus(args: &crate::cli::VehicleBusArgs) -> anyhow::Result<()> {
     })
 }
 
-/// The flags every process of the run gets, after its own.
+/// The flags every process of the run gets, after its own: `name`'s, on the bus at `endpoint` (or,
+/// in a lockstep run's mesh with `sockets`, at the router's Unix socket, listening on its own).
 fn common_args(
     mission: &Mission,
     mission_file: &Path,
-    endpoint: &str,
+    (name, endpoint): (&str, &str),
+    sockets: Option<&bus::session::UnixSockets>,
     args: &RunArgs,
     epoch: Option<SystemTime>,
 ) -> Vec<String> {
+    let (connect, listen) = match sockets {
+        Some(sockets) => (sockets.endpoint("router"), sockets.endpoint(name)),
+        None => (endpoint.to_owned(), "tcp/127.0.0.1:0".to_owned()),
+    };
     let mut common = vec![
         "--mission".to_owned(),
         mission_file.display().to_string(),
         "--connect".to_owned(),
-        endpoint.to_owned(),
+        connect,
         "--seed".to_owned(),
         mission.seed.to_string(),
     ];
@@ -612,7 +640,7 @@ fn common_args(
                     "--mode".to_owned(),
                     "peer".to_owned(),
                     "--listen".to_owned(),
-                    "tcp/127.0.0.1:0".to_owned(),
+                    listen,
                 ]);
             }
         }
@@ -772,9 +800,32 @@ async fn launch(
     } else {
         None
     };
+    // A lockstep run's peer mesh (see `common_args`), over Unix sockets where their paths fit.
+    let mesh = args.clock == Clock::Lockstep && rehearsal.is_none() && secure.is_none();
+    let sockets = if mesh {
+        let names: Vec<String> = mission
+            .auvs
+            .iter()
+            .map(|a| members::localizer(&a.id))
+            .chain(
+                [
+                    members::WORLD_SIM,
+                    members::BEACON_PLANNER,
+                    members::CHANNEL,
+                ]
+                .map(String::from),
+            )
+            .collect();
+        bus::session::UnixSockets::new(names.iter().map(String::as_str))?
+    } else {
+        None
+    };
+    if let Some(sockets) = &sockets {
+        listen.push(sockets.endpoint("router"));
+    }
     let (router, endpoint) = bus::session::open_loopback_router(
         &listen,
-        args.clock == Clock::Lockstep && rehearsal.is_none() && secure.is_none(),
+        mesh,
         secure.as_ref().map(SecureBus::router).as_ref(),
     )
     .await?;
@@ -1049,7 +1100,8 @@ async fn launch(
             process_args.extend(common_args(
                 mission,
                 mission_file,
-                bus_endpoint,
+                (&spec.name, bus_endpoint),
+                sockets.as_ref().filter(|_| *bus_endpoint == endpoint),
                 args,
                 epoch,
             ));

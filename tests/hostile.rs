@@ -1,5 +1,5 @@
 //! System tests of the stack under a hostile bus: an outside Zenoh session, attached through the run's
-//! `--listen` endpoint, floods every key some process reads with payloads that must be refused (garbage,
+//! `--listen` endpoint, sends every key some process reads payloads that must be refused (garbage,
 //! empty, wrong version, trailing bytes, impossible values, no or bad attachments, senders that do not
 //! own the key, replays of genuine samples). The run must not notice (lockstep: the same report, digest
 //! included, as a clean run) and must count what it refused. A last test starts the processes by hand
@@ -614,8 +614,14 @@ impl Attack {
     }
 }
 
-/// Publishes [`PER_KEY`] bad payloads on every key of `keys`, round-robin, from declared publishers
-/// that block rather than drop under congestion. Bodies and attachments come from `pool` (genuine
+/// How long the attacker pauses after each round of one payload per key: about 20 000 payloads a
+/// second. The router forwards outsiders' traffic best effort, so a burst faster than a process takes
+/// it in (one thread takes in its bus and runs its node) is shed on the way, and what never arrives is
+/// never counted: unpaced, 13 200 payloads in 30 ms lost 51 of world-sim's 600 on one key.
+const ROUND_PAUSE: Duration = Duration::from_millis(1);
+
+/// Publishes [`PER_KEY`] bad payloads on every key of `keys`, round-robin and paced by
+/// [`ROUND_PAUSE`], from declared publishers that block rather than drop under congestion. Bodies and attachments come from `pool` (genuine
 /// samples) where the kind needs them: a genuine attachment is an already-seen sequence number, so its
 /// payload is a duplicate whatever its body. Exact replays aside, no clock key gets a genuine
 /// attachment on a payload that decodes, and no key gets another key's attachment.
@@ -740,6 +746,7 @@ fn attack(session: &Session, keys_: &[String], pool: &BTreeMap<String, Vec<Recor
             *log.sent.entry(key.clone()).or_insert(0) += 1;
             *log.classes.entry(class).or_insert(0) += 1;
         }
+        std::thread::sleep(ROUND_PAUSE);
     }
     log.elapsed = started.elapsed();
     log

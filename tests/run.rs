@@ -625,3 +625,90 @@ fn with_a_frame_key_every_frame_is_sealed_checked_and_nothing_else_changes() {
         std::fs::remove_file(&key).unwrap_or_default();
     }
 }
+
+/// The socket directories (`navstack-<launcher pid>-*`) directly under `tmp`.
+fn socket_dirs(tmp: &Path) -> Vec<std::path::PathBuf> {
+    std::fs::read_dir(tmp)
+        .unwrap()
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_dir())
+        .collect()
+}
+
+#[test]
+fn a_lockstep_run_meshes_over_unix_sockets_removed_at_the_end_and_over_tcp_when_paths_are_too_long()
+{
+    let dir = out_dir("sockets");
+    // The launcher and its processes find the socket directory through TMPDIR: one short enough,
+    // and one whose socket paths would pass the 108 bytes of a socket address.
+    let short = dir.path().join("t");
+    let long = dir.path().join("x".repeat(100));
+    let mut digests = Vec::new();
+    for (tmp, unix) in [(&short, true), (&long, false)] {
+        std::fs::create_dir_all(tmp).unwrap();
+        let out = dir.path().join(if unix { "unix" } else { "tcp" });
+        let mut child = navstack(&[
+            "run",
+            "--no-record",
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .env("TMPDIR", tmp)
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("navstack runs");
+        // Under way: with Unix sockets, the router's and every process's socket in one directory.
+        let deadline = Instant::now() + Duration::from_secs(60);
+        let mut seen = Vec::new();
+        while unix && child.try_wait().unwrap().is_none() && Instant::now() < deadline {
+            if let [socket_dir] = socket_dirs(tmp).as_slice() {
+                seen = std::fs::read_dir(socket_dir)
+                    .map(|d| {
+                        d.filter_map(|e| e.ok())
+                            .map(|e| e.file_name().to_string_lossy().into_owned())
+                            .filter(|n| n.ends_with(".sock"))
+                            .collect()
+                    })
+                    .unwrap_or_default();
+                if seen.len() == 5 {
+                    break;
+                }
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        let output = child.wait_with_output().unwrap();
+        assert!(
+            output.status.success(),
+            "navstack run failed: {}\n{}",
+            String::from_utf8_lossy(&output.stderr),
+            logs(&out)
+        );
+        if unix {
+            seen.sort();
+            assert_eq!(
+                seen,
+                [
+                    "acoustic-channel-emulator.sock",
+                    "beacon-planner.sock",
+                    "localizer-auv1.sock",
+                    "router.sock",
+                    "world-sim.sock"
+                ],
+                "the sockets while the run was under way"
+            );
+        }
+        assert_eq!(
+            socket_dirs(tmp),
+            Vec::<std::path::PathBuf>::new(),
+            "left behind"
+        );
+        let report: Value = serde_json::from_slice(&output.stdout).unwrap();
+        digests.push(deterministic_part(&report));
+    }
+    assert_eq!(
+        digests[0], digests[1],
+        "Unix sockets and TCP give the same run"
+    );
+}

@@ -271,8 +271,8 @@ pub fn init_logging() {
 pub fn main<C, F, Fut>(name: &str, args: ProcessArgs, check: C, body: F) -> ExitCode
 where
     C: FnOnce(&Mission) -> Result<(), ProcessError>,
-    F: FnOnce(Context) -> Fut,
-    Fut: Future<Output = Result<(), ProcessError>>,
+    F: FnOnce(Context) -> Fut + Send + 'static,
+    Fut: Future<Output = Result<(), ProcessError>> + Send + 'static,
 {
     init_logging();
     session::configure_zenoh_runtime();
@@ -283,12 +283,13 @@ where
         }
         let clock = args.clock_mode()?;
         check(&mission)?;
+        // Only waits: the process's work runs on zenoh's thread (`block_on_zenoh_thread`).
         let runtime = tokio::runtime::Builder::new_multi_thread()
             .worker_threads(1)
             .enable_all()
             .build()
             .map_err(|e| ProcessError::Failed(format!("starting the async runtime: {e}")))?;
-        let outcome = runtime.block_on(async {
+        let work = async move {
             let shutdown = Shutdown::on_signals();
             let mut interrupt = shutdown.clone();
             let session = tokio::select! {
@@ -310,9 +311,12 @@ where
             let outcome = body(context).await;
             let _ = session.close().await;
             outcome
-        });
-        // A blocking read still waiting in tokio's pool (a serial port's, which returns only when
-        // the modem sends something) must not keep the process from exiting.
+        };
+        let outcome = session::block_on_zenoh_thread(&runtime, work)
+            .unwrap_or_else(|e| Err(ProcessError::Failed(e)));
+        // A blocking read still waiting in a pool (a serial port's, which returns only when the
+        // modem sends something) must not keep the process from exiting: returning from `main`
+        // does not wait for zenoh's pools, and ours is shut down without waiting long.
         runtime.shutdown_timeout(Duration::from_millis(500));
         outcome
     })();

@@ -161,13 +161,34 @@ pub const ZENOH_RUNTIME_DEFAULT: &str =
 
 /// Sets `ZENOH_RUNTIME` to [`ZENOH_RUNTIME_DEFAULT`] unless the user set it. Call at the start of
 /// `main`, before any thread starts and before zenoh is used; `bus::process::main` does, for every
-/// process. (Not the launcher's router, which routes for everyone: it keeps zenoh's threads.)
+/// process. (The launcher does only for a lockstep run's peer mesh, where its router carries little.
+/// Elsewhere the router routes for everyone, and keeps zenoh's threads.)
 pub fn configure_zenoh_runtime() {
     if std::env::var_os("ZENOH_RUNTIME").is_none() {
         // Single-threaded at this point (the caller's contract), so nothing reads the environment
         // concurrently.
         std::env::set_var("ZENOH_RUNTIME", ZENOH_RUNTIME_DEFAULT);
     }
+}
+
+/// Runs `work` to its end on zenoh's application thread (the one [`ZENOH_RUNTIME_DEFAULT`] hands all
+/// of zenoh's I/O to), waiting for it on `runtime`. A process's node then runs on the thread that
+/// receives and sends its messages: a sample reaches the node, and what the node publishes reaches
+/// the socket, without waking another thread (measured on the default lockstep mission: 3.0 s →
+/// 2.25 s of wall time, 3.6 s → 2.35 s of CPU). Nothing on that thread may block: a blocking read
+/// goes to `spawn_blocking`. Errs (naming why) only if `work` panicked or was cancelled.
+pub fn block_on_zenoh_thread<F>(
+    runtime: &tokio::runtime::Runtime,
+    work: F,
+) -> Result<F::Output, String>
+where
+    F: std::future::Future + Send + 'static,
+    F::Output: Send + 'static,
+{
+    let task = zenoh_runtime::ZRuntime::Application.spawn(work);
+    runtime
+        .block_on(task)
+        .map_err(|e| format!("the process's main task: {e}"))
 }
 
 /// The launcher's router's QoS rule (Zenoh's `qos/network`): every put and delete it sends on, to any
@@ -310,4 +331,75 @@ pub async fn relay(
         })
         .await
         .map_err(BusError::zenoh(format!("relaying `{key}`")))
+}
+
+/// A private directory for the Unix sockets of one host's lockstep run: the router's and each peer's
+/// listening endpoint (`unixsock-stream/<dir>/<name>.sock`). Between processes of one host a Unix
+/// socket costs less than loopback TCP, whose every send also runs the receiver's TCP stack (measured:
+/// ten AUVs 17.5 s → 16 s of CPU). Removed, with what is left in it, when dropped.
+#[derive(Debug)]
+pub struct UnixSockets {
+    dir: PathBuf,
+}
+
+/// The longest socket path Linux takes (`sun_path` is 108 bytes, with the terminating NUL), less room
+/// for the `.lock` file zenoh keeps beside each socket.
+const MAX_SOCKET_PATH: usize = 100;
+
+impl UnixSockets {
+    /// A new directory under the system's temporary directory (mode 0700), for sockets called
+    /// `names` and `router`; `None` when one of their paths would be too long for a socket address (a
+    /// long `TMPDIR` or node name): TCP on loopback does then.
+    pub fn new<'a>(
+        names: impl IntoIterator<Item = &'a str> + Clone,
+    ) -> Result<Option<Self>, BusError> {
+        use std::os::unix::fs::DirBuilderExt;
+        let base = std::env::temp_dir();
+        for attempt in 0..16u32 {
+            let nanos = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .unwrap_or_default()
+                .subsec_nanos();
+            let dir = base.join(format!(
+                "navstack-{}-{:08x}",
+                std::process::id(),
+                nanos ^ attempt
+            ));
+            let too_long = std::iter::once("router")
+                .chain(names.clone())
+                .any(|n| socket_path(&dir, n).as_os_str().len() > MAX_SOCKET_PATH);
+            if too_long {
+                return Ok(None);
+            }
+            match std::fs::DirBuilder::new().mode(0o700).create(&dir) {
+                Ok(()) => return Ok(Some(Self { dir })),
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => continue,
+                Err(e) => {
+                    return Err(BusError::Config(format!(
+                        "creating `{}` for the run's sockets: {e}",
+                        dir.display()
+                    )))
+                }
+            }
+        }
+        Err(BusError::Config(format!(
+            "no new directory for the run's sockets under `{}`",
+            base.display()
+        )))
+    }
+
+    /// The endpoint of the socket called `name`.
+    pub fn endpoint(&self, name: &str) -> String {
+        format!("unixsock-stream/{}", socket_path(&self.dir, name).display())
+    }
+}
+
+fn socket_path(dir: &std::path::Path, name: &str) -> PathBuf {
+    dir.join(format!("{name}.sock"))
+}
+
+impl Drop for UnixSockets {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_dir_all(&self.dir);
+    }
 }
