@@ -310,8 +310,7 @@ pub(crate) fn run_layout(args: &RunArgs, rehearsal: Option<&Rehearsal>) -> anyho
     // runs on one thread, as every process's does, and the evaluator runs on that thread too (see
     // `block_on_zenoh_thread`; the default mission's launcher: 4.6 s → 2.5 s of CPU with ten AUVs).
     // Elsewhere every message crosses the router, which keeps zenoh's threads.
-    let one_thread =
-        args.clock == Clock::Lockstep && !args.secure && rehearsal.is_none() && !args.in_process;
+    let one_thread = peer_mesh(args, rehearsal) && !args.in_process;
     if one_thread {
         bus::session::configure_zenoh_runtime();
     }
@@ -334,19 +333,20 @@ pub(crate) fn run_layout(args: &RunArgs, rehearsal: Option<&Rehearsal>) -> anyho
             completed: true,
         }
     } else {
+        let work = {
+            let (mission, mission_file, out, args) = (
+                mission.clone(),
+                mission_file.clone(),
+                out.clone(),
+                args.clone(),
+            );
+            let rehearsal = rehearsal.cloned();
+            async move { launch(&mission, &mission_file, &out, &args, rehearsal.as_ref()).await }
+        };
         if one_thread {
-            let work = {
-                let (mission, mission_file, out, args) = (
-                    mission.clone(),
-                    mission_file.clone(),
-                    out.clone(),
-                    args.clone(),
-                );
-                async move { launch(&mission, &mission_file, &out, &args, None).await }
-            };
             bus::session::block_on_zenoh_thread(&runtime, work).map_err(anyhow::Error::msg)??
         } else {
-            runtime.block_on(launch(&mission, &mission_file, &out, args, rehearsal))?
+            runtime.block_on(work)?
         }
     };
     let wall_time_s = started.elapsed().as_secs_f64();
@@ -592,6 +592,12 @@ pub fn vehicle_bus(args: &crate::cli::VehicleBusArgs) -> anyhow::Result<()> {
     })
 }
 
+/// Whether the run's processes are peers of one another (lockstep, not secure, not a rehearsal): see
+/// `common_args`.
+fn peer_mesh(args: &RunArgs, rehearsal: Option<&Rehearsal>) -> bool {
+    args.clock == Clock::Lockstep && !args.secure && rehearsal.is_none()
+}
+
 /// The flags every process of the run gets, after its own: `name`'s, on the bus at `endpoint` (or,
 /// in a lockstep run's mesh with `sockets`, at the router's Unix socket, listening on its own).
 fn common_args(
@@ -801,7 +807,7 @@ async fn launch(
         None
     };
     // A lockstep run's peer mesh (see `common_args`), over Unix sockets where their paths fit.
-    let mesh = args.clock == Clock::Lockstep && rehearsal.is_none() && secure.is_none();
+    let mesh = peer_mesh(args, rehearsal);
     let sockets = if mesh {
         let names: Vec<String> = mission
             .auvs

@@ -621,10 +621,11 @@ impl Attack {
 const ROUND_PAUSE: Duration = Duration::from_millis(1);
 
 /// Publishes [`PER_KEY`] bad payloads on every key of `keys`, round-robin and paced by
-/// [`ROUND_PAUSE`], from declared publishers that block rather than drop under congestion. Bodies and attachments come from `pool` (genuine
-/// samples) where the kind needs them: a genuine attachment is an already-seen sequence number, so its
-/// payload is a duplicate whatever its body. Exact replays aside, no clock key gets a genuine
-/// attachment on a payload that decodes, and no key gets another key's attachment.
+/// [`ROUND_PAUSE`], from declared publishers that block rather than drop under congestion. Bodies and
+/// attachments come from `pool` (genuine samples) where the kind needs them: a genuine attachment is
+/// an already-seen sequence number, so its payload is a duplicate whatever its body. Exact replays
+/// aside, no clock key gets a genuine attachment on a payload that decodes, and no key gets another
+/// key's attachment.
 fn attack(session: &Session, keys_: &[String], pool: &BTreeMap<String, Vec<Recorded>>) -> Attack {
     let started = Instant::now();
     let publishers: Vec<_> = keys_

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 
 mod common;
-use common::{deterministic_part, logs, navstack, TestDir};
+use common::{deterministic_part, logs, navstack, report_of, TestDir};
 
 fn out_dir(name: &str) -> TestDir {
     TestDir::new(&format!("run-{name}"))
@@ -474,14 +474,7 @@ fn on_the_wall_clock_a_killed_localizer_is_restarted_and_the_mission_completes()
         &out,
         &mut child,
     );
-    let output = child.wait_with_output().unwrap();
-    assert!(
-        output.status.success(),
-        "{}\n{}",
-        String::from_utf8_lossy(&output.stderr),
-        logs(&out)
-    );
-    let r: Value = serde_json::from_slice(&output.stdout).unwrap();
+    let r = report_of(&child.wait_with_output().unwrap(), &out);
     let localizer = r["processes"]
         .as_array()
         .unwrap()
@@ -678,13 +671,7 @@ fn a_lockstep_run_meshes_over_unix_sockets_removed_at_the_end_and_over_tcp_when_
             }
             std::thread::sleep(Duration::from_millis(5));
         }
-        let output = child.wait_with_output().unwrap();
-        assert!(
-            output.status.success(),
-            "navstack run failed: {}\n{}",
-            String::from_utf8_lossy(&output.stderr),
-            logs(&out)
-        );
+        let report = report_of(&child.wait_with_output().unwrap(), &out);
         if unix {
             seen.sort();
             assert_eq!(
@@ -704,7 +691,6 @@ fn a_lockstep_run_meshes_over_unix_sockets_removed_at_the_end_and_over_tcp_when_
             Vec::<std::path::PathBuf>::new(),
             "left behind"
         );
-        let report: Value = serde_json::from_slice(&output.stdout).unwrap();
         digests.push(deterministic_part(&report));
     }
     assert_eq!(

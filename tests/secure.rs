@@ -13,7 +13,7 @@ use std::time::{Duration, Instant};
 use serde_json::Value;
 
 mod common;
-use common::{deterministic_part, free_port, logs, navstack, TestDir};
+use common::{deterministic_part, free_port, logs, navstack, report_of, TestDir};
 
 fn out_dir(name: &str) -> TestDir {
     TestDir::new(&format!("secure-{name}"))
@@ -244,14 +244,7 @@ fn the_secure_bus_refuses_strangers_and_keeps_each_process_to_its_own_keys() {
             peeked,
         )
     });
-    let output = run.wait_with_output().unwrap();
-    assert!(
-        output.status.success(),
-        "the secure run failed: {}\n{}",
-        String::from_utf8_lossy(&output.stderr),
-        logs(&out)
-    );
-    let report: Value = serde_json::from_slice(&output.stdout).unwrap();
+    let report = report_of(&run.wait_with_output().unwrap(), &out);
     let process = |name: &str| {
         report["processes"]
             .as_array()

@@ -30,6 +30,18 @@ pub fn json_of(out: &Output) -> Value {
     serde_json::from_slice(&out.stdout).expect("stdout is JSON")
 }
 
+/// The JSON a successful `navstack run` printed; if it did not succeed, the test fails with its stderr
+/// and the logs of its processes (under `dir`, its `--out`).
+pub fn report_of(out: &Output, dir: &Path) -> Value {
+    assert!(
+        out.status.success(),
+        "navstack failed: {}\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        logs(dir)
+    );
+    serde_json::from_slice(&out.stdout).expect("stdout is JSON")
+}
+
 /// A loopback TCP port free a moment ago.
 pub fn free_port() -> u16 {
     std::net::TcpListener::bind("127.0.0.1:0")
