@@ -28,6 +28,7 @@ pub mod channel;
 pub mod ekf;
 pub mod ellipse;
 pub mod geometry;
+mod lanes;
 pub mod metrics;
 pub mod mission;
 pub mod options;

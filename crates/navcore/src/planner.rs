@@ -799,6 +799,20 @@ mod tests {
                                 &root.range_sq_m2,
                                 &mut out,
                             );
+                            // This processor's version (AVX where it has it) and the portable
+                            // one give the same bits.
+                            let mut portable = vec![0.0; scenario.turns().len()];
+                            scenario.children_lower_bounds_lanes(
+                                t + 1,
+                                remaining,
+                                &root.beacons,
+                                &root.ellipses,
+                                &root.range_sq_m2,
+                                &mut portable,
+                            );
+                            let bits =
+                                |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+                            assert_eq!(bits(&out), bits(&portable), "t {t}, {remaining} steps");
                             out
                         })
                         .collect();
@@ -825,7 +839,7 @@ mod tests {
                             // The batched bound is the same for two steps or more, a looser one
                             // for one.
                             if let Some(batched) = batched.get(remaining - 1) {
-                                let same = (batched[i] - lower).abs() <= 1e-12 * lower;
+                                let same = batched[i].to_bits() == lower.to_bits();
                                 let looser = batched[i] <= lower * (1.0 + 1e-12);
                                 assert!(
                                     if remaining >= 2 { same } else { looser },

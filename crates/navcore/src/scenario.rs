@@ -4,6 +4,7 @@
 use crate::beacon::{BeaconState, Turn, TurnSet};
 use crate::ellipse::ErrorEllipse;
 use crate::geometry::Vec2;
+use crate::lanes::{Lanes, Real, V2, WIDTH};
 use crate::options::{
     ErrorModel, Objective, PlanningOptions, RolloutPolicy, CONSTRAINT_COST_M2_PER_M,
     GREEDY_TIE_RELATIVE,
@@ -598,7 +599,7 @@ impl Scenario {
         if self.range_turns > 1 {
             return self.future_cost_lower_bound_taking_turns(t, remaining, ellipses, range_sq_m2);
         }
-        let runs = self.next_runs(beacon);
+        let runs = self.next_runs(beacon.heading.into());
         let mut total = 0.0;
         for (j, (ellipse, &range_sq)) in ellipses.iter().zip(range_sq_m2).enumerate() {
             self.ellipse_lower_bound_into(t, remaining, j, &runs, ellipse, range_sq, &mut total);
@@ -606,16 +607,19 @@ impl Scenario {
         total
     }
 
-    /// What the first step of [`Self::ellipse_lower_bound_into`] needs of the beacon in `beacon`:
-    /// its run s u over the next step for u at either end of its turns.
+    /// What the first step of [`Self::ellipse_lower_bound_into`] needs of a beacon heading
+    /// `heading`: its run s u over the next step for u at either end of its turns.
     #[inline(always)]
-    fn next_runs(&self, beacon: &BeaconState) -> NextRuns {
+    fn next_runs<T: Real>(&self, heading: V2<T>) -> NextRuns<T> {
         let turns = self.turns.turns();
+        let s = T::splat(self.beacon_step_m);
+        // As `geometry::rotate`, then times s.
         let run = |turn: &Turn| {
-            crate::geometry::rotate(beacon.heading, turn.rotation) * self.beacon_step_m
+            let (x, y) = (T::splat(turn.rotation.x), T::splat(turn.rotation.y));
+            V2::new(heading.x * x - heading.y * y, heading.x * y + heading.y * x).scale(s)
         };
         NextRuns {
-            heading: beacon.heading,
+            heading,
             clockwise: run(&turns[0]),
             anticlockwise: run(&turns[turns.len() - 1]),
         }
@@ -630,13 +634,16 @@ impl Scenario {
 
     /// [`Self::future_cost_lower_bound`] for `remaining` ≥ 1 steps of each of the children of a
     /// node at once (child i's beacon `beacons[i]`, its ellipses `ellipses[i * N..(i + 1) * N]`,
-    /// likewise its squared ranges, at step `t`), into `out[i]`: the same bound for two steps or
-    /// more, and for one a looser and cheaper one, which takes the beacon's next heading as free
-    /// (both tangents of [`Self::first_turn_sin_sq_ratio`] reachable: sin²γ ≤ sin²(α' + β)), for
+    /// likewise its squared ranges, at step `t`), into `out[i]`: the same bound, bit for bit, for two
+    /// steps or more, and for one a looser and cheaper one, which takes the beacon's next heading
+    /// as free (both tangents of [`first_turn_sin_sq_ratio`] reachable: sin²γ ≤ sin²(α' + β)), for
     /// the search to refine where it does not prune (it prunes most children of a node two steps
-    /// from the leaves). Side by side, so that the children's chains of square roots and divisions
-    /// overlap (they are most of the search's time, and one chain alone leaves the processor
-    /// waiting). Only when [`Self::has_children_lower_bounds`].
+    /// from the leaves). Only when [`Self::has_children_lower_bounds`].
+    ///
+    /// The children's (child, AUV) pairs are taken [`WIDTH`] at a time in [`Lanes`], so that one
+    /// vector division or square root serves several chains (they are most of the search's time),
+    /// on AVX where the processor has it: measured 1.35× faster for a whole LA-5 mission than one
+    /// pair at a time, 1.05× on SSE2 alone.
     pub(crate) fn children_lower_bounds(
         &self,
         t: usize,
@@ -646,57 +653,111 @@ impl Scenario {
         range_sq_m2: &[f64],
         out: &mut [f64],
     ) {
+        #[cfg(target_arch = "x86_64")]
+        if std::arch::is_x86_feature_detected!("avx") {
+            // SAFETY: the processor has AVX, checked just above.
+            unsafe {
+                return self.children_lower_bounds_avx(
+                    t,
+                    remaining,
+                    beacons,
+                    ellipses,
+                    range_sq_m2,
+                    out,
+                );
+            }
+        }
+        self.children_lower_bounds_lanes(t, remaining, beacons, ellipses, range_sq_m2, out)
+    }
+
+    /// [`Self::children_lower_bounds`] compiled for processors with AVX, where [`Lanes`] fill one
+    /// register instead of two (the same arithmetic, so the same bits).
+    ///
+    /// # Safety
+    /// The processor must have AVX.
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx")]
+    unsafe fn children_lower_bounds_avx(
+        &self,
+        t: usize,
+        remaining: usize,
+        beacons: &[BeaconState],
+        ellipses: &[ErrorEllipse],
+        range_sq_m2: &[f64],
+        out: &mut [f64],
+    ) {
+        self.children_lower_bounds_lanes(t, remaining, beacons, ellipses, range_sq_m2, out)
+    }
+
+    /// The body of [`Self::children_lower_bounds`], inlined into each processor's version.
+    #[inline(always)]
+    pub(crate) fn children_lower_bounds_lanes(
+        &self,
+        t: usize,
+        remaining: usize,
+        beacons: &[BeaconState],
+        ellipses: &[ErrorEllipse],
+        range_sq_m2: &[f64],
+        out: &mut [f64],
+    ) {
         let n = self.n_auvs;
-        let steps = &self.auv_step_m[t * n..(t + 1) * n];
-        // The second step's moves (unused, and perhaps past the mission's end, for one step).
-        let next_steps = self
-            .auv_step_m
-            .get((t + 1) * n..(t + 2) * n)
-            .unwrap_or(steps);
-        let (s, sigma_sq, alpha_tau) = (self.beacon_step_m, self.sigma_sq_m2, self.alpha_tau_m2);
-        for (((out, beacon), ellipses), range_sq) in out
-            .iter_mut()
-            .zip(beacons)
-            .zip(ellipses.chunks_exact(n))
-            .zip(range_sq_m2.chunks_exact(n))
-        {
-            if remaining == 1 {
-                let mut total = 0.0;
-                for ((e, &r_sq), step) in ellipses.iter().zip(range_sq).zip(steps) {
-                    let (num, den) = any_heading_turn_sin_sq_ratio(e.axis, r_sq, step.m, s);
-                    total += sigma_sq
-                        + epsbar_sq_lower_bound_ratio(e.eps_sq_m2, e.epsbar_sq_m2, num, den)
-                        + alpha_tau;
+        // Lane l of a pass takes entry `first + l` of the children's (child, AUV) pairs, child-major as
+        // `ellipses`; lanes past the end repeat the last pair, and their results are dropped.
+        let pairs = beacons.len() * n;
+        let limits = self.turn_limits::<Lanes>();
+        let (sigma_sq, alpha_tau) = (
+            Lanes::splat(self.sigma_sq_m2),
+            Lanes::splat(self.alpha_tau_m2),
+        );
+        out[..beacons.len()].fill(0.0);
+        for first in (0..pairs).step_by(WIDTH) {
+            let mut child = [0; WIDTH];
+            let mut auv = [0; WIDTH];
+            let [mut eps_sq, mut epsbar_sq, mut ax, mut ay, mut range_sq, mut hx, mut hy] =
+                [Lanes::splat(0.0); 7];
+            for l in 0..WIDTH {
+                let p = (first + l).min(pairs - 1);
+                (child[l], auv[l]) = (p / n, p % n);
+                let e = &ellipses[p];
+                eps_sq.0[l] = e.eps_sq_m2;
+                epsbar_sq.0[l] = e.epsbar_sq_m2;
+                ax.0[l] = e.axis.x;
+                ay.0[l] = e.axis.y;
+                range_sq.0[l] = range_sq_m2[p];
+                hx.0[l] = beacons[child[l]].heading.x;
+                hy.0[l] = beacons[child[l]].heading.y;
+            }
+            let axis = V2::new(ax, ay);
+            let step = |k: usize| {
+                let row = &self.auv_step_m[(t + k) * n..(t + k + 1) * n];
+                let [mut mx, mut my, mut norm_m, mut delta_m] = [Lanes::splat(0.0); 4];
+                for l in 0..WIDTH {
+                    let a = &row[auv[l]];
+                    mx.0[l] = a.m.x;
+                    my.0[l] = a.m.y;
+                    norm_m.0[l] = a.norm_m;
+                    delta_m.0[l] = a.delta_m;
                 }
-                *out = total;
-                continue;
-            }
-            let runs = self.next_runs(beacon);
-            let mut total = 0.0;
-            if remaining > 2 {
-                for (j, (e, &r_sq)) in ellipses.iter().zip(range_sq).enumerate() {
-                    self.ellipse_lower_bound_into(t, remaining, j, &runs, e, r_sq, &mut total);
+                StepOf {
+                    m: V2::new(mx, my),
+                    norm_m,
+                    delta_m,
                 }
-                *out = total;
-                continue;
+            };
+            let totals = if remaining == 1 {
+                let (num, den) = any_heading_turn_sin_sq_ratio(axis, range_sq, step(0).m, limits.s);
+                sigma_sq + epsbar_sq_lower_bound_ratio(eps_sq, epsbar_sq, num, den) + alpha_tau
+            } else {
+                let runs = self.next_runs(V2::new(hx, hy));
+                self.ellipse_chain(
+                    remaining, &limits, &runs, eps_sq, epsbar_sq, axis, range_sq, step,
+                )
+            };
+            for (l, total) in totals.to_array().into_iter().enumerate() {
+                if first + l < pairs {
+                    out[child[l]] += total;
+                }
             }
-            for (((e, &r_sq), step), next) in
-                ellipses.iter().zip(range_sq).zip(steps).zip(next_steps)
-            {
-                let (num, den) = self.first_turn_sin_sq_ratio(&runs, e.axis, r_sq, step.m);
-                let first =
-                    epsbar_sq_lower_bound_ratio(e.eps_sq_m2, e.epsbar_sq_m2, num, den) + alpha_tau;
-                // Two steps, as `ellipse_lower_bound_into` takes them, unrolled: the most frequent
-                // bound (3 % fewer instructions than through its loop).
-                let c = node_to_auv(e.axis, r_sq) + step.m;
-                let (num, den) = later_turn_sin_sq_ratio(c, s, next, s);
-                total += sigma_sq
-                    + first
-                    + sigma_sq
-                    + epsbar_sq_lower_bound_ratio(sigma_sq, first, num, den)
-                    + alpha_tau;
-            }
-            *out = total;
         }
     }
 
@@ -712,7 +773,7 @@ impl Scenario {
         ellipses: &[ErrorEllipse],
         range_sq_m2: &[f64],
     ) -> f64 {
-        let runs = self.next_runs(beacon);
+        let runs = self.next_runs(beacon.heading.into());
         let mut total = 0.0;
         for (j, (ellipse, &range_sq)) in ellipses.iter().zip(range_sq_m2).enumerate() {
             let one = match self.options.model {
@@ -755,7 +816,7 @@ impl Scenario {
     /// interval whose ends are the tangents' bearings where their u can be reached and otherwise
     /// the bearings at the ends of the arc. The interval is narrower than π, so sin² of its angle
     /// from a is largest at one of its ends unless a perpendicular to a lies inside it, where it is
-    /// 1 ([`Self::first_turn_sin_sq_ratio`]).
+    /// 1 ([`first_turn_sin_sq_ratio`]).
     ///
     /// At a later step k the bearing is no longer known, but the AUV's positions are, and the
     /// beacon has run at most k s since the node: [`later_turn_sin_sq_ratio`] bounds the turn from
@@ -767,99 +828,68 @@ impl Scenario {
         t: usize,
         remaining: usize,
         j: usize,
-        runs: &NextRuns,
+        runs: &NextRuns<f64>,
         ellipse: &ErrorEllipse,
         range_sq: f64,
         total: &mut f64,
     ) {
-        let mut eps_sq = ellipse.eps_sq_m2;
-        let mut epsbar_sq = ellipse.epsbar_sq_m2;
         if remaining == 0 {
             return;
         }
-        let s = self.beacon_step_m;
-        let axis = ellipse.axis;
-        let first = &self.auv_step_m[t * self.n_auvs + j];
-        let (num, den) = self.first_turn_sin_sq_ratio(runs, axis, range_sq, first.m);
-        epsbar_sq = epsbar_sq_lower_bound_ratio(eps_sq, epsbar_sq, num, den) + self.alpha_tau_m2;
-        eps_sq = self.sigma_sq_m2;
-        *total += eps_sq + epsbar_sq;
-        if remaining == 1 {
-            return;
-        }
+        let n = self.n_auvs;
+        *total += self.ellipse_chain(
+            remaining,
+            &self.turn_limits(),
+            runs,
+            ellipse.eps_sq_m2,
+            ellipse.epsbar_sq_m2,
+            ellipse.axis.into(),
+            range_sq,
+            |k| StepOf::from(&self.auv_step_m[(t + k) * n + j]),
+        );
+    }
+
+    /// [`Self::ellipse_lower_bound_into`]'s sum over `remaining` ≥ 1 steps, for one AUV's ε², ε̄²,
+    /// axis and squared range at the node, `step(k)` its move over the node's step plus k; or for
+    /// one per lane.
+    #[inline(always)]
+    #[allow(clippy::too_many_arguments)]
+    fn ellipse_chain<T: Real>(
+        &self,
+        remaining: usize,
+        limits: &TurnLimits<T>,
+        runs: &NextRuns<T>,
+        eps_sq: T,
+        epsbar_sq: T,
+        axis: V2<T>,
+        range_sq: T,
+        step: impl Fn(usize) -> StepOf<T>,
+    ) -> T {
+        let (sigma_sq, alpha_tau) = (T::splat(self.sigma_sq_m2), T::splat(self.alpha_tau_m2));
+        let first = step(0);
+        let (num, den) = first_turn_sin_sq_ratio(limits, runs, axis, range_sq, first.m);
+        let mut epsbar_sq = epsbar_sq_lower_bound_ratio(eps_sq, epsbar_sq, num, den) + alpha_tau;
+        let mut total = sigma_sq + epsbar_sq;
         // c_k = a + m_0 + … + m_(k−1): the AUV at step t + k less the beacon at the node.
         let mut c = node_to_auv(axis, range_sq) + first.m;
         for k in 1..remaining {
-            let step = &self.auv_step_m[(t + k) * self.n_auvs + j];
-            let (num, den) = later_turn_sin_sq_ratio(c, k as f64 * s, step, s);
-            epsbar_sq =
-                epsbar_sq_lower_bound_ratio(eps_sq, epsbar_sq, num, den) + self.alpha_tau_m2;
-            eps_sq = self.sigma_sq_m2;
-            *total += eps_sq + epsbar_sq;
-            c += step.m;
+            let step = step(k);
+            let reach = T::splat(k as f64 * self.beacon_step_m);
+            let (num, den) = later_turn_sin_sq_ratio(c, reach, &step, limits.s);
+            epsbar_sq = epsbar_sq_lower_bound_ratio(sigma_sq, epsbar_sq, num, den) + alpha_tau;
+            total = total + (sigma_sq + epsbar_sq);
+            c = c + step.m;
         }
+        total
     }
 
-    /// [`Self::ellipse_lower_bound_into`]'s first turn bound from the node's beacon-to-AUV vector
-    /// `axis` = a (squared length `range_sq`), the AUV's move `m` and the beacon's next runs, without
-    /// branches (so that the bounds of a node's children overlap). With c = a + m and q = √(|c|² −
-    /// s²), the bearing b = c − s u is at a tangent of the circle about c for u = (s c ± q c⊥) / |c|²,
-    /// along q c ∓ s c⊥; such a u is within the turns of the heading h when u · h ≥ cos δ. The
-    /// bearings at the ends of the interval are the tangents' where they can be reached, else the
-    /// bearing of the end of the turns that lies further that way (compared by tan, (c × b) / (c · b),
-    /// c · b > 0 as |c| > s). sin²γ is (a × b)² / (r² |b|²) at the end where it is larger, or 1 when
-    /// a · b changes sign between the ends (a perpendicular lies between them), or when r = 0 or
-    /// |c| ≤ s.
+    /// The constants of [`first_turn_sin_sq_ratio`].
     #[inline(always)]
-    fn first_turn_sin_sq_ratio(
-        &self,
-        runs: &NextRuns,
-        axis: Vec2,
-        range_sq: f64,
-        m: Vec2,
-    ) -> (f64, f64) {
-        let s = self.beacon_step_m;
-        let c = axis + m;
-        let c_sq = c.norm_squared();
-        let s_sq = s * s;
-        let q = (c_sq - s_sq).max(0.0).sqrt();
-        let c_perp = Vec2::new(-c.y, c.x);
-        let (c_dot_h, c_cross_h) = (c.dot(&runs.heading), c.perp(&runs.heading));
-        let reach = c_sq * self.max_turn_cos;
-        // The tangent turning the bearing clockwise (offset −β from c), and anticlockwise (+β).
-        let clockwise_tangent = self.turns_all_round || s * c_dot_h + q * c_cross_h >= reach;
-        let anticlockwise_tangent = self.turns_all_round || s * c_dot_h - q * c_cross_h >= reach;
-        let (end_cw, end_acw) = (c - runs.clockwise, c - runs.anticlockwise);
-        // Whether end_cw's offset from c is anticlockwise of end_acw's.
-        let cw_further_anticlockwise =
-            c.perp(&end_cw) * c.dot(&end_acw) > c.perp(&end_acw) * c.dot(&end_cw);
-        let (end_low, end_high) = if cw_further_anticlockwise {
-            (end_acw, end_cw)
-        } else {
-            (end_cw, end_acw)
-        };
-        let low = if clockwise_tangent {
-            c * q - c_perp * s
-        } else {
-            end_low
-        };
-        let high = if anticlockwise_tangent {
-            c * q + c_perp * s
-        } else {
-            end_high
-        };
-        let (cross_low, dot_low) = (axis.perp(&low), axis.dot(&low));
-        let (cross_high, dot_high) = (axis.perp(&high), axis.dot(&high));
-        let (num_low, den_low) = (cross_low * cross_low, range_sq * low.norm_squared());
-        let (num_high, den_high) = (cross_high * cross_high, range_sq * high.norm_squared());
-        let low_larger = num_low * den_high >= num_high * den_low;
-        let bounded = range_sq > 0.0 && c_sq > s_sq && dot_low * dot_high > 0.0;
-        if !bounded {
-            (1.0, 1.0)
-        } else if low_larger {
-            (num_low, den_low)
-        } else {
-            (num_high, den_high)
+    fn turn_limits<T: Real>(&self) -> TurnLimits<T> {
+        TurnLimits {
+            s: T::splat(self.beacon_step_m),
+            max_turn_cos: T::splat(self.max_turn_cos),
+            all_round: T::mask(self.turns_all_round),
         }
     }
 
@@ -957,12 +987,40 @@ struct AuvStep {
     delta_m: f64,
 }
 
+/// [`AuvStep`] over [`Real`]: one AUV's, or one per lane.
+#[derive(Clone, Copy)]
+struct StepOf<T> {
+    m: V2<T>,
+    norm_m: T,
+    delta_m: T,
+}
+
+impl From<&AuvStep> for StepOf<f64> {
+    #[inline(always)]
+    fn from(step: &AuvStep) -> Self {
+        Self {
+            m: step.m.into(),
+            norm_m: step.norm_m,
+            delta_m: step.delta_m,
+        }
+    }
+}
+
 /// The beacon's run s u over the next step for u at either end of its turns from `heading`.
 #[derive(Clone, Copy)]
-struct NextRuns {
-    heading: Vec2,
-    clockwise: Vec2,
-    anticlockwise: Vec2,
+struct NextRuns<T> {
+    heading: V2<T>,
+    clockwise: V2<T>,
+    anticlockwise: V2<T>,
+}
+
+/// The constants of [`first_turn_sin_sq_ratio`]: s = τ s_B, cos δ for the largest turn δ, and
+/// whether δ ≥ π.
+#[derive(Clone, Copy)]
+struct TurnLimits<T: Real> {
+    s: T,
+    max_turn_cos: T,
+    all_round: T::Mask,
 }
 
 /// The first step's bound on sin²γ of [`Scenario::ellipse_lower_bound_into`] for a beacon that may
@@ -971,30 +1029,30 @@ struct NextRuns {
 /// sin²(α' + β) = (|a × c| √(|c|² − s²) + |a · c| s)² / (r² |c|⁴) while α' + β < π/2, else 1 / 1
 /// (and when r = 0 or |c| ≤ s). Without branches.
 #[inline(always)]
-fn any_heading_turn_sin_sq_ratio(axis: Vec2, range_sq: f64, m: Vec2, s: f64) -> (f64, f64) {
+fn any_heading_turn_sin_sq_ratio<T: Real>(axis: V2<T>, range_sq: T, m: V2<T>, s: T) -> (T, T) {
     let c = axis + m;
     let c_sq = c.norm_squared();
-    let cross = axis.perp(&m).abs();
-    let dot = axis.dot(&c).abs();
+    let cross = axis.perp(m).abs();
+    let dot = axis.dot(c).abs();
     let s_sq = s * s;
-    let q = (c_sq - s_sq).max(0.0).sqrt();
+    let q = (c_sq - s_sq).max(T::splat(0.0)).sqrt();
     let sin_scaled = cross * q + dot * s;
-    if range_sq > 0.0 && c_sq > s_sq && dot * q > cross * s {
-        (sin_scaled * sin_scaled, range_sq * c_sq * c_sq)
-    } else {
-        (1.0, 1.0)
-    }
+    let bounded = range_sq.gt(T::splat(0.0)) & c_sq.gt(s_sq) & (dot * q).gt(cross * s);
+    (
+        T::select(bounded, sin_scaled * sin_scaled, T::splat(1.0)),
+        T::select(bounded, range_sq * c_sq * c_sq, T::splat(1.0)),
+    )
 }
 
 /// [`epsbar_sq_lower_bound`] without ατ, for sin²γ ≤ num / den, multiplied through by den (no
 /// division for the ratio).
 #[inline(always)]
-fn epsbar_sq_lower_bound_ratio(eps_sq: f64, epsbar_sq: f64, num: f64, den: f64) -> f64 {
-    let d = if epsbar_sq > eps_sq {
-        eps_sq * den + (epsbar_sq - eps_sq) * num
-    } else {
-        eps_sq * den
-    };
+fn epsbar_sq_lower_bound_ratio<T: Real>(eps_sq: T, epsbar_sq: T, num: T, den: T) -> T {
+    let d = T::select(
+        epsbar_sq.gt(eps_sq),
+        eps_sq * den + (epsbar_sq - eps_sq) * num,
+        eps_sq * den,
+    );
     eps_sq * epsbar_sq * den / d
 }
 
@@ -1004,30 +1062,33 @@ fn epsbar_sq_lower_bound_ratio(eps_sq: f64, epsbar_sq: f64, num: f64, den: f64) 
 /// below the tangent, (Δ², r²) beyond it, (1, 1) when r ≤ Δ.
 /// Without branches.
 #[inline(always)]
-fn turn_sin_sq_bound_ratio(range_m: f64, delta_m: f64, perp_m: f64) -> (f64, f64) {
+fn turn_sin_sq_bound_ratio<T: Real>(range_m: T, delta_m: T, perp_m: T) -> (T, T) {
     let range_sq = range_m * range_m;
     let p_sq = perp_m * perp_m;
     let delta_sq = delta_m * delta_m;
-    let below_tangent = perp_m < delta_m && p_sq * range_sq < delta_sq * (range_sq - delta_sq);
-    let below_den = range_sq + delta_sq - 2.0 * range_m * (delta_sq - p_sq).max(0.0).sqrt();
-    if range_m <= delta_m {
-        (1.0, 1.0)
-    } else if below_tangent {
-        (p_sq, below_den)
-    } else {
-        (delta_sq, range_sq)
-    }
+    let below_tangent = perp_m.lt(delta_m) & (p_sq * range_sq).lt(delta_sq * (range_sq - delta_sq));
+    let below_den =
+        range_sq + delta_sq - T::splat(2.0) * range_m * (delta_sq - p_sq).max(T::splat(0.0)).sqrt();
+    let near = range_m.le(delta_m);
+    (
+        T::select(
+            near,
+            T::splat(1.0),
+            T::select(below_tangent, p_sq, delta_sq),
+        ),
+        T::select(
+            near,
+            T::splat(1.0),
+            T::select(below_tangent, below_den, range_sq),
+        ),
+    )
 }
 
 /// The beacon-to-AUV vector a at a node from an AUV's `axis` and squared range: the axis, unless
 /// the range is zero, where the axis is the AUV's old one and a is zero.
 #[inline(always)]
-fn node_to_auv(axis: Vec2, range_sq: f64) -> Vec2 {
-    if range_sq > 0.0 {
-        axis
-    } else {
-        Vec2::zeros()
-    }
+fn node_to_auv<T: Real>(axis: V2<T>, range_sq: T) -> V2<T> {
+    V2::select(range_sq.gt(T::splat(0.0)), axis, V2::zeros())
 }
 
 /// The bound on sin²γ at a later step k ≥ 1 of [`Scenario::ellipse_lower_bound_into`] as a ratio
@@ -1042,18 +1103,79 @@ fn node_to_auv(axis: Vec2, range_sq: f64) -> Vec2 {
 /// at the tangent p* = Δ √(1 − Δ²/r²) and falls after it, so sin²γ ≤ f(P)² = P² / (r² + Δ² −
 /// 2r√(Δ² − P²)) when P < p*, (Δ / r)² otherwise, and 1 when r ≤ Δ. Without branches.
 #[inline(always)]
-fn later_turn_sin_sq_ratio(c: Vec2, reach: f64, step: &AuvStep, s: f64) -> (f64, f64) {
+fn later_turn_sin_sq_ratio<T: Real>(c: V2<T>, reach: T, step: &StepOf<T>, s: T) -> (T, T) {
+    let one = T::splat(1.0);
     let c_norm = c.norm();
-    let inv_c = 1.0 / c_norm;
-    let sin_w = (reach * inv_c).min(1.0);
-    let cos_w = (1.0 - sin_w * sin_w).sqrt();
-    let (cross, dot) = (c.perp(&step.m).abs(), c.dot(&step.m).abs());
-    let auv_perp_m = if sin_w < 1.0 && dot * cos_w - cross * sin_w > 0.0 {
-        ((cross * cos_w + dot * sin_w) * inv_c).min(step.norm_m)
-    } else {
-        step.norm_m
-    };
-    turn_sin_sq_bound_ratio((c_norm - reach).max(0.0), step.delta_m, auv_perp_m + s)
+    let inv_c = one / c_norm;
+    let sin_w = (reach * inv_c).min(one);
+    let cos_w = (one - sin_w * sin_w).sqrt();
+    let (cross, dot) = (c.perp(step.m).abs(), c.dot(step.m).abs());
+    let narrow = sin_w.lt(one) & (dot * cos_w - cross * sin_w).gt(T::splat(0.0));
+    let auv_perp_m = T::select(
+        narrow,
+        ((cross * cos_w + dot * sin_w) * inv_c).min(step.norm_m),
+        step.norm_m,
+    );
+    turn_sin_sq_bound_ratio(
+        (c_norm - reach).max(T::splat(0.0)),
+        step.delta_m,
+        auv_perp_m + s,
+    )
+}
+
+/// [`Scenario::ellipse_lower_bound_into`]'s first turn bound from the node's beacon-to-AUV vector
+/// `axis` = a (squared length `range_sq`), the AUV's move `m` and the beacon's next runs, without
+/// branches (so that the bounds of a node's children overlap). With c = a + m and q = √(|c|² −
+/// s²), the bearing b = c − s u is at a tangent of the circle about c for u = (s c ± q c⊥) / |c|²,
+/// along q c ∓ s c⊥; such a u is within the turns of the heading h when u · h ≥ cos δ. The
+/// bearings at the ends of the interval are the tangents' where they can be reached, else the
+/// bearing of the end of the turns that lies further that way (compared by tan, (c × b) / (c · b),
+/// c · b > 0 as |c| > s). sin²γ is (a × b)² / (r² |b|²) at the end where it is larger, or 1 when
+/// a · b changes sign between the ends (a perpendicular lies between them), or when r = 0 or
+/// |c| ≤ s.
+#[inline(always)]
+fn first_turn_sin_sq_ratio<T: Real>(
+    limits: &TurnLimits<T>,
+    runs: &NextRuns<T>,
+    axis: V2<T>,
+    range_sq: T,
+    m: V2<T>,
+) -> (T, T) {
+    let s = limits.s;
+    let c = axis + m;
+    let c_sq = c.norm_squared();
+    let s_sq = s * s;
+    let q = (c_sq - s_sq).max(T::splat(0.0)).sqrt();
+    let c_perp = V2::new(-c.y, c.x);
+    let (c_dot_h, c_cross_h) = (c.dot(runs.heading), c.perp(runs.heading));
+    let reach = c_sq * limits.max_turn_cos;
+    // The tangent turning the bearing clockwise (offset −β from c), and anticlockwise (+β).
+    let clockwise_tangent = limits.all_round | (s * c_dot_h + q * c_cross_h).ge(reach);
+    let anticlockwise_tangent = limits.all_round | (s * c_dot_h - q * c_cross_h).ge(reach);
+    let (end_cw, end_acw) = (c - runs.clockwise, c - runs.anticlockwise);
+    // Whether end_cw's offset from c is anticlockwise of end_acw's.
+    let cw_further_anticlockwise =
+        (c.perp(end_cw) * c.dot(end_acw)).gt(c.perp(end_acw) * c.dot(end_cw));
+    let end_low = V2::select(cw_further_anticlockwise, end_acw, end_cw);
+    let end_high = V2::select(cw_further_anticlockwise, end_cw, end_acw);
+    let low = V2::select(clockwise_tangent, c.scale(q) - c_perp.scale(s), end_low);
+    let high = V2::select(
+        anticlockwise_tangent,
+        c.scale(q) + c_perp.scale(s),
+        end_high,
+    );
+    let (cross_low, dot_low) = (axis.perp(low), axis.dot(low));
+    let (cross_high, dot_high) = (axis.perp(high), axis.dot(high));
+    let (num_low, den_low) = (cross_low * cross_low, range_sq * low.norm_squared());
+    let (num_high, den_high) = (cross_high * cross_high, range_sq * high.norm_squared());
+    let low_larger = (num_low * den_high).ge(num_high * den_low);
+    let bounded =
+        range_sq.gt(T::splat(0.0)) & c_sq.gt(s_sq) & (dot_low * dot_high).gt(T::splat(0.0));
+    let one = T::splat(1.0);
+    (
+        T::select(bounded, T::select(low_larger, num_low, num_high), one),
+        T::select(bounded, T::select(low_larger, den_low, den_high), one),
+    )
 }
 
 /// The least ε̄'² of eq. 4 over a bearing turned by γ with sin²γ ≤ `sin_sq_max`, from ε² and ε̄²: when
