@@ -822,7 +822,11 @@ async fn launch(
                 .map(String::from),
             )
             .collect();
-        bus::session::UnixSockets::new(names.iter().map(String::as_str))?
+        // A `TMPDIR` that cannot be written costs the run its sockets, not the run.
+        bus::session::UnixSockets::new(names.iter().map(String::as_str)).unwrap_or_else(|e| {
+            eprintln!("navstack: {e}; the processes use loopback TCP instead");
+            None
+        })
     } else {
         None
     };

@@ -698,3 +698,48 @@ fn a_lockstep_run_meshes_over_unix_sockets_removed_at_the_end_and_over_tcp_when_
         "Unix sockets and TCP give the same run"
     );
 }
+
+/// A `TMPDIR` where the run's socket directory cannot be made: the processes mesh over loopback TCP
+/// instead, and the launcher says so. And the socket directory that a launcher killed before its end
+/// left behind (its pid has no process) is removed by the next run.
+#[test]
+fn a_lockstep_run_meshes_over_tcp_without_a_usable_tmpdir_and_sweeps_a_killed_runs_sockets() {
+    let dir = out_dir("tmpdir");
+    let tmp = dir.path().join("t");
+    std::fs::create_dir_all(&tmp).unwrap();
+    let dead = {
+        let mut child = Command::new("true").spawn().expect("`true` runs");
+        let pid = child.id();
+        child.wait().expect("`true` ends");
+        pid
+    };
+    let stale = tmp.join(format!("navstack-{dead}-0badf00d"));
+    std::fs::create_dir_all(&stale).unwrap();
+    std::fs::write(stale.join("router.sock"), b"").unwrap();
+    // As short as `t`, so that its socket paths would fit.
+    let missing = dir.path().join("m");
+    let mut digests = Vec::new();
+    for (tmpdir, name) in [(&tmp, "swept"), (&missing, "missing")] {
+        let out = dir.path().join(name);
+        let output = navstack(&[
+            "run",
+            "--no-record",
+            "--json",
+            "--out",
+            out.to_str().unwrap(),
+        ])
+        .env("TMPDIR", tmpdir)
+        .output()
+        .expect("navstack runs");
+        let report = report_of(&output, &out);
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        let warned = stderr.contains("use loopback TCP instead")
+            && stderr.contains(missing.to_str().unwrap());
+        assert_eq!(warned, name == "missing", "the warning, in:\n{stderr}");
+        digests.push(deterministic_part(&report));
+    }
+    assert!(!stale.exists(), "the killed run's socket directory is left");
+    assert_eq!(socket_dirs(&tmp), Vec::<std::path::PathBuf>::new());
+    assert!(!missing.exists(), "TMPDIR was made");
+    assert_eq!(digests[0], digests[1], "TCP gives the same run");
+}

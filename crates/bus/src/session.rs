@@ -349,12 +349,15 @@ const MAX_SOCKET_PATH: usize = 100;
 impl UnixSockets {
     /// A new directory under the system's temporary directory (mode 0700), for sockets called
     /// `names` and `router`; `None` when one of their paths would be too long for a socket address (a
-    /// long `TMPDIR` or node name): TCP on loopback does then.
+    /// long `TMPDIR` or node name): TCP on loopback does then. First removes what runs killed before
+    /// they could remove their own directories left there ([`sweep_dead_runs`]). An error names the
+    /// directory that could not be made, and why.
     pub fn new<'a>(
         names: impl IntoIterator<Item = &'a str> + Clone,
     ) -> Result<Option<Self>, BusError> {
         use std::os::unix::fs::DirBuilderExt;
         let base = std::env::temp_dir();
+        sweep_dead_runs(&base);
         for attempt in 0..16u32 {
             let nanos = std::time::SystemTime::now()
                 .duration_since(std::time::UNIX_EPOCH)
@@ -394,6 +397,48 @@ impl UnixSockets {
     }
 }
 
+/// Removes the socket directories under `base` of runs whose launcher has gone without removing
+/// its own (killed with SIGKILL, or the machine lost power): `navstack-<pid>-<8 hex digits>` for a
+/// pid with no process. A directory whose pid is alive (the run may be under way, or the pid has
+/// been reused) is left alone, as is anything not named so, and anything this user may not remove.
+/// Linux only (it asks `/proc`); elsewhere nothing is removed.
+pub fn sweep_dead_runs(base: &std::path::Path) {
+    if !cfg!(target_os = "linux") {
+        return;
+    }
+    let Ok(entries) = std::fs::read_dir(base) else {
+        return;
+    };
+    for entry in entries.flatten() {
+        let Some(pid) = entry.file_name().to_str().and_then(run_pid) else {
+            continue;
+        };
+        let path = entry.path();
+        let is_dir = path.symlink_metadata().is_ok_and(|m| m.is_dir());
+        if !is_dir || pid == std::process::id() || process_alive(pid) {
+            continue;
+        }
+        match std::fs::remove_dir_all(&path) {
+            Ok(()) => tracing::info!(
+                "removed `{}`, the socket directory of run {pid}, which ended without removing it",
+                path.display()
+            ),
+            Err(e) => tracing::debug!("left `{}`: {e}", path.display()),
+        }
+    }
+}
+
+/// The launcher's pid in a socket directory's name, `navstack-<pid>-<8 hex digits>`.
+fn run_pid(name: &str) -> Option<u32> {
+    let (pid, tag) = name.strip_prefix("navstack-")?.split_once('-')?;
+    let tag_ok = tag.len() == 8 && tag.bytes().all(|b| b.is_ascii_hexdigit());
+    tag_ok.then(|| pid.parse().ok()).flatten()
+}
+
+fn process_alive(pid: u32) -> bool {
+    std::path::Path::new("/proc").join(pid.to_string()).exists()
+}
+
 fn socket_path(dir: &std::path::Path, name: &str) -> PathBuf {
     dir.join(format!("{name}.sock"))
 }
@@ -401,5 +446,53 @@ fn socket_path(dir: &std::path::Path, name: &str) -> PathBuf {
 impl Drop for UnixSockets {
     fn drop(&mut self) {
         let _ = std::fs::remove_dir_all(&self.dir);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The pid of a process that has ended.
+    fn dead_pid() -> u32 {
+        let mut child = std::process::Command::new("true")
+            .spawn()
+            .expect("`true` runs");
+        let pid = child.id();
+        child.wait().expect("`true` ends");
+        pid
+    }
+
+    /// Only a directory named as a run's, whose pid has no process, is removed.
+    #[test]
+    fn the_sweep_removes_a_dead_runs_socket_directory_and_nothing_else() {
+        let base = std::env::temp_dir().join(format!("navstack-sweep-test-{}", std::process::id()));
+        std::fs::create_dir_all(&base).unwrap();
+        let dead = dead_pid();
+        let dir = |name: String| {
+            let d = base.join(name);
+            std::fs::create_dir_all(&d).unwrap();
+            std::fs::write(d.join("router.sock"), b"").unwrap();
+            d
+        };
+        let gone = dir(format!("navstack-{dead}-0000abcd"));
+        let kept = [
+            dir(format!("navstack-{}-0000abcd", std::process::id())),
+            dir("navstack-1-0000abcd".into()),
+            dir(format!("navstack-{dead}-abcd")),
+            dir(format!("navstack-{dead}-0000abcg")),
+            dir(format!("navstack-{dead}x-0000abcd")),
+            dir(format!("other-{dead}-0000abcd")),
+        ];
+        let file = base.join(format!("navstack-{dead}-0000ffff"));
+        std::fs::write(&file, b"").unwrap();
+        sweep_dead_runs(&base);
+        let left = (
+            !gone.exists(),
+            kept.iter().all(|k| k.exists()),
+            file.exists(),
+        );
+        std::fs::remove_dir_all(&base).unwrap();
+        assert_eq!(left, (cfg!(target_os = "linux"), true, true));
     }
 }
