@@ -399,8 +399,10 @@ impl UnixSockets {
 
 /// Removes the socket directories under `base` of runs whose launcher has gone without removing
 /// its own (killed with SIGKILL, or the machine lost power): `navstack-<pid>-<8 hex digits>` for a
-/// pid with no process. A directory whose pid is alive (the run may be under way, or the pid has
-/// been reused) is left alone, as is anything not named so, and anything this user may not remove.
+/// pid with no process, and none of whose sockets has a listener ([`sockets_in_use`]: a pid says
+/// nothing across pid namespaces, as in containers that share a temporary directory). A directory
+/// whose pid is alive (the run may be under way, or the pid has been reused) is left alone, as is
+/// one a process still listens in, anything not named so, and anything this user may not remove.
 /// Linux only (it asks `/proc`); elsewhere nothing is removed.
 pub fn sweep_dead_runs(base: &std::path::Path) {
     if !cfg!(target_os = "linux") {
@@ -415,7 +417,7 @@ pub fn sweep_dead_runs(base: &std::path::Path) {
         };
         let path = entry.path();
         let is_dir = path.symlink_metadata().is_ok_and(|m| m.is_dir());
-        if !is_dir || pid == std::process::id() || process_alive(pid) {
+        if !is_dir || pid == std::process::id() || process_alive(pid) || sockets_in_use(&path) {
             continue;
         }
         match std::fs::remove_dir_all(&path) {
@@ -433,6 +435,29 @@ fn run_pid(name: &str) -> Option<u32> {
     let (pid, tag) = name.strip_prefix("navstack-")?.split_once('-')?;
     let tag_ok = tag.len() == 8 && tag.bytes().all(|b| b.is_ascii_hexdigit());
     tag_ok.then(|| pid.parse().ok()).flatten()
+}
+
+/// Whether a process still listens on one of the sockets in `dir`. Zenoh holds an exclusive `flock`
+/// on `<socket>.lock` while it listens, and the kernel drops it when the process ends. A directory
+/// or lock file that cannot be read is taken as in use.
+fn sockets_in_use(dir: &std::path::Path) -> bool {
+    use std::os::fd::AsRawFd;
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return true;
+    };
+    entries.flatten().any(|entry| {
+        let path = entry.path();
+        if path.extension().is_none_or(|x| x != "lock") {
+            return false;
+        }
+        let Ok(file) = std::fs::File::open(&path) else {
+            return true;
+        };
+        // SAFETY: flock on a descriptor of this function's own open file; a lock taken here is
+        // released when `file` is closed, at the end of this closure.
+        let taken = unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } == 0;
+        !taken
+    })
 }
 
 fn process_alive(pid: u32) -> bool {
@@ -463,7 +488,8 @@ mod tests {
         pid
     }
 
-    /// Only a directory named as a run's, whose pid has no process, is removed.
+    /// Only a directory named as a run's, whose pid has no process and whose sockets have no
+    /// listener, is removed.
     #[test]
     fn the_sweep_removes_a_dead_runs_socket_directory_and_nothing_else() {
         let base = std::env::temp_dir().join(format!("navstack-sweep-test-{}", std::process::id()));
@@ -486,13 +512,31 @@ mod tests {
         ];
         let file = base.join(format!("navstack-{dead}-0000ffff"));
         std::fs::write(&file, b"").unwrap();
+        // A dead pid's directory where a process still listens (another pid namespace's run): its
+        // socket's lock is held, as zenoh holds it.
+        let listened = dir(format!("navstack-{dead}-0000beef"));
+        let lock = std::fs::File::create(listened.join("router.sock.lock")).unwrap();
+        use std::os::fd::AsRawFd;
+        // SAFETY: flock on the descriptor of `lock`, which lives to the end of the test.
+        assert_eq!(
+            unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) },
+            0
+        );
         sweep_dead_runs(&base);
+        let listened_kept = listened.exists();
+        drop(lock);
         let left = (
             !gone.exists(),
             kept.iter().all(|k| k.exists()),
             file.exists(),
+            listened_kept,
         );
+        // Once nobody listens there, it goes too.
+        sweep_dead_runs(&base);
+        let listened_gone = !listened.exists();
         std::fs::remove_dir_all(&base).unwrap();
-        assert_eq!(left, (cfg!(target_os = "linux"), true, true));
+        let linux = cfg!(target_os = "linux");
+        assert_eq!(left, (linux, true, true, true));
+        assert_eq!(listened_gone, linux);
     }
 }
