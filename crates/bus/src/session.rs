@@ -399,10 +399,11 @@ impl UnixSockets {
 
 /// Removes the socket directories under `base` of runs whose launcher has gone without removing
 /// its own (killed with SIGKILL, or the machine lost power): `navstack-<pid>-<8 hex digits>` for a
-/// pid with no process, and none of whose sockets has a listener ([`sockets_in_use`]: a pid says
-/// nothing across pid namespaces, as in containers that share a temporary directory). A directory
-/// whose pid is alive (the run may be under way, or the pid has been reused) is left alone, as is
-/// one a process still listens in, anything not named so, and anything this user may not remove.
+/// pid with no process, and none of whose sockets has a listener (holds the flock on its `.lock`
+/// file: a pid says nothing across pid namespaces, as in containers that share a temporary
+/// directory). A directory whose pid is alive (the run may be under way, or the pid has been
+/// reused) is left alone, as is one a process still listens in, anything not named so, and
+/// anything this user may not remove.
 /// Linux only (it asks `/proc`); elsewhere nothing is removed.
 pub fn sweep_dead_runs(base: &std::path::Path) {
     if !cfg!(target_os = "linux") {
