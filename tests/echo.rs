@@ -220,7 +220,10 @@ fn echo_on_a_router_started_by_hand_shows_what_does_not_decode_and_loses_nothing
             assert!(Instant::now() < deadline, "the echo never subscribed");
             tokio::time::sleep(Duration::from_millis(5)).await;
         }
-        publisher.put(vec![4u8, 0xff, 0xff]).await.unwrap();
+        publisher
+            .put(vec![wire::WIRE_VERSION, 0xff, 0xff])
+            .await
+            .unwrap();
         let estimate = wire::nav::Estimate {
             header: wire::Header { t_ns: 7, seq: 3 },
             position_m: [1.25, -2.5],
@@ -257,7 +260,8 @@ fn echo_on_a_router_started_by_hand_shows_what_does_not_decode_and_loses_nothing
         "{bad}"
     );
     assert_eq!(
-        bad["payload_hex"], "04ffff",
+        bad["payload_hex"],
+        format!("{:02x}ffff", wire::WIRE_VERSION),
         "the bytes that did not decode"
     );
     assert!(bad["origin"].is_null());

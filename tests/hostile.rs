@@ -280,8 +280,13 @@ impl Recorder {
             _ => {}
         }
         *seen.genuine.entry(key.to_owned()).or_insert(0) += 1;
+        // A joining Ready may have been sent before world-sim subscribed: the master never saw it,
+        // so a replay of it is new to the master, as a late original would be, and rightly taken
+        // (then ignored: the member has joined). Only the Readies of granted steps are replayed.
+        let joining = matches!(keys::parse(mission, key), Some(Key::SimReady(_)))
+            && wire::decode::<Ready>(&payload).is_ok_and(|r| r.step == Ready::JOINED);
         let pool = seen.pool.entry(key.to_owned()).or_default();
-        if pool.len() < POOL {
+        if pool.len() < POOL && !joining {
             pool.push(Recorded {
                 payload,
                 attachment: attachment.unwrap_or_default(),
@@ -504,6 +509,7 @@ fn valid_message(key: &Key<'_>) -> Vec<u8> {
             digest: 0,
             subscriptions: vec![],
             sink: false,
+            passive: vec![],
         }),
         Key::SimStop => encode(&Stop {
             completed: true,
@@ -576,6 +582,7 @@ fn impossible_message(key: &Key<'_>) -> Vec<u8> {
             digest: 0,
             subscriptions: vec![],
             sink: false,
+            passive: vec![],
         }),
         Key::SimGrant(_) | Key::SimStop => valid_message(key),
         other => panic!("no message for {other:?}"),

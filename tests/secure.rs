@@ -227,11 +227,20 @@ fn the_secure_bus_refuses_strangers_and_keeps_each_process_to_its_own_keys() {
                 break status;
             }
             for key in [&dr, &grant, &stop] {
-                intruder.put(key, vec![4u8, 1, 2, 3]).await.unwrap();
-                observer.put(key, vec![4u8, 1, 2, 3]).await.unwrap();
+                intruder
+                    .put(key, vec![wire::WIRE_VERSION, 1, 2, 3])
+                    .await
+                    .unwrap();
+                observer
+                    .put(key, vec![wire::WIRE_VERSION, 1, 2, 3])
+                    .await
+                    .unwrap();
                 forged_by_intruder += 2;
             }
-            channel.put(&rx, vec![4u8, 1, 2, 3]).await.unwrap();
+            channel
+                .put(&rx, vec![wire::WIRE_VERSION, 1, 2, 3])
+                .await
+                .unwrap();
             forged_by_channel += 1;
             tokio::time::sleep(Duration::from_millis(50)).await;
         };

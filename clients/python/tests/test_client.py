@@ -77,7 +77,7 @@ def test_subscribe_yields_decoded_messages_with_their_origins(router):
     bad_key = f"navstack/{MISSION}/status/world-sim"
     samples = [
         (key, bytes.fromhex(GOLDEN_ESTIMATE), lambda seq: w.origin("localizer-auv1", 9, seq)),
-        (bad_key, b"\x04\x01", lambda seq: w.origin("world-sim", 9, seq)),
+        (bad_key, bytes([w.VERSION, 1]), lambda seq: w.origin("world-sim", 9, seq)),
     ]
     stop = threading.Event()
     session = open_session(router)
@@ -106,7 +106,7 @@ def test_subscribe_yields_decoded_messages_with_their_origins(router):
     b = bad[0]
     assert b.message is None and b.type_name == "NodeStatus"
     assert b.error.startswith("NodeStatus: malformed body")
-    assert b.line["payload_hex"] == "0401"
+    assert b.line["payload_hex"] == bytes([w.VERSION, 1]).hex()
     # The tally: what a stream's origin numbers skip is missed_before (0 for the first of a stream).
     assert estimates[0].missed_before == 0
     for before, after in zip(estimates, estimates[1:]):

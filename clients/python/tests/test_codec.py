@@ -39,8 +39,8 @@ def test_another_version_is_refused_naming_both():
     data[0] = 3
     with pytest.raises(VersionMismatch) as e:
         decode(Estimate, bytes(data))
-    assert str(e.value) == "Estimate: wire version 3, but this build speaks version 4"
-    assert (e.value.found, e.value.expected) == (3, 4)
+    assert str(e.value) == "Estimate: wire version 3, but this build speaks version 5"
+    assert (e.value.found, e.value.expected) == (3, 5)
 
 
 def test_trailing_bytes_are_refused_with_their_count():
@@ -75,14 +75,14 @@ def test_bad_bool_option_variant_varint_and_utf8_are_named_as_postcard_names_the
         decode(Ready, ready)
     # AcousticFrame has 4 variants: index 4 is no frame.
     with pytest.raises(MalformedBody) as e:
-        decode_frame(bytes([4, 4, 0, 0]))
+        decode_frame(bytes([w.VERSION, 4, 0, 0]))
     assert str(e.value) == "AcousticFrame: malformed body: Serde Deserialization Error"
     # A u16 varint of 3 bytes whose last byte holds more than 2 bits: too big for a u16.
     with pytest.raises(MalformedBody, match="Found a varint that didn't terminate"):
-        decode_frame(bytes([4, 0, 0, 0xFF, 0xFF, 0x04]))
+        decode_frame(bytes([w.VERSION, 0, 0, 0xFF, 0xFF, 0x04]))
     # An origin whose sender is not UTF-8.
     with pytest.raises(MalformedBody, match="Tried to parse invalid utf-8"):
-        decode(Origin, bytes([4, 1, 0xFF, 0, 0]))
+        decode(Origin, bytes([w.VERSION, 1, 0xFF, 0, 0]))
 
 
 def test_integers_follow_postcard_u8_raw_varints_zigzag():
@@ -198,7 +198,7 @@ def test_the_readmes_echo_lines_are_reproduced_byte_for_byte():
 
 def test_a_payload_that_does_not_decode_keeps_its_bytes_and_why():
     t = Tally()
-    line = line_of("navstack/m/auv/a1/estimate", bytes([4, 0xFF]), None, t)
+    line = line_of("navstack/m/auv/a1/estimate", bytes([w.VERSION, 0xFF]), None, t)
     assert line == {
         "key": "navstack/m/auv/a1/estimate",
         "type": "Estimate",
@@ -207,12 +207,12 @@ def test_a_payload_that_does_not_decode_keeps_its_bytes_and_why():
         "origin": None,
         "msg": None,
         "error": "Estimate: malformed body: Hit the end of buffer, expected more data",
-        "payload_hex": "04ff",
+        "payload_hex": "05ff",
         "missed_before": 0,
         "duplicate": False,
     }
     assert (t.received, t.streams()) == (1, 0)
-    line = line_of("navstack/m/nothing/here", b"\x04", w.origin("x", 1, 0), t)
+    line = line_of("navstack/m/nothing/here", bytes([w.VERSION]), w.origin("x", 1, 0), t)
     assert line["type"] is None and line["error"] == "`navstack/m/nothing/here` is not a navstack key"
     assert line["origin"] == {"sender": "x", "incarnation": 1, "seq": 0}
 
@@ -318,7 +318,7 @@ def test_any_mangled_golden_payload_decodes_or_raises_a_decode_error():
         for i in range(1, len(data)):
             for v in (0x00, 0x01, 0x02, 0x7F, 0x80, 0xFF):
                 variants.append(data[:i] + bytes([v]) + data[i + 1 :])
-        variants += [bytes([4]) + rng.randbytes(rng.randrange(40)) for _ in range(200)]
+        variants += [bytes([w.VERSION]) + rng.randbytes(rng.randrange(40)) for _ in range(200)]
         for v in variants:
             try:
                 decode(cls, v)

@@ -636,6 +636,15 @@ impl Node for ChannelNode {
         self.channel.next_delivery_ns()
     }
 
+    /// The vehicles' truths need not wake the channel: it only records the latest of each, and uses
+    /// them when a transmission comes, in a step that takes every truth published before it first.
+    /// So the lockstep clock spares the step after each of world-sim's publications of a truth. (A
+    /// truth releases a transmission held for it, which then schedules a delivery; in lockstep none is
+    /// ever held, because world-sim's first truths come in step 0, before any transmission.)
+    fn passive(&self) -> Vec<String> {
+        vec![keys::truth(&self.mission, "*")]
+    }
+
     fn digest(&self) -> u64 {
         self.channel.digest()
     }
@@ -699,6 +708,60 @@ mod tests {
         node.step(0, inputs, &mut out).unwrap();
         assert_eq!(out, Outbox::default());
         assert_eq!(node.next_event_ns(), Some(1_000_000_000));
+    }
+
+    /// The contract of its passive truths: a step with truths alone publishes nothing and asks for
+    /// no new event, and a transmission is scheduled the same whether the truths before it came one
+    /// step each or all in its own step.
+    #[test]
+    fn truths_are_taken_the_same_in_whatever_step_they_come() {
+        let moving = |position_m: [f64; 2], t_s: u64| Truth {
+            header: Header {
+                t_ns: t_s * 1_000_000_000,
+                seq: t_s,
+            },
+            position_m,
+            velocity_mps: [1.0, 0.5],
+        };
+        let truths = [
+            Input::Truth("auv1".into(), truth([1500.0, 0.0])),
+            Input::Truth("beacon".into(), truth([0.0, 0.0])),
+            Input::Truth("auv1".into(), moving([1510.0, 5.0], 10)),
+            Input::Truth("beacon".into(), moving([10.0, 5.0], 10)),
+        ];
+        let ping_at_12 = Input::Transmit(
+            "beacon".into(),
+            Transmit {
+                header: Header {
+                    t_ns: 12_000_000_000,
+                    seq: 0,
+                },
+                ..ping()
+            },
+        );
+        let mut apart = ChannelNode::new(&mission()).unwrap();
+        for (i, input) in truths.iter().enumerate() {
+            let mut out = Outbox::default();
+            apart
+                .step(i as u64 * 1_000_000_000, vec![input.clone()], &mut out)
+                .unwrap();
+            assert_eq!(out, Outbox::default(), "truths alone publish nothing");
+            assert_eq!(apart.next_event_ns(), None, "and ask for no event");
+        }
+        let mut out = Outbox::default();
+        apart
+            .step(12_000_000_000, vec![ping_at_12.clone()], &mut out)
+            .unwrap();
+        let mut together = ChannelNode::new(&mission()).unwrap();
+        let mut inputs = vec![ping_at_12];
+        inputs.extend(truths.iter().cloned());
+        together.step(12_000_000_000, inputs, &mut out).unwrap();
+        assert!(apart.next_event_ns().is_some());
+        assert_eq!(together.next_event_ns(), apart.next_event_ns());
+        assert_eq!(together.digest(), apart.digest());
+        let (a, b) = (apart.channel.due(u64::MAX), together.channel.due(u64::MAX));
+        assert_eq!(a, b);
+        assert!(!a.is_empty());
     }
 
     #[test]

@@ -456,6 +456,13 @@ impl Node for PlannerNode {
     fn digest(&self) -> u64 {
         self.planner.digest()
     }
+
+    /// The AUVs' reports need not wake the planner: it only takes note of them (their own times,
+    /// their arrival times as the reception states them) and uses them at its next fix, before
+    /// which it takes every report it has been handed. So the lockstep clock spares a step for each.
+    fn passive(&self) -> Vec<String> {
+        vec![self.rx_key.clone()]
+    }
 }
 
 #[cfg(test)]
@@ -477,6 +484,71 @@ mod tests {
             position_m: [position.x, position.y],
             heading_rad: heading,
         }
+    }
+
+    /// The contract of its passive key: a step with reports alone publishes nothing and asks for no
+    /// event, and whether the reports come in the step of their arrival or in a later one, one by
+    /// one or together, the planner ends in the same state and answers its next fix the same.
+    #[test]
+    fn reports_are_taken_the_same_in_whatever_step_they_come() {
+        let m = mission("online");
+        let report = |seq: u16, arrival_s: f64| {
+            let frame = encode(&AcousticFrame::Report(ErrorReport {
+                auv: 1,
+                seq,
+                time_us: ((arrival_s - 0.1) * 1e6) as u64,
+                position_cm: [1000 * i32::from(seq), -500],
+                minor_sigma_cm: 100 + u32::from(seq),
+                major_sigma_cm: 300,
+                minor_axis_angle: 4096 * seq,
+            }));
+            encode(&Reception {
+                header: Header {
+                    t_ns: (arrival_s * 1e9) as u64,
+                    seq: u64::from(seq),
+                },
+                from: 1,
+                arrival_ns: (arrival_s * 1e9) as u64,
+                frame,
+            })
+        };
+        let reports = [report(0, 0.4), report(1, 10.4), report(2, 20.5)];
+        let fix = encode(&nav(3, Vec2::new(100.0, 100.0), 0.3));
+        let run = |batches: &[(u64, &[usize])]| {
+            let mut node = PlannerNode::new(&m);
+            let (rx, nav_key) = (node.rx_key.clone(), node.nav_key.clone());
+            for (now_ns, which) in batches {
+                let inputs = which
+                    .iter()
+                    .map(|&i| node.decode(&rx, &reports[i]).unwrap())
+                    .collect();
+                let mut out = Outbox::default();
+                node.step(*now_ns, inputs, &mut out).unwrap();
+                assert_eq!(out, Outbox::default(), "reports alone publish nothing");
+                assert_eq!(node.next_event_ns(), None);
+            }
+            let digest = node.digest();
+            let mut out = Outbox::default();
+            let input = node.decode(&nav_key, &fix).unwrap();
+            node.step(30_000_000_000, vec![input], &mut out).unwrap();
+            (digest, out)
+        };
+        let one_by_one = run(&[
+            (400_000_000, &[0]),
+            (10_400_000_000, &[1]),
+            (20_500_000_000, &[2]),
+        ]);
+        let late = run(&[(25_000_000_000, &[0, 1, 2])]);
+        let split = run(&[(12_000_000_000, &[0, 1]), (29_000_000_000, &[2])]);
+        assert_eq!(late, one_by_one);
+        assert_eq!(split, one_by_one);
+        assert!(!one_by_one.1.publications.is_empty(), "the fix is answered");
+        assert_ne!(
+            run(&[(400_000_000, &[0])]).0,
+            one_by_one.0,
+            "the reports change the state"
+        );
+        assert_eq!(m.planner.mode, Mode::Online);
     }
 
     #[test]

@@ -5,14 +5,18 @@
 //!    in it (step 0: all of them; later: those subscribed to a key published on in step k − 1, and those
 //!    whose own next event is due), on the member's own grant key, listing how many messages each of
 //!    the member's keys has carried so far (`expect`). The others are not woken: the master folds their
-//!    last digest as if they had stepped with nothing to do, which is what they would have reported;
+//!    last digest as if they had stepped with nothing to do, which is what they would have reported.
+//!    Messages that do not wake their reader, a sink's and those on a member's passive keys
+//!    ([`wire::node::Node::passive`]), wait for a step it is granted anyway, or for the first step in
+//!    which time advances, or for a last step at the end;
 //! 2. each granted member waits for every message the grant expects, takes exactly those (in key order,
 //!    then in their publisher's sequence order: the same order on every run), acts at t_k, publishes its
 //!    outputs through its `Member` (which numbers them in their [`Origin`]s), and reports [`Ready`] with
 //!    its next own event;
-//! 3. when every granted member is ready, the master grants step k + 1: at the same time t_k if anything
-//!    was published in step k (a microstep, so that messages are handled at the time they were sent),
-//!    else at the earliest event any member asked for. With no event left, the run is complete.
+//! 3. when every granted member is ready, the master grants step k + 1: at the same time t_k if what
+//!    was published in step k wakes a member (a microstep, so that messages are handled at the time
+//!    they were sent), else at the earliest event any member asked for. With no event left, the run is
+//!    complete.
 //!
 //! Only members' messages count: a payload whose origin is not its key's publisher, or whose sequence
 //! number was already taken, is refused and counted ([`crate::gate`]), so traffic from other sessions
@@ -344,6 +348,8 @@ pub struct Member {
     subscription_keys: Vec<String>,
     /// Whether it is a sink (announced in its joining Ready).
     sink: bool,
+    /// Those of its subscriptions whose messages do not wake it (announced in its joining Ready).
+    passive_keys: Vec<String>,
     /// Whether it subscribes to a key, per key seen in a grant.
     interest: BTreeMap<String, bool>,
     streams: BTreeMap<String, Stream>,
@@ -410,6 +416,7 @@ impl Member {
             subscriptions: Vec::new(),
             subscription_keys: Vec::new(),
             sink: false,
+            passive_keys: Vec::new(),
             interest: BTreeMap::new(),
             streams: BTreeMap::new(),
             pending_total: 0,
@@ -474,6 +481,21 @@ impl Member {
     /// batches and leaves it out of the digest. Before [`Member::join`].
     pub fn set_sink(&mut self) {
         self.sink = true;
+    }
+
+    /// Makes the messages on `keys` (some of this member's subscriptions, as given to
+    /// [`Member::subscribe`]) not wake it ([`wire::node::Node::passive`]): the master hands them to
+    /// it, as to a sink, with the first step after their publication in which time advances, or the
+    /// step it is granted for something else first, or a last one at the end. Before [`Member::join`].
+    pub fn set_passive(&mut self, keys: Vec<String>) -> Result<(), BusError> {
+        if let Some(key) = keys.iter().find(|k| !self.subscription_keys.contains(k)) {
+            return Err(BusError::Config(format!(
+                "`{}` makes `{key}` passive but does not subscribe to it",
+                self.name
+            )));
+        }
+        self.passive_keys = keys;
+        Ok(())
     }
 
     /// Declares the publisher for `key` ahead of the run, so that subscribers know of it early.
@@ -685,11 +707,11 @@ impl Member {
 
     /// Step `step` was granted again: somebody lacks what it expects. Publish again what this member
     /// published in the steps before `step` at its last two instants, and the Ready of `step` if it
-    /// was sent. That covers every message a granted member can still lack: a member that is not a
-    /// sink takes messages in the step after they were published, at the same instant; a sink takes
-    /// them at the first step after they were published in which time advances, so from the instant
-    /// before; everything older was taken, because no step starts before every member granted the
-    /// one before it is ready. Receivers refuse the copies they already have.
+    /// was sent. That covers every message a granted member can still lack: a member takes messages
+    /// in the step after they were published, at the same instant; a sink, or a member on its passive
+    /// keys, at the latest at the first step after they were published in which time advances, so
+    /// from the instant before; everything older was taken, because no step starts before every
+    /// member granted the one before it is ready. Receivers refuse the copies they already have.
     async fn republish_for(&mut self, step: u64) -> Result<(), BusError> {
         for (_, _, sent) in self.history.iter().filter(|(s, _, _)| *s < step) {
             for s in sent {
@@ -812,6 +834,11 @@ impl Member {
                 Vec::new()
             },
             sink: self.sink && step == Ready::JOINED,
+            passive: if step == Ready::JOINED {
+                self.passive_keys.clone()
+            } else {
+                Vec::new()
+            },
         };
         let key = self.ready_key.clone();
         // A new publication each time, repeats included: the master refuses duplicates as replays.
@@ -870,19 +897,21 @@ pub struct RunSummary {
 /// The most zero-length steps in a row: more means members keep answering each other at one instant.
 const MAX_MICROSTEPS: u32 = 1000;
 
-/// The clock's rule after a step at `t_ns`, shared by the master and [`crate::memory`]: if anything was
-/// `published`, a microstep at the same time (so that messages are handled at the time they were sent);
-/// else the earliest `next_event_ns` any member asked for (an event in the past is now); None when there
-/// is none by `end_ns` (the run is complete). More than [`MAX_MICROSTEPS`] steps in a row at one instant
-/// (members answering each other, or one asking for the past again and again) is an error.
+/// The clock's rule after a step at `t_ns`, shared by the master and [`crate::memory`]: if what was
+/// published `wakes` a member, a microstep at the same time (so that messages are handled at the time
+/// they were sent); else the earliest `next_event_ns` any member asked for (an event in the past is
+/// now); None when there is none by `end_ns` (the run is complete). Messages that wake nobody (a
+/// sink's, passive keys', keys nobody reads) are handed out with a later step, so they cost no step of
+/// their own. More than [`MAX_MICROSTEPS`] steps in a row at one instant (members answering each other,
+/// or one asking for the past again and again) is an error.
 pub(crate) fn advance(
     t_ns: u64,
-    published: bool,
+    wakes: bool,
     next_event_ns: Option<u64>,
     end_ns: u64,
     microsteps: &mut u32,
 ) -> Result<Option<u64>, BusError> {
-    let next = if published {
+    let next = if wakes {
         Some(t_ns)
     } else {
         next_event_ns.filter(|&t| t <= end_ns).map(|t| t.max(t_ns))
@@ -927,15 +956,27 @@ pub struct Master {
     member_origins: BTreeMap<String, (u64, SeqWindow)>,
     /// What each member subscribes to, from its joining Ready.
     interests: BTreeMap<String, Vec<KeyExpr<'static>>>,
-    /// The members subscribed to each key published on so far.
-    audience: BTreeMap<String, BTreeSet<String>>,
+    /// Those of each member's subscriptions whose messages wake it: all but its passive ones, none
+    /// of a sink's.
+    wakers: BTreeMap<String, Vec<KeyExpr<'static>>>,
+    /// The members subscribed to each key published on so far: those its messages wake, and those
+    /// that take them in batches (sinks, and members for which the key is passive).
+    audience: BTreeMap<String, Audience>,
     /// Each member's last Ready: its next event and its digest.
     last: BTreeMap<String, (Option<u64>, u64)>,
     /// The keys published on so far that each member subscribes to, in key order.
     keys_of: BTreeMap<String, Vec<String>>,
-    /// The members that joined as sinks, and those of them with messages not yet granted.
+    /// The members that joined as sinks.
     sinks: BTreeSet<String>,
-    sink_pending: BTreeSet<String>,
+    /// The members with messages waiting that did not wake them (sinks', passive keys').
+    batched: BTreeSet<String>,
+}
+
+/// Who reads a key: the members its messages wake, and those that take them in batches.
+#[derive(Clone, Debug, Default)]
+struct Audience {
+    woken: BTreeSet<String>,
+    batched: BTreeSet<String>,
 }
 
 impl Master {
@@ -973,11 +1014,12 @@ impl Master {
             absent: BTreeMap::new(),
             member_origins: BTreeMap::new(),
             interests: BTreeMap::new(),
+            wakers: BTreeMap::new(),
             audience: BTreeMap::new(),
             last: BTreeMap::new(),
             keys_of: BTreeMap::new(),
             sinks: BTreeSet::new(),
-            sink_pending: BTreeSet::new(),
+            batched: BTreeSet::new(),
         })
     }
 
@@ -1020,6 +1062,28 @@ impl Master {
         }
     }
 
+    /// Takes in a member's joining Ready: what it subscribes to, and which of that wakes it.
+    fn join(&mut self, ready: &Ready) {
+        let exprs = |keys: &mut dyn Iterator<Item = &String>| -> Vec<KeyExpr<'static>> {
+            keys.filter_map(|k| KeyExpr::new(k.clone()).ok()).collect()
+        };
+        let member = ready.member.clone();
+        self.interests
+            .insert(member.clone(), exprs(&mut ready.subscriptions.iter()));
+        let wakers = if ready.sink {
+            self.sinks.insert(member.clone());
+            Vec::new()
+        } else {
+            exprs(
+                &mut ready
+                    .subscriptions
+                    .iter()
+                    .filter(|k| !ready.passive.contains(k)),
+            )
+        };
+        self.wakers.insert(member, wakers);
+    }
+
     /// Waits until every member has joined.
     pub async fn wait_joined(&mut self, timeout: Duration) -> Result<(), BusError> {
         let mut joined = BTreeSet::new();
@@ -1030,10 +1094,7 @@ impl Master {
                     let r = r.map_err(|e| BusError::Protocol(format!("ready subscription closed: {e}")))?;
                     if let Some(ready) = self.checked_ready(&r) {
                         if ready.step == Ready::JOINED {
-                            self.interests.insert(ready.member.clone(), ready.subscriptions.iter().filter_map(|k| KeyExpr::new(k.clone()).ok()).collect());
-                            if ready.sink {
-                                self.sinks.insert(ready.member.clone());
-                            }
+                            self.join(&ready);
                             joined.insert(ready.member);
                         }
                     }
@@ -1065,13 +1126,13 @@ impl Master {
         let mut t_ns = start_ns;
         let mut microsteps = 0u32;
         let mut digest = Digest::new();
-        // Keys published on in the step before: their audience acts in this one.
-        let mut fresh: Vec<String> = Vec::new();
+        // The members woken by what was published in the step before: they act in this one.
+        let mut woken: BTreeSet<String> = BTreeSet::new();
         let mut last_t_ns: Option<u64> = None;
         loop {
             on_step(step, t_ns);
             let advanced = last_t_ns.is_none_or(|last| t_ns > last);
-            let involved = self.involved(step, t_ns, advanced, &fresh);
+            let involved = self.involved(step, t_ns, advanced, &woken);
             let readies = self.grant(&involved, step, t_ns).await?;
             let mut published = BTreeSet::new();
             for (member, ready) in readies {
@@ -1097,13 +1158,13 @@ impl Master {
                     next = Some(next.map_or(t, |n: u64| n.min(t)));
                 }
             }
-            fresh = published.into_iter().collect();
+            woken = self.take_in(&published);
             step += 1;
             last_t_ns = Some(t_ns);
-            match advance(t_ns, !fresh.is_empty(), next, end_ns, &mut microsteps)? {
+            match advance(t_ns, !woken.is_empty(), next, end_ns, &mut microsteps)? {
                 Some(t) => t_ns = t,
                 None => {
-                    self.flush_sinks(step, t_ns).await?;
+                    self.flush_batched(step, t_ns).await?;
                     return Ok(RunSummary {
                         steps: step,
                         final_t_ns: t_ns,
@@ -1114,15 +1175,29 @@ impl Master {
         }
     }
 
-    /// The members granted step `step` at `t_ns`: all of them in step 0; later, those subscribed to a
-    /// key in `fresh` (published on in the step before) and those whose next event is due. Sinks with
-    /// messages waiting are granted only when time has `advanced` (and at the end).
+    /// The members that what was published on the keys `published` wakes; the others that read
+    /// them are filed as having messages waiting ([`Master::batched`]).
+    fn take_in(&mut self, published: &BTreeSet<String>) -> BTreeSet<String> {
+        let mut woken = BTreeSet::new();
+        for key in published {
+            self.audience_of(key);
+            let audience = &self.audience[key];
+            woken.extend(audience.woken.iter().cloned());
+            self.batched.extend(audience.batched.iter().cloned());
+        }
+        woken
+    }
+
+    /// The members granted step `step` at `t_ns`: all of them in step 0; later, those `woken` by what
+    /// was published in the step before and those whose next event is due. Sinks and members with
+    /// messages waiting on their passive keys only are granted only when time has `advanced` (and at
+    /// the end).
     fn involved(
         &mut self,
         step: u64,
         t_ns: u64,
         advanced: bool,
-        fresh: &[String],
+        woken: &BTreeSet<String>,
     ) -> BTreeSet<String> {
         if step == 0 {
             return self.members.clone();
@@ -1133,33 +1208,34 @@ impl Master {
             .filter(|(_, (next, _))| next.is_some_and(|e| e <= t_ns))
             .map(|(m, _)| m.clone())
             .collect();
-        for key in fresh {
-            let audience: Vec<String> = self.audience_of(key).iter().cloned().collect();
-            for member in audience {
-                if self.sinks.contains(&member) {
-                    self.sink_pending.insert(member);
-                } else {
-                    involved.insert(member);
-                }
-            }
-        }
+        involved.extend(woken.iter().cloned());
         if advanced {
-            involved.append(&mut self.sink_pending);
+            involved.append(&mut self.batched);
         }
         for member in &involved {
-            self.sink_pending.remove(member);
+            self.batched.remove(member);
         }
         involved
     }
 
-    /// The run is over: grants the sinks with messages waiting a last step (`step`, at `t_ns`; not
-    /// counted, not folded) and waits for them.
-    async fn flush_sinks(&mut self, step: u64, t_ns: u64) -> Result<(), BusError> {
-        let pending = std::mem::take(&mut self.sink_pending);
+    /// The run is over: grants the members with messages waiting (sinks, passive keys) a last step
+    /// (`step`, at `t_ns`; not counted, not folded) and waits for them. Nothing may be published in
+    /// it: nobody would take it.
+    async fn flush_batched(&mut self, step: u64, t_ns: u64) -> Result<(), BusError> {
+        let pending = std::mem::take(&mut self.batched);
         if pending.is_empty() {
             return Ok(());
         }
-        self.grant(&pending, step, t_ns).await.map(|_| ())
+        let readies = self.grant(&pending, step, t_ns).await?;
+        for (member, ready) in readies {
+            if let Some((key, _)) = ready.published.iter().find(|(k, n)| self.count(k) < *n) {
+                return Err(BusError::Protocol(format!(
+                    "`{member}` published on `{key}` in the run's last step, given only messages on \
+                     its passive keys: handling those publishes nothing"
+                )));
+            }
+        }
+        Ok(())
     }
 
     /// Grants `step` at `t_ns` to `members` and waits for their Readies.
@@ -1182,17 +1258,21 @@ impl Master {
     }
 
     /// The members subscribed to `key`.
-    fn audience_of(&mut self, key: &str) -> &BTreeSet<String> {
+    fn audience_of(&mut self, key: &str) -> &Audience {
         if !self.audience.contains_key(key) {
-            let audience = match KeyExpr::new(key.to_owned()) {
-                Ok(k) => self
-                    .interests
-                    .iter()
-                    .filter(|(_, subs)| subs.iter().any(|s| s.includes(&k)))
-                    .map(|(m, _)| m.clone())
-                    .collect(),
-                Err(_) => BTreeSet::new(),
-            };
+            let mut audience = Audience::default();
+            if let Ok(k) = KeyExpr::new(key.to_owned()) {
+                for (member, subs) in &self.interests {
+                    if !subs.iter().any(|s| s.includes(&k)) {
+                        continue;
+                    }
+                    if self.wakers[member].iter().any(|s| s.includes(&k)) {
+                        audience.woken.insert(member.clone());
+                    } else {
+                        audience.batched.insert(member.clone());
+                    }
+                }
+            }
             self.audience.insert(key.to_owned(), audience);
         }
         &self.audience[key]
@@ -1211,8 +1291,14 @@ impl Master {
             return;
         }
         self.counts.insert(key.to_owned(), n);
-        let audience: Vec<String> = self.audience_of(key).iter().cloned().collect();
-        for member in audience {
+        let audience = self.audience_of(key);
+        let members: Vec<String> = audience
+            .woken
+            .iter()
+            .chain(&audience.batched)
+            .cloned()
+            .collect();
+        for member in members {
             let keys = self.keys_of.entry(member).or_default();
             if let Err(at) = keys.binary_search_by(|k| k.as_str().cmp(key)) {
                 keys.insert(at, key.to_owned());

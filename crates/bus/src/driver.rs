@@ -330,6 +330,7 @@ async fn drive_lockstep<N: Node>(
     if node.sink() {
         member.set_sink();
     }
+    member.set_passive(node.passive())?;
     let mut status =
         StatusReporter::new(session, &config.mission, &name, config.status_file.clone()).await?;
     member.join().await?;

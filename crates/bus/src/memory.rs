@@ -31,6 +31,8 @@ pub trait AnyNode {
     fn digest(&self) -> u64;
     /// [`Node::sink`].
     fn sink(&self) -> bool;
+    /// [`Node::passive`].
+    fn passive(&self) -> Vec<String>;
 }
 
 impl<N: Node> AnyNode for N {
@@ -73,13 +75,55 @@ impl<N: Node> AnyNode for N {
     fn sink(&self) -> bool {
         Node::sink(self)
     }
+
+    fn passive(&self) -> Vec<String> {
+        Node::passive(self)
+    }
 }
 
 /// One member of the in-memory clock.
 struct Slot<'a> {
     node: &'a mut dyn AnyNode,
     subscriptions: Vec<KeyExpr<'static>>,
+    /// Those of its subscriptions whose messages wake it: all but the passive ones, none of a sink's.
+    wakers: Vec<KeyExpr<'static>>,
     rejections: Rejections,
+    /// Published and not yet handed to it: per key, in publication order.
+    pending: BTreeMap<String, Vec<Publication>>,
+    /// Whether a message in `pending` wakes it.
+    woken: bool,
+}
+
+impl Slot<'_> {
+    /// Hands the node its pending messages and steps it at `t_ns`; returns what it published.
+    fn step(&mut self, t_ns: u64) -> Result<Vec<Publication>, BusError> {
+        let inbox: Vec<Publication> = std::mem::take(&mut self.pending)
+            .into_values()
+            .flatten()
+            .collect();
+        self.woken = false;
+        let mut out = Outbox::default();
+        self.node
+            .step_raw(t_ns, &inbox, &self.rejections, &mut out)
+            .map_err(|e| BusError::Protocol(format!("{}: {e}", self.node.name())))?;
+        for r in &out.rejections {
+            self.rejections.reject(
+                &r.key,
+                &wire::node::Refusal::Invalid {
+                    message: "input",
+                    reason: r.reason.clone(),
+                },
+            );
+        }
+        if self.node.sink() && (!out.publications.is_empty() || self.node.next_event_ns().is_some())
+        {
+            return Err(BusError::Protocol(format!(
+                "{} is a sink and published or asked for an event: a sink does neither",
+                self.node.name()
+            )));
+        }
+        Ok(out.publications)
+    }
 }
 
 /// How an in-memory run ended: the same summary the clock's master gives.
@@ -87,11 +131,12 @@ pub use crate::clock::RunSummary;
 
 /// Runs `nodes` on the lockstep clock from 0 to `end_ns`, as world-sim's master would: each step hands
 /// each node what was published on its keys before the step (in key order, then publication order),
-/// and steps only the nodes with such messages or a due event (every node in step 0); sinks are left
-/// out of the digest (they are stepped here with every message at once: by their contract, the batches
-/// the multi-process clock hands them instead change nothing);
-/// a step in which anything was published is followed by a microstep at the same time, else time jumps
-/// to the earliest next event. Returns the summary, with the digest folded as the master folds it.
+/// and steps only the nodes with such messages or a due event (every node in step 0). Messages that do
+/// not wake their reader (a sink's, and those on a node's passive keys) wait for a step it is granted
+/// anyway, or for the first step in which time advances, or for a last step at the end (not folded);
+/// sinks are left out of the digest. A step in which anything was published is followed by a
+/// microstep at the same time, else time jumps to the earliest next event. Returns the summary, with
+/// the digest folded as the master folds it.
 pub fn run(nodes: Vec<&mut dyn AnyNode>, end_ns: u64) -> Result<RunSummary, BusError> {
     let mut slots = Vec::new();
     for node in nodes {
@@ -102,54 +147,43 @@ pub fn run(nodes: Vec<&mut dyn AnyNode>, end_ns: u64) -> Result<RunSummary, BusE
                 KeyExpr::new(k.clone()).map_err(|e| BusError::Config(format!("key `{k}`: {e}")))
             })
             .collect::<Result<Vec<_>, _>>()?;
+        let wakers = if node.sink() {
+            Vec::new()
+        } else {
+            let passive = node.passive();
+            subscriptions
+                .iter()
+                .filter(|k| !passive.iter().any(|p| p == k.as_str()))
+                .cloned()
+                .collect()
+        };
         slots.push(Slot {
             node,
             subscriptions,
+            wakers,
             rejections: Rejections::new(),
+            pending: BTreeMap::new(),
+            woken: false,
         });
     }
     // The master folds readies in member-name order.
     slots.sort_by(|a, b| a.node.name().cmp(b.node.name()));
-    // Published and not yet handed to each member: per member, per key, in publication order.
-    let mut pending: Vec<BTreeMap<String, Vec<Publication>>> = vec![BTreeMap::new(); slots.len()];
     let mut digest = Digest::new();
     let (mut step, mut t_ns, mut microsteps) = (0u64, 0u64, 0u32);
+    let mut last_t_ns: Option<u64> = None;
     loop {
+        let advanced = last_t_ns.is_none_or(|last| t_ns > last);
         let mut published = Vec::new();
         let mut next: Option<u64> = None;
-        for (i, slot) in slots.iter_mut().enumerate() {
-            // As the master grants: after step 0, only nodes with messages or a due event step; the
+        for slot in slots.iter_mut() {
+            // As the master grants: after step 0, only nodes woken by a message or with a due event
+            // step, and, when time has advanced, those with messages that did not wake them; the
             // others' digests are folded unchanged.
-            let idle = step > 0
-                && pending[i].is_empty()
-                && slot.node.next_event_ns().is_none_or(|e| e > t_ns);
+            let batch_due = advanced && !slot.pending.is_empty();
+            let event_due = slot.node.next_event_ns().is_some_and(|e| e <= t_ns);
+            let idle = step > 0 && !slot.woken && !batch_due && !event_due;
             if !idle {
-                let inbox: Vec<Publication> = std::mem::take(&mut pending[i])
-                    .into_values()
-                    .flatten()
-                    .collect();
-                let mut out = Outbox::default();
-                slot.node
-                    .step_raw(t_ns, &inbox, &slot.rejections, &mut out)
-                    .map_err(|e| BusError::Protocol(format!("{}: {e}", slot.node.name())))?;
-                for r in &out.rejections {
-                    slot.rejections.reject(
-                        &r.key,
-                        &wire::node::Refusal::Invalid {
-                            message: "input",
-                            reason: r.reason.clone(),
-                        },
-                    );
-                }
-                if slot.node.sink()
-                    && (!out.publications.is_empty() || slot.node.next_event_ns().is_some())
-                {
-                    return Err(BusError::Protocol(format!(
-                        "{} is a sink and published or asked for an event: a sink does neither",
-                        slot.node.name()
-                    )));
-                }
-                published.extend(out.publications);
+                published.extend(slot.step(t_ns)?);
             }
             if !slot.node.sink() {
                 fold(&mut digest, slot.node.name(), slot.node.digest());
@@ -159,24 +193,40 @@ pub fn run(nodes: Vec<&mut dyn AnyNode>, end_ns: u64) -> Result<RunSummary, BusE
             }
         }
         step += 1;
-        let any = !published.is_empty();
+        last_t_ns = Some(t_ns);
         for p in published {
             let key = KeyExpr::new(p.key.clone())
                 .map_err(|e| BusError::Protocol(format!("published on `{}`: {e}", p.key)))?;
-            for (i, slot) in slots.iter().enumerate() {
+            for slot in slots.iter_mut() {
                 if slot.subscriptions.iter().any(|s| s.includes(&key)) {
-                    pending[i].entry(p.key.clone()).or_default().push(p.clone());
+                    slot.woken |= slot.wakers.iter().any(|s| s.includes(&key));
+                    slot.pending
+                        .entry(p.key.clone())
+                        .or_default()
+                        .push(p.clone());
                 }
             }
         }
-        match advance(t_ns, any, next, end_ns, &mut microsteps)? {
+        let wakes = slots.iter().any(|s| s.woken);
+        match advance(t_ns, wakes, next, end_ns, &mut microsteps)? {
             Some(t) => t_ns = t,
             None => {
+                // As the master's last step: the messages still waiting, not folded.
+                for slot in slots.iter_mut().filter(|s| !s.pending.is_empty()) {
+                    if let Some(p) = slot.step(t_ns)?.first() {
+                        return Err(BusError::Protocol(format!(
+                            "`{}` published on `{}` in the run's last step, given only messages \
+                             on its passive keys: handling those publishes nothing",
+                            slot.node.name(),
+                            p.key
+                        )));
+                    }
+                }
                 return Ok(RunSummary {
                     steps: step,
                     final_t_ns: t_ns,
                     digest: digest.value(),
-                })
+                });
             }
         }
     }

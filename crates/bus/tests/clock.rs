@@ -67,6 +67,8 @@ struct Plan {
     b_events_s: Vec<u64>,
     /// Whether b is a sink (granted its messages only when time advances).
     b_sink: bool,
+    /// Whether b's subscription is passive (its messages do not wake b).
+    b_passive: bool,
     timing: Timing,
 }
 
@@ -79,6 +81,7 @@ impl Plan {
             a_events_s: vec![0, 10, 25, 70],
             b_events_s: vec![30],
             b_sink: false,
+            b_passive: false,
             timing: Timing {
                 step_timeout: TIMEOUT,
                 grace: TIMEOUT,
@@ -213,11 +216,13 @@ async fn member_b(session: Session, plan: &Plan, rejections: Rejections) -> Memb
     let mut b = Member::new(session, &plan.mission, B, plan.timing, rejections, END_NS)
         .await
         .expect("member b");
-    b.subscribe(&format!("navstack/{}/auv/*/estimate", plan.mission))
-        .await
-        .expect("subscription");
+    let key = format!("navstack/{}/auv/*/estimate", plan.mission);
+    b.subscribe(&key).await.expect("subscription");
     if plan.b_sink {
         b.set_sink();
+    }
+    if plan.b_passive {
+        b.set_passive(vec![key]).expect("b subscribes to it");
     }
     b
 }
@@ -480,6 +485,7 @@ fn forgeries(mission: &str, step: u64) -> Vec<Captured> {
             digest: 0,
             subscriptions: vec![],
             sink: false,
+            passive: vec![],
         })
     };
     let grant = encode(&Grant {
@@ -553,6 +559,43 @@ async fn messages_arrive_in_the_next_step_at_their_time_and_time_jumps_to_events
         .received_by_b
         .iter()
         .all(|(_, d)| d.key == plan.data_key()));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_passive_key_wakes_nobody_and_its_messages_wait_for_time_to_advance() {
+    let plan = Plan {
+        b_passive: true,
+        ..Plan::schedule("t1p")
+    };
+    let outcome = clean_run(&plan).await;
+    // No microsteps: a's estimates wake nobody. b takes each at the next step in which time
+    // advances (10, 25, its own event at 30), and the last one in the run's last step (at 70, not
+    // counted), where before it took each in a microstep at its time.
+    assert_eq!(outcome.times_s, vec![0, 10, 25, 30, 70]);
+    assert_eq!(outcome.summary.steps, 5);
+    let got: Vec<(u64, u64)> = outcome
+        .received_by_b
+        .iter()
+        .map(|(t, d)| (t / NS, estimate_time_s(d)))
+        .collect();
+    assert_eq!(got, vec![(10, 0), (25, 10), (30, 25), (70, 70)]);
+    assert_eq!(clean_run(&plan).await, outcome);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_passive_key_must_be_subscribed_to() {
+    let (router, endpoint) = router().await;
+    let plan = Plan::schedule("t1q");
+    let mut b = member_b(client(&endpoint).await, &plan, Rejections::new()).await;
+    let err = b
+        .set_passive(vec!["navstack/t1q/truth/*".into()])
+        .unwrap_err();
+    assert!(
+        err.to_string()
+            .contains("`navstack/t1q/truth/*` passive but does not subscribe"),
+        "{err}"
+    );
+    drop(router);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -1107,8 +1150,8 @@ async fn a_grant_and_a_message_lost_while_a_member_was_away_are_sent_again() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_message_lost_for_a_sink_is_sent_again_steps_later() {
     // b is a sink with no events of its own: it is granted a's estimates when time advances, so the
-    // estimate a publishes in step 2 (t = 10 s) is counted in b's grant of step 4 (t = 25 s), two
-    // steps later, with a granted nothing in between.
+    // estimate a publishes in step 1 (t = 10 s) is counted in b's grant of step 2 (t = 25 s). (a's
+    // estimates wake nobody, so there are no microsteps: steps 0, 1, 2, 3 at 0, 10, 25, 70 s.)
     let plan = Plan {
         b_events_s: vec![],
         b_sink: true,
@@ -1127,9 +1170,9 @@ async fn a_message_lost_for_a_sink_is_sent_again_steps_later() {
     assert_eq!(received, [(10, 0), (25, 10), (70, 25), (70, 70)]);
     let m = plan.mission.clone();
     let data_key = plan.data_key();
-    // Held at step 2 and released while b is away: the estimate at 10 s is lost for b, and only a's
-    // republishing it, asked at step 4, lets b take its grant.
-    let (outcome, away_for, tap) = run_with_relay_restart(&plan, 2, true).await;
+    // Held at step 1 and released while b is away: the estimate at 10 s is lost for b, and only a's
+    // republishing it, asked at step 2, lets b take its grant.
+    let (outcome, away_for, tap) = run_with_relay_restart(&plan, 1, true).await;
     eprintln!("b away for {away_for:?} (relay restarted, estimate 10 s lost)");
     assert_eq!(outcome, clean);
     let copies = tap
@@ -1141,5 +1184,5 @@ async fn a_message_lost_for_a_sink_is_sent_again_steps_later() {
         copies > 1,
         "the estimate at 10 s was published {copies} times"
     );
-    assert!(tap.seen.iter().any(|c| c.is_grant(&m, 4)));
+    assert!(tap.seen.iter().any(|c| c.is_grant(&m, 2)));
 }

@@ -177,6 +177,17 @@ pub trait Node {
     fn sink(&self) -> bool {
         false
     }
+
+    /// Of its [`Node::subscriptions`], those whose messages need not wake it: the lockstep clock hands
+    /// them to it with its next step (one it is granted for another message or its own event, or a
+    /// last one at the end) instead of in the step after each is published. Only for inputs that the
+    /// node merely takes note of: handling one publishes nothing and asks for no event, and what the
+    /// node makes of it does not depend on the step it gets it in (it reads the message's own time,
+    /// not the step's), so that only the run's digest, not its outputs, sees the difference. The
+    /// beacon's planner takes the AUVs' reports so: it uses them at its next fix. Empty by default.
+    fn passive(&self) -> Vec<String> {
+        Vec::new()
+    }
 }
 
 /// A stable hash (FNV-1a, 64 bits) of a node's state, for the digest it reports at every lockstep step:

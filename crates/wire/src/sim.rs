@@ -53,6 +53,9 @@ pub struct Ready {
     /// In its joining Ready: the member is a sink (`wire::node::Node::sink`), granted its messages in
     /// batches and left out of the digest.
     pub sink: bool,
+    /// In its joining Ready: those of `subscriptions` whose messages do not wake the member
+    /// (`wire::node::Node::passive`): the master hands them to it with its next step instead.
+    pub passive: Vec<String>,
 }
 
 impl Ready {

@@ -215,7 +215,7 @@ fn golden_target(name: &str) -> &'static str {
         "PLANNER_STATE" => "codec_planner_state",
         "PLANNED_PATH" => "codec_planned_path",
         "GRANT" => "codec_grant",
-        "READY" | "READY_JOINED" => "codec_ready",
+        "READY" | "READY_JOINED" | "READY_PASSIVE" => "codec_ready",
         "STOP" => "codec_stop",
         "ORIGIN" => "codec_origin",
         "STATUS" => "codec_node_status",

@@ -687,6 +687,7 @@ class Ready(_Message):
     digest: int  # u64
     subscriptions: tuple[str, ...]
     sink: bool
+    passive: tuple[str, ...]  # of ``subscriptions``, those whose messages do not wake the member
 
     @classmethod
     def read(cls, r: Reader) -> "Ready":
@@ -698,6 +699,7 @@ class Ready(_Message):
             digest=r.u64("Ready.digest"),
             subscriptions=tuple(r.seq(lambda r: r.string("Ready.subscriptions"), "Ready.subscriptions")),
             sink=r.bool("Ready.sink"),
+            passive=tuple(r.seq(lambda r: r.string("Ready.passive"), "Ready.passive")),
         )
 
 
