@@ -475,6 +475,20 @@ mod tests {
         Mission::parse(&text, "t").expect("valid")
     }
 
+    /// A reception of `frame` from AUV address 1, the AUV's report number `seq`, arriving at
+    /// `arrival_s`.
+    fn reception(seq: u16, arrival_s: f64, frame: Vec<u8>) -> Vec<u8> {
+        encode(&Reception {
+            header: Header {
+                t_ns: (arrival_s * 1e9) as u64,
+                seq: u64::from(seq),
+            },
+            from: 1,
+            arrival_ns: (arrival_s * 1e9) as u64,
+            frame,
+        })
+    }
+
     fn nav(k: u64, position: Vec2, heading: f64) -> NavFix {
         NavFix {
             header: Header {
@@ -502,15 +516,7 @@ mod tests {
                 major_sigma_cm: 300,
                 minor_axis_angle: 4096 * seq,
             }));
-            encode(&Reception {
-                header: Header {
-                    t_ns: (arrival_s * 1e9) as u64,
-                    seq: u64::from(seq),
-                },
-                from: 1,
-                arrival_ns: (arrival_s * 1e9) as u64,
-                frame,
-            })
+            reception(seq, arrival_s, frame)
         };
         let reports = [report(0, 0.4), report(1, 10.4), report(2, 20.5)];
         let fix = encode(&nav(3, Vec2::new(100.0, 100.0), 0.3));
@@ -731,7 +737,6 @@ mod tests {
     #[test]
     fn with_a_frame_key_pings_go_out_sealed_and_only_genuine_fresh_reports_count() {
         use wire::auth::FrameKey;
-        use wire::channel::Reception;
         let bytes = [7u8; 32];
         let key = FrameKey::new(&bytes);
         let text = include_str!("../../../config/paper-1auv.toml").to_owned()
@@ -775,15 +780,7 @@ mod tests {
                 major_sigma_cm: 200,
                 minor_axis_angle: 0,
             }));
-            encode(&Reception {
-                header: Header {
-                    t_ns: (arrival_s * 1e9) as u64,
-                    seq: u64::from(seq),
-                },
-                from: 1,
-                arrival_ns: (arrival_s * 1e9) as u64,
-                frame: with.seal(1, frame),
-            })
+            reception(seq, arrival_s, with.seal(1, frame))
         };
         // A report sealed with another key is refused before the node sees it.
         let refusal = node
