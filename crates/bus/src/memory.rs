@@ -134,7 +134,7 @@ pub use crate::clock::RunSummary;
 /// and steps only the nodes with such messages or a due event (every node in step 0). Messages that do
 /// not wake their reader (a sink's, and those on a node's passive keys) wait for a step it is granted
 /// anyway, or for the first step in which time advances, or for a last step at the end (not folded);
-/// sinks are left out of the digest. A step in which anything was published is followed by a
+/// sinks are left out of the digest. A step that published what wakes a node is followed by a
 /// microstep at the same time, else time jumps to the earliest next event. Returns the summary, with
 /// the digest folded as the master folds it.
 pub fn run(nodes: Vec<&mut dyn AnyNode>, end_ns: u64) -> Result<RunSummary, BusError> {
