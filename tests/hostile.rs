@@ -953,10 +953,17 @@ fn attack_run(session: &Session, recorder: &Recorder, lockstep: bool, clean_step
 #[test]
 fn a_hostile_session_changes_nothing_in_lockstep_and_every_bad_payload_is_counted() {
     let dir = TestDir::new("hostile-lockstep");
+    // The default mission for four hours instead of two: the attack takes a fixed wall time, and
+    // must end well before the run does, however fast the clock's steps go.
+    let mission = dir.path().join("default-4h.toml");
+    let text = include_str!("../config/default.toml");
+    assert!(text.contains("\nsteps = 720 "));
+    std::fs::write(&mission, text.replace("\nsteps = 720 ", "\nsteps = 1440 ")).unwrap();
+    let mission = mission.to_str().unwrap();
     let t0 = Instant::now();
     let clean_dir = dir.path().join("clean");
     std::fs::create_dir_all(&clean_dir).unwrap();
-    let clean = Run::start(&clean_dir, &["--seed", "5"]).report(Duration::from_secs(60));
+    let clean = Run::start(&clean_dir, &[mission, "--seed", "5"]).report(Duration::from_secs(120));
     let clean_s = t0.elapsed().as_secs_f64();
     assert_eq!(total_refused(&clean), 0, "a clean run refuses nothing");
     let clean_steps = clean["steps"].as_u64().unwrap();
@@ -966,12 +973,15 @@ fn a_hostile_session_changes_nothing_in_lockstep_and_every_bad_payload_is_counte
     let hostile_dir = dir.path().join("hostile");
     std::fs::create_dir_all(&hostile_dir).unwrap();
     let t1 = Instant::now();
-    let run = Run::start(&hostile_dir, &["--seed", "5", "--listen", &endpoint]);
+    let run = Run::start(
+        &hostile_dir,
+        &[mission, "--seed", "5", "--listen", &endpoint],
+    );
     let session = open_client(&endpoint);
     let recorder = Arc::new(Recorder::default());
     let _subscriber = record(&session, MISSION, &recorder);
     let log = attack_run(&session, &recorder, true, clean_steps);
-    let hostile = run.report(Duration::from_secs(60));
+    let hostile = run.report(Duration::from_secs(120));
     let hostile_s = t1.elapsed().as_secs_f64();
 
     let (on_read, deliveries) = expected_refusals(&log, true);
