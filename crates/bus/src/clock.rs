@@ -7,8 +7,8 @@
 //!    the member's keys has carried so far (`expect`). The others are not woken: the master folds their
 //!    last digest as if they had stepped with nothing to do, which is what they would have reported.
 //!    Messages that do not wake their reader, a sink's and those on a member's passive keys
-//!    ([`wire::node::Node::passive`]), wait for a step it is granted anyway, or for the first step in
-//!    which time advances, or for a last step at the end;
+//!    ([`wire::node::Node::passive`]), wait for a step it is granted anyway, or for the first step of
+//!    the next simulated second (a batch period, [`BATCH_PERIOD_NS`]), or for a last step at the end;
 //! 2. each granted member waits for every message the grant expects, takes exactly those (in key order,
 //!    then in their publisher's sequence order: the same order on every run), acts at t_k, publishes its
 //!    outputs through its `Member` (which numbers them in their [`Origin`]s), and reports [`Ready`] with
@@ -358,8 +358,8 @@ pub struct Member {
     outlet: Outlet,
     /// Data published so far, per key; reported in every Ready.
     published: BTreeMap<String, u64>,
-    /// What this member published while handling each step (step, time, publications) at the last
-    /// two instants it was granted, for republishing: what a re-grant may ask for (see
+    /// What this member published while handling each step (step, time, publications) in the last
+    /// two batch periods it was granted steps in, for republishing: what a re-grant may ask for (see
     /// [`Member::republish_for`]).
     history: VecDeque<(u64, u64, Vec<Sent>)>,
     /// The last Ready sent (its step, next event and digest), to send again when its step is granted
@@ -485,7 +485,7 @@ impl Member {
 
     /// Makes the messages on `keys` (some of this member's subscriptions, as given to
     /// [`Member::subscribe`]) not wake it ([`wire::node::Node::passive`]): the master hands them to
-    /// it, as to a sink, with the first step after their publication in which time advances, or the
+    /// it, as to a sink, with the first step of the next batch period (a simulated second), or the
     /// step it is granted for something else first, or a last one at the end. Before [`Member::join`].
     pub fn set_passive(&mut self, keys: Vec<String>) -> Result<(), BusError> {
         if let Some(key) = keys.iter().find(|k| !self.subscription_keys.contains(k)) {
@@ -690,7 +690,7 @@ impl Member {
         self.last_step = Some(grant.step);
         self.last_t_ns = grant.t_ns;
         self.history.push_back((grant.step, grant.t_ns, Vec::new()));
-        retain_last_two_instants(&mut self.history);
+        retain_last_two_periods(&mut self.history);
         tracing::debug!(member = %self.name, step = grant.step, t_s = s_from_ns(grant.t_ns), "step granted");
         Ok(Step::Run { grant, inbox })
     }
@@ -706,12 +706,13 @@ impl Member {
     }
 
     /// Step `step` was granted again: somebody lacks what it expects. Publish again what this member
-    /// published in the steps before `step` at its last two instants, and the Ready of `step` if it
-    /// was sent. That covers every message a granted member can still lack: a member takes messages
-    /// in the step after they were published, at the same instant; a sink, or a member on its passive
-    /// keys, at the latest at the first step after they were published in which time advances, so
-    /// from the instant before; everything older was taken, because no step starts before every
-    /// member granted the one before it is ready. Receivers refuse the copies they already have.
+    /// published in the steps before `step` in the last two batch periods it was granted steps in,
+    /// and the Ready of `step` if it was sent. That covers every message a granted member can still
+    /// lack: a member takes messages in the step after they were published, at the same instant; a
+    /// sink, or a member on its passive keys, at the latest at the first step of the next batch period
+    /// with a step ([`batch_due`]), so from the period before; everything older was taken, because no
+    /// step starts before every member granted the one before it is ready. Receivers refuse the copies
+    /// they already have.
     async fn republish_for(&mut self, step: u64) -> Result<(), BusError> {
         for (_, _, sent) in self.history.iter().filter(|(s, _, _)| *s < step) {
             for s in sent {
@@ -867,18 +868,20 @@ impl Member {
     }
 }
 
-/// Drops the entries of `history` (in step order, so in time order) older than its last two instants.
-fn retain_last_two_instants<T>(history: &mut VecDeque<(u64, u64, T)>) {
+/// Drops the entries of `history` (in step order, so in time order) older than the last two batch
+/// periods ([`BATCH_PERIOD_NS`]) it has entries in. That covers its last two instants too.
+fn retain_last_two_periods<T>(history: &mut VecDeque<(u64, u64, T)>) {
+    let period = |t: u64| t / BATCH_PERIOD_NS;
     let Some(&(_, last, _)) = history.back() else {
         return;
     };
     let before = history
         .iter()
         .rev()
-        .map(|(_, t, _)| *t)
-        .find(|&t| t < last)
-        .unwrap_or(last);
-    while history.front().is_some_and(|(_, t, _)| *t < before) {
+        .map(|(_, t, _)| period(*t))
+        .find(|&p| p < period(last))
+        .unwrap_or(period(last));
+    while history.front().is_some_and(|(_, t, _)| period(*t) < before) {
         history.pop_front();
     }
 }
@@ -929,6 +932,28 @@ pub(crate) fn advance(
         *microsteps = 0;
     }
     Ok(next)
+}
+
+/// Messages that do not wake their reader (a sink's, passive keys') are handed out at the first step
+/// in each period of this much simulated time, if the reader is not granted a step before: a batch a
+/// simulated second, not one a step (a ten-AUV mission has about four steps a second).
+pub(crate) const BATCH_PERIOD_NS: u64 = 1_000_000_000;
+
+/// Whether a step at `t_ns`, after a step at `last_t_ns` (None: it is the first), hands out the
+/// messages waiting for a batch: whether it is the first step of its [`BATCH_PERIOD_NS`]. The rule is
+/// the master's and [`crate::memory`]'s.
+pub(crate) fn batch_due(last_t_ns: Option<u64>, t_ns: u64) -> bool {
+    last_t_ns.is_none_or(|last| t_ns / BATCH_PERIOD_NS > last / BATCH_PERIOD_NS)
+}
+
+/// The error for a member that published in the run's last step, which hands it only messages that
+/// do not wake it (shared by the master and [`crate::memory`]): handling those publishes nothing,
+/// and nobody would take what it published.
+pub(crate) fn published_in_last_step(member: &str, key: &str) -> BusError {
+    BusError::Protocol(format!(
+        "`{member}` published on `{key}` in the run's last step, given only messages on its passive \
+         keys: handling those publishes nothing"
+    ))
 }
 
 /// Folds a member's digest of a step into the run's, as the master does for every Ready (members in
@@ -1131,8 +1156,7 @@ impl Master {
         let mut last_t_ns: Option<u64> = None;
         loop {
             on_step(step, t_ns);
-            let advanced = last_t_ns.is_none_or(|last| t_ns > last);
-            let involved = self.involved(step, t_ns, advanced, &woken);
+            let involved = self.involved(step, t_ns, batch_due(last_t_ns, t_ns), &woken);
             let readies = self.grant(&involved, step, t_ns).await?;
             let mut published = BTreeSet::new();
             for (member, ready) in readies {
@@ -1190,13 +1214,13 @@ impl Master {
 
     /// The members granted step `step` at `t_ns`: all of them in step 0; later, those `woken` by what
     /// was published in the step before and those whose next event is due. Sinks and members with
-    /// messages waiting on their passive keys only are granted only when time has `advanced` (and at
-    /// the end).
+    /// messages waiting on their passive keys only are granted only when a batch is due
+    /// ([`batch_due`]), and at the end.
     fn involved(
         &mut self,
         step: u64,
         t_ns: u64,
-        advanced: bool,
+        batch: bool,
         woken: &BTreeSet<String>,
     ) -> BTreeSet<String> {
         if step == 0 {
@@ -1209,7 +1233,7 @@ impl Master {
             .map(|(m, _)| m.clone())
             .collect();
         involved.extend(woken.iter().cloned());
-        if advanced {
+        if batch {
             involved.append(&mut self.batched);
         }
         for member in &involved {
@@ -1229,10 +1253,7 @@ impl Master {
         let readies = self.grant(&pending, step, t_ns).await?;
         for (member, ready) in readies {
             if let Some((key, _)) = ready.published.iter().find(|(k, n)| self.count(k) < *n) {
-                return Err(BusError::Protocol(format!(
-                    "`{member}` published on `{key}` in the run's last step, given only messages on \
-                     its passive keys: handling those publishes nothing"
-                )));
+                return Err(published_in_last_step(&member, key));
             }
         }
         Ok(())
@@ -1470,19 +1491,24 @@ mod tests {
     use super::*;
 
     #[test]
-    fn history_keeps_the_last_two_instants() {
+    fn history_keeps_the_last_two_batch_periods() {
+        const S: u64 = BATCH_PERIOD_NS;
         let mut h: VecDeque<(u64, u64, ())> = VecDeque::new();
-        for (step, t) in [(0, 0), (1, 0), (2, 10), (3, 10), (4, 10)] {
+        for (step, t) in [(0, 0), (1, 0), (2, S / 2), (3, 10 * S), (4, 10 * S)] {
             h.push_back((step, t, ()));
-            retain_last_two_instants(&mut h);
+            retain_last_two_periods(&mut h);
         }
         let steps = |h: &VecDeque<(u64, u64, ())>| h.iter().map(|e| e.0).collect::<Vec<_>>();
+        // Two instants in one period count as one period.
         assert_eq!(steps(&h), [0, 1, 2, 3, 4]);
-        h.push_back((7, 25, ()));
-        retain_last_two_instants(&mut h);
-        assert_eq!(steps(&h), [2, 3, 4, 7]);
-        h.push_back((9, 70, ()));
-        retain_last_two_instants(&mut h);
-        assert_eq!(steps(&h), [7, 9]);
+        h.push_back((7, 10 * S + S / 4, ()));
+        retain_last_two_periods(&mut h);
+        assert_eq!(steps(&h), [0, 1, 2, 3, 4, 7]);
+        h.push_back((8, 25 * S, ()));
+        retain_last_two_periods(&mut h);
+        assert_eq!(steps(&h), [3, 4, 7, 8]);
+        h.push_back((9, 70 * S, ()));
+        retain_last_two_periods(&mut h);
+        assert_eq!(steps(&h), [8, 9]);
     }
 }

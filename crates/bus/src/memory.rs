@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use wire::node::{Digest, Node, NodeError, Outbox, Publication};
 use zenoh::key_expr::KeyExpr;
 
-use crate::clock::{advance, fold};
+use crate::clock::{advance, batch_due, fold, published_in_last_step};
 use crate::gate::Rejections;
 use crate::BusError;
 
@@ -133,7 +133,8 @@ pub use crate::clock::RunSummary;
 /// each node what was published on its keys before the step (in key order, then publication order),
 /// and steps only the nodes with such messages or a due event (every node in step 0). Messages that do
 /// not wake their reader (a sink's, and those on a node's passive keys) wait for a step it is granted
-/// anyway, or for the first step in which time advances, or for a last step at the end (not folded);
+/// anyway, or for the first step of the next batch period (a simulated second), or for a last step at
+/// the end (not folded);
 /// sinks are left out of the digest. A step that published what wakes a node is followed by a
 /// microstep at the same time, else time jumps to the earliest next event. Returns the summary, with
 /// the digest folded as the master folds it.
@@ -172,14 +173,14 @@ pub fn run(nodes: Vec<&mut dyn AnyNode>, end_ns: u64) -> Result<RunSummary, BusE
     let (mut step, mut t_ns, mut microsteps) = (0u64, 0u64, 0u32);
     let mut last_t_ns: Option<u64> = None;
     loop {
-        let advanced = last_t_ns.is_none_or(|last| t_ns > last);
+        let batch = batch_due(last_t_ns, t_ns);
         let mut published = Vec::new();
         let mut next: Option<u64> = None;
         for slot in slots.iter_mut() {
             // As the master grants: after step 0, only nodes woken by a message or with a due event
-            // step, and, when time has advanced, those with messages that did not wake them; the
+            // step, and, when a batch is due, those with messages that did not wake them; the
             // others' digests are folded unchanged.
-            let batch_due = advanced && !slot.pending.is_empty();
+            let batch_due = batch && !slot.pending.is_empty();
             let event_due = slot.node.next_event_ns().is_some_and(|e| e <= t_ns);
             let idle = step > 0 && !slot.woken && !batch_due && !event_due;
             if !idle {
@@ -214,12 +215,7 @@ pub fn run(nodes: Vec<&mut dyn AnyNode>, end_ns: u64) -> Result<RunSummary, BusE
                 // As the master's last step: the messages still waiting, not folded.
                 for slot in slots.iter_mut().filter(|s| !s.pending.is_empty()) {
                     if let Some(p) = slot.step(t_ns)?.first() {
-                        return Err(BusError::Protocol(format!(
-                            "`{}` published on `{}` in the run's last step, given only messages \
-                             on its passive keys: handling those publishes nothing",
-                            slot.node.name(),
-                            p.key
-                        )));
+                        return Err(published_in_last_step(slot.node.name(), &p.key));
                     }
                 }
                 return Ok(RunSummary {

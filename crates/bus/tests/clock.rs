@@ -59,13 +59,16 @@ async fn router() -> (Session, String) {
     .expect("router")
 }
 
-/// What a run does: `a` publishes an estimate at each of its events (s), `b` only acts at its own.
+/// What a run does: `a` publishes an estimate at each of its events (in units of `unit_ns`: seconds
+/// unless a test says otherwise), `b` only acts at its own.
 #[derive(Clone)]
 struct Plan {
     mission: String,
     a_events_s: Vec<u64>,
     b_events_s: Vec<u64>,
-    /// Whether b is a sink (granted its messages only when time advances).
+    /// The length of the plan's time unit: the events' and [`Outcome::times_s`]'.
+    unit_ns: u64,
+    /// Whether b is a sink (granted its messages in batches).
     b_sink: bool,
     /// Whether b's subscription is passive (its messages do not wake b).
     b_passive: bool,
@@ -80,6 +83,7 @@ impl Plan {
             mission: mission.into(),
             a_events_s: vec![0, 10, 25, 70],
             b_events_s: vec![30],
+            unit_ns: NS,
             b_sink: false,
             b_passive: false,
             timing: Timing {
@@ -123,11 +127,16 @@ fn estimate(t_ns: u64, seq: u64) -> Vec<u8> {
 }
 
 fn estimate_time_s(d: &Delivery) -> u64 {
+    estimate_time(d, NS)
+}
+
+/// The time of an estimate, in units of `unit_ns`.
+fn estimate_time(d: &Delivery, unit_ns: u64) -> u64 {
     decode::<Estimate>(&d.payload)
         .expect("an estimate")
         .header
         .t_ns
-        / NS
+        / unit_ns
 }
 
 /// Stops a member's script at a step, after it took the grant and before it acts on it: it says so on
@@ -165,13 +174,14 @@ async fn run_member(
     mut member: Member,
     out: Option<String>,
     events_s: Vec<u64>,
+    unit_ns: u64,
     mut hold: Option<Hold>,
 ) -> Result<Vec<(u64, Delivery)>, BusError> {
     member.join().await?;
     let mut received = Vec::new();
     let mut digest = Digest::new();
     let mut seq = 0;
-    let mut events = events_s.into_iter().map(|s| s * NS).peekable();
+    let mut events = events_s.into_iter().map(|s| s * unit_ns).peekable();
     loop {
         match member.next_step().await? {
             Step::Stop(_) => return Ok(received),
@@ -243,12 +253,15 @@ type MemberTask = JoinHandle<Result<Vec<(u64, Delivery)>, BusError>>;
 type MasterTask = JoinHandle<Result<(RunSummary, Vec<u64>), BusError>>;
 
 /// Waits for the members, runs the clock to the end, stops the members; returns the summary and every
-/// step's time (s).
-fn spawn_master(mut master: Master) -> MasterTask {
+/// step's time (in the plan's units).
+fn spawn_master(mut master: Master, plan: &Plan) -> MasterTask {
+    let unit_ns = plan.unit_ns;
     tokio::spawn(async move {
         master.wait_joined(TIMEOUT).await?;
         let mut times = Vec::new();
-        let summary = master.run(0, END_NS, |_, t| times.push(t / NS)).await?;
+        let summary = master
+            .run(0, END_NS, |_, t| times.push(t / unit_ns))
+            .await?;
         master
             .stop(true, "done", summary.steps, summary.digest)
             .await?;
@@ -261,12 +274,19 @@ fn spawn_a(a: Member, plan: &Plan, hold: Option<Hold>) -> MemberTask {
         a,
         Some(plan.data_key()),
         plan.a_events_s.clone(),
+        plan.unit_ns,
         hold,
     ))
 }
 
 fn spawn_b(b: Member, plan: &Plan, hold: Option<Hold>) -> MemberTask {
-    tokio::spawn(run_member(b, None, plan.b_events_s.clone(), hold))
+    tokio::spawn(run_member(
+        b,
+        None,
+        plan.b_events_s.clone(),
+        plan.unit_ns,
+        hold,
+    ))
 }
 
 /// The sessions and refusal counts of one run.
@@ -311,7 +331,7 @@ async fn start(plan: &Plan, parts: &Parts, hold_a: Option<Hold>, hold_b: Option<
     Running {
         a: spawn_a(a, plan, hold_a),
         b: spawn_b(b, plan, hold_b),
-        master: spawn_master(m),
+        master: spawn_master(m, plan),
     }
 }
 
@@ -562,15 +582,15 @@ async fn messages_arrive_in_the_next_step_at_their_time_and_time_jumps_to_events
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_passive_key_wakes_nobody_and_its_messages_wait_for_time_to_advance() {
+async fn a_passive_key_wakes_nobody_and_its_messages_wait_for_a_later_step() {
     let plan = Plan {
         b_passive: true,
         ..Plan::schedule("t1p")
     };
     let outcome = clean_run(&plan).await;
-    // No microsteps: a's estimates wake nobody. b takes each at the next step in which time
-    // advances (10, 25, its own event at 30), and the last one in the run's last step (at 70, not
-    // counted), where before it took each in a microstep at its time.
+    // No microsteps: a's estimates wake nobody. b takes each at the next step, each of which is in
+    // a later second (10, 25, its own event at 30), and the last one in the run's last step (at 70,
+    // not counted), where before it took each in a microstep at its time.
     assert_eq!(outcome.times_s, vec![0, 10, 25, 30, 70]);
     assert_eq!(outcome.summary.steps, 5);
     let got: Vec<(u64, u64)> = outcome
@@ -580,6 +600,52 @@ async fn a_passive_key_wakes_nobody_and_its_messages_wait_for_time_to_advance() 
         .collect();
     assert_eq!(got, vec![(10, 0), (25, 10), (30, 25), (70, 70)]);
     assert_eq!(clean_run(&plan).await, outcome);
+}
+
+/// a publishes at 0, 0.3, 0.5 and 1.2 s; b, on a passive key, has an event at 0.3 s. Times in tenths
+/// of a second.
+fn within_a_second(mission: &str) -> Plan {
+    Plan {
+        a_events_s: vec![0, 3, 5, 12],
+        b_events_s: vec![3],
+        unit_ns: NS / 10,
+        b_passive: true,
+        timing: Timing {
+            step_timeout: Duration::from_secs(5),
+            grace: Duration::from_secs(10),
+        },
+        ..Plan::schedule(mission)
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn messages_that_wake_nobody_are_handed_out_once_a_simulated_second() {
+    let plan = within_a_second("t1s");
+    let outcome = clean_run(&plan).await;
+    let got = |o: &Outcome| -> Vec<(u64, u64)> {
+        o.received_by_b
+            .iter()
+            .map(|(t, d)| (t / plan.unit_ns, estimate_time(d, plan.unit_ns)))
+            .collect()
+    };
+    // b takes the estimate of 0 s in the step of its own event (0.3 s). Those of 0.3 and 0.5 s wait
+    // through the step at 0.5 s for the first step of the next second (1.2 s), the last one for the
+    // run's last step.
+    assert_eq!(outcome.times_s, vec![0, 3, 5, 12]);
+    assert_eq!(outcome.summary.steps, 4);
+    assert_eq!(got(&outcome), vec![(3, 0), (12, 3), (12, 5), (12, 12)]);
+    assert_eq!(clean_run(&plan).await, outcome);
+
+    // A sink, with no events of its own, takes them the same way.
+    let sink = Plan {
+        b_events_s: vec![],
+        b_passive: false,
+        b_sink: true,
+        ..within_a_second("t1t")
+    };
+    let outcome = clean_run(&sink).await;
+    assert_eq!(outcome.times_s, vec![0, 3, 5, 12]);
+    assert_eq!(got(&outcome), vec![(12, 0), (12, 3), (12, 5), (12, 12)]);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -974,7 +1040,7 @@ async fn joining_does_not_depend_on_who_else_subscribes() {
             .await;
         let master = master(&parts.master, &plan, parts.master_rejections.clone()).await;
         let run = Running {
-            master: spawn_master(master),
+            master: spawn_master(master, &plan),
             a,
             b,
         };
@@ -1149,9 +1215,10 @@ async fn a_grant_and_a_message_lost_while_a_member_was_away_are_sent_again() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_message_lost_for_a_sink_is_sent_again_steps_later() {
-    // b is a sink with no events of its own: it is granted a's estimates when time advances, so the
-    // estimate a publishes in step 1 (t = 10 s) is counted in b's grant of step 2 (t = 25 s). (a's
-    // estimates wake nobody, so there are no microsteps: steps 0, 1, 2, 3 at 0, 10, 25, 70 s.)
+    // b is a sink with no events of its own: it is granted a's estimates at the first step of each
+    // later second (every step here is in a second of its own), so the estimate a publishes in
+    // step 1 (t = 10 s) is counted in b's grant of step 2 (t = 25 s). (a's estimates wake nobody,
+    // so there are no microsteps: steps 0, 1, 2, 3 at 0, 10, 25, 70 s.)
     let plan = Plan {
         b_events_s: vec![],
         b_sink: true,
@@ -1185,4 +1252,26 @@ async fn a_message_lost_for_a_sink_is_sent_again_steps_later() {
         "the estimate at 10 s was published {copies} times"
     );
     assert!(tap.seen.iter().any(|c| c.is_grant(&m, 2)));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_message_lost_for_a_passive_key_is_sent_again_a_second_later() {
+    // Held at step 1 (0.3 s) and released while b is away: a's estimate of 0.3 s is lost for b. b
+    // next takes its passive messages at step 3 (1.2 s), two of a's instants later, so only a's
+    // republishing it from the period before, asked at step 3, lets b take that grant.
+    let plan = within_a_second("t11p");
+    let clean = clean_run(&plan).await;
+    let (outcome, away_for, tap) = run_with_relay_restart(&plan, 1, true).await;
+    eprintln!("b away for {away_for:?} (relay restarted, estimate 0.3 s lost)");
+    assert_eq!(outcome, clean);
+    let data_key = plan.data_key();
+    let copies = tap
+        .seen
+        .iter()
+        .filter(|c| c.key == data_key && c.origin().is_some_and(|o| o.seq == 1))
+        .count();
+    assert!(
+        copies > 1,
+        "the estimate at 0.3 s was published {copies} times"
+    );
 }

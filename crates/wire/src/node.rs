@@ -172,7 +172,7 @@ pub trait Node {
 
     /// Whether the node is a sink: it publishes nothing, keeps no timers, and what it makes of its
     /// inputs does not depend on when or in what batches it gets them (an evaluator, a recorder). The
-    /// lockstep clock then hands it its messages in batches (when time advances, and at the end) instead
+    /// lockstep clock then hands it its messages in batches (one a simulated second, and at the end) instead
     /// of in the step after each is published, and leaves it out of the run's digest.
     fn sink(&self) -> bool {
         false
