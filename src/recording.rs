@@ -409,6 +409,10 @@ fn lower_priority() {
     }
 }
 
+/// How long the recording's thread lets samples gather before it writes them. It bounds how far the
+/// file lags the bus, and what finishing a recording waits for beyond the writing.
+const WRITE_PAUSE: std::time::Duration = std::time::Duration::from_millis(10);
+
 /// A recording in progress of a session's samples on some key expressions, written to a file by a
 /// thread of its own.
 pub struct Recording {
@@ -444,10 +448,17 @@ impl Recording {
             .name("recording".into())
             .spawn(move || {
                 lower_priority();
-                for sample in rx {
-                    writer
-                        .write(&sample)
-                        .with_context(|| format!("writing `{shown}`"))?;
+                // Woken by the first sample after a pause, it lets the samples of the next
+                // WRITE_PAUSE gather before it writes them: a wake-up every few milliseconds rather
+                // than one a sample (a thread waiting on the channel is woken by every send; one
+                // that sleeps is not). Dropping every sender ends the loop once all are written.
+                while let Ok(first) = rx.recv() {
+                    std::thread::sleep(WRITE_PAUSE);
+                    for sample in std::iter::once(first).chain(rx.try_iter()) {
+                        writer
+                            .write(&sample)
+                            .with_context(|| format!("writing `{shown}`"))?;
+                    }
                 }
                 writer.write_wall_time(started.elapsed().as_secs_f64())?;
                 writer.finish()
