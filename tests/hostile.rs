@@ -500,6 +500,8 @@ fn valid_message(key: &Key<'_>) -> Vec<u8> {
             t_ns: 0,
             expect: vec![],
             act: true,
+            horizon_ns: None,
+            wakers: vec![],
         }),
         Key::SimReady(member) => encode(&Ready {
             member: member.to_owned(),
@@ -510,6 +512,7 @@ fn valid_message(key: &Key<'_>) -> Vec<u8> {
             subscriptions: vec![],
             sink: false,
             passive: vec![],
+            t_ns: 0,
         }),
         Key::SimStop => encode(&Stop {
             completed: true,
@@ -583,6 +586,7 @@ fn impossible_message(key: &Key<'_>) -> Vec<u8> {
             subscriptions: vec![],
             sink: false,
             passive: vec![],
+            t_ns: u64::MAX,
         }),
         Key::SimGrant(_) | Key::SimStop => valid_message(key),
         other => panic!("no message for {other:?}"),

@@ -39,8 +39,8 @@ def test_another_version_is_refused_naming_both():
     data[0] = 3
     with pytest.raises(VersionMismatch) as e:
         decode(Estimate, bytes(data))
-    assert str(e.value) == "Estimate: wire version 3, but this build speaks version 5"
-    assert (e.value.found, e.value.expected) == (3, 5)
+    assert str(e.value) == f"Estimate: wire version 3, but this build speaks version {w.VERSION}"
+    assert (e.value.found, e.value.expected) == (3, w.VERSION)
 
 
 def test_trailing_bytes_are_refused_with_their_count():
@@ -207,7 +207,7 @@ def test_a_payload_that_does_not_decode_keeps_its_bytes_and_why():
         "origin": None,
         "msg": None,
         "error": "Estimate: malformed body: Hit the end of buffer, expected more data",
-        "payload_hex": "05ff",
+        "payload_hex": f"{w.VERSION:02x}ff",
         "missed_before": 0,
         "duplicate": False,
     }

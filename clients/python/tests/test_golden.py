@@ -1,4 +1,4 @@
-"""The Rust wire crate's golden byte vectors (crates/wire/tests/golden.rs, WIRE_VERSION 5), decoded here,
+"""The Rust wire crate's golden byte vectors (crates/wire/tests/golden.rs, WIRE_VERSION 6), decoded here,
 with the values the Rust test encodes; and the two lines of README's `navstack echo` example."""
 
 import json
@@ -34,26 +34,27 @@ from navstack_client import (
 )
 
 # Copied from crates/wire/tests/golden.rs.
-GOLDEN_PING = "050000cf0580e3bae41af2c001896aac0203"
-GOLDEN_RANGE_REQUEST = "05020200cf05"
-GOLDEN_TWO_WAY_RANGE = "05030200cf05cecacfc401"
-GOLDEN_REPORT = "050102ac0280bcc1960b9f8d0680dc0b649c03808001"
-GOLDEN_TRANSMIT = "058080c58bc6d101cf050103010002"
-GOLDEN_RECEPTION = "058080c58bc6d101cf050080beeddbc5d10103010002"
-GOLDEN_DR = "058080c58bc6d101cf050000000000002440000000000000f83f000000000000d0bf"
-GOLDEN_NAVFIX = "058080c58bc6d101cf05000000000000594000000000000004c0000000000000e03f"
-GOLDEN_COMMAND = "058080c58bc6d101cf05cf05666666666666e6bf000000000000f83f"
-GOLDEN_TRUTH = "058080c58bc6d101cf05000000000000f03f00000000000000400000000000000000000000000000f8bf"
-GOLDEN_ESTIMATE = "058080c58bc6d101cf0500000000000024400000000000003440000000000000f03f000000000000e03f0000000000001040bc0503"
-GOLDEN_PLANNER_STATE = "058080c58bc6d101cf05cf05000000000000000001010461757631000000000000f03f0000000000000c40000000000000f0bf"
-GOLDEN_PLANNED_PATH = "058080c58bc6d101cf05000000000000244002000000000000594000000000000059400000000000c05c40000000000000594001666666666666e6bf"
-GOLDEN_GRANT = "050380d88ee16f011261636f75737469632f74782f626561636f6e0301"
-GOLDEN_READY = "0509776f726c642d73696d030180a0be81950100edfd03000000"
-GOLDEN_READY_JOINED = "050161ffffffffffffffffff01000000011b6e6176737461636b2f6d2f61636f75737469632f72782f617576310100"
-GOLDEN_READY_PASSIVE = "050170ffffffffffffffffff010000000204612f727805612f6e6176000104612f7278"
-GOLDEN_STOP = "050104646f6e65802dedfd03"
-GOLDEN_ORIGIN = "050e6c6f63616c697a65722d61757631ef9bafcdf8acd19101ac02"
-GOLDEN_STATUS = "058080c58bc6d101cf05016107e80701016b0301"
+GOLDEN_PING = "060000cf0580e3bae41af2c001896aac0203"
+GOLDEN_RANGE_REQUEST = "06020200cf05"
+GOLDEN_TWO_WAY_RANGE = "06030200cf05cecacfc401"
+GOLDEN_REPORT = "060102ac0280bcc1960b9f8d0680dc0b649c03808001"
+GOLDEN_TRANSMIT = "068080c58bc6d101cf050103010002"
+GOLDEN_RECEPTION = "068080c58bc6d101cf050080beeddbc5d10103010002"
+GOLDEN_DR = "068080c58bc6d101cf050000000000002440000000000000f83f000000000000d0bf"
+GOLDEN_NAVFIX = "068080c58bc6d101cf05000000000000594000000000000004c0000000000000e03f"
+GOLDEN_COMMAND = "068080c58bc6d101cf05cf05666666666666e6bf000000000000f83f"
+GOLDEN_TRUTH = "068080c58bc6d101cf05000000000000f03f00000000000000400000000000000000000000000000f8bf"
+GOLDEN_ESTIMATE = "068080c58bc6d101cf0500000000000024400000000000003440000000000000f03f000000000000e03f0000000000001040bc0503"
+GOLDEN_PLANNER_STATE = "068080c58bc6d101cf05cf05000000000000000001010461757631000000000000f03f0000000000000c40000000000000f0bf"
+GOLDEN_PLANNED_PATH = "068080c58bc6d101cf05000000000000244002000000000000594000000000000059400000000000c05c40000000000000594001666666666666e6bf"
+GOLDEN_GRANT = "060380d88ee16f011261636f75737469632f74782f626561636f6e03010000"
+GOLDEN_GRANT_AHEAD = "0600000001018084d6d1a701011b6e6176737461636b2f6d2f61636f75737469632f72782f61757631"
+GOLDEN_READY = "0609776f726c642d73696d030180a0be81950100edfd0300000080d88ee16f"
+GOLDEN_READY_JOINED = "060161ffffffffffffffffff01000000011b6e6176737461636b2f6d2f61636f75737469632f72782f61757631010000"
+GOLDEN_READY_PASSIVE = "060170ffffffffffffffffff010000000204612f727805612f6e6176000104612f727800"
+GOLDEN_STOP = "060104646f6e65802dedfd03"
+GOLDEN_ORIGIN = "060e6c6f63616c697a65722d61757631ef9bafcdf8acd19101ac02"
+GOLDEN_STATUS = "068080c58bc6d101cf05016107e80701016b0301"
 
 HEADER = Header(t_ns=7_200_000_000_000, seq=719)
 
@@ -87,17 +88,26 @@ CASES = [
         GOLDEN_PLANNED_PATH,
         PlannedPath(HEADER, 10.0, ((100.0, 100.0), (115.0, 100.0)), (-0.7,)),
     ),
-    (Grant, GOLDEN_GRANT, Grant(3, 30_000_000_000, (("acoustic/tx/beacon", 3),), True)),
-    (Ready, GOLDEN_READY, Ready("world-sim", 3, 40_000_000_000, (), 0xFEED, (), False, ())),
+    (Grant, GOLDEN_GRANT, Grant(3, 30_000_000_000, (("acoustic/tx/beacon", 3),), True, None, ())),
+    (
+        Grant,
+        GOLDEN_GRANT_AHEAD,
+        Grant(0, 0, (), True, 45_000_000_000, ("navstack/m/acoustic/rx/auv1",)),
+    ),
+    (
+        Ready,
+        GOLDEN_READY,
+        Ready("world-sim", 3, 40_000_000_000, (), 0xFEED, (), False, (), 30_000_000_000),
+    ),
     (
         Ready,
         GOLDEN_READY_JOINED,
-        Ready("a", Ready.JOINED, None, (), 0, ("navstack/m/acoustic/rx/auv1",), True, ()),
+        Ready("a", Ready.JOINED, None, (), 0, ("navstack/m/acoustic/rx/auv1",), True, (), 0),
     ),
     (
         Ready,
         GOLDEN_READY_PASSIVE,
-        Ready("p", Ready.JOINED, None, (), 0, ("a/rx", "a/nav"), False, ("a/rx",)),
+        Ready("p", Ready.JOINED, None, (), 0, ("a/rx", "a/nav"), False, ("a/rx",), 0),
     ),
     (Stop, GOLDEN_STOP, Stop(True, "done", 5760, 0xFEED)),
     (Origin, GOLDEN_ORIGIN, Origin("localizer-auv1", 0x0123_4567_89AB_CDEF, 300)),
@@ -106,7 +116,7 @@ CASES = [
 
 
 def test_the_version_is_the_rust_crates():
-    assert WIRE_VERSION == 5
+    assert WIRE_VERSION == 6
 
 
 @pytest.mark.parametrize("cls,golden,expected", CASES, ids=[f"{c[0].NAME}-{i}" for i, c in enumerate(CASES)])
@@ -141,6 +151,7 @@ def test_golden_json_forms_are_serdes():
         "subscriptions": ["navstack/m/acoustic/rx/auv1"],
         "sink": True,
         "passive": [],
+        "t_ns": 0,
     }
     grant = decode(Grant, bytes.fromhex(GOLDEN_GRANT))
     assert to_json(grant)["expect"] == [["acoustic/tx/beacon", 3]]
@@ -151,12 +162,12 @@ def test_golden_json_forms_are_serdes():
         "from": 1,
         "frame_hex": "010002",
         "frame": None,
-        "frame_error": "AcousticFrame: wire version 1, but this build speaks version 5",
+        "frame_error": "AcousticFrame: wire version 1, but this build speaks version 6",
     }
 
 
 # README, "navstack echo": the two example lines, as Rust printed them.
-README_RECEPTION_LINE = '{"key":"navstack/default/acoustic/rx/auv1","type":"Reception","t_ns":20100064516,"seq":2,"origin":{"sender":"acoustic-channel-emulator","incarnation":6503466944321294223,"seq":2},"msg":{"arrival_ns":20100064516,"frame":{"Ping":{"beacon":0,"position_cm":[11402,12445],"seq":2,"tx_time_us":20000000,"velocity_cm_s":[-76,129]}},"frame_error":null,"frame_hex":"0500000280dac40994b201bac20197018202","from":0,"header":{"seq":2,"t_ns":20100064516}},"error":null,"payload_hex":null,"missed_before":0,"duplicate":false}'
+README_RECEPTION_LINE = '{"key":"navstack/default/acoustic/rx/auv1","type":"Reception","t_ns":20100064516,"seq":2,"origin":{"sender":"acoustic-channel-emulator","incarnation":6503466944321294223,"seq":2},"msg":{"arrival_ns":20100064516,"frame":{"Ping":{"beacon":0,"position_cm":[11402,12445],"seq":2,"tx_time_us":20000000,"velocity_cm_s":[-76,129]}},"frame_error":null,"frame_hex":"0600000280dac40994b201bac20197018202","from":0,"header":{"seq":2,"t_ns":20100064516}},"error":null,"payload_hex":null,"missed_before":0,"duplicate":false}'
 
 
 def test_the_readmes_real_frame_decodes_as_echo_showed_it():
@@ -168,8 +179,8 @@ def test_the_readmes_real_frame_decodes_as_echo_showed_it():
 
 # The sealed vectors of crates/wire/tests/golden.rs (`sealed_frames`): key 00 01 … 1f, the ping sealed by
 # address 0, the report by address 2.
-GOLDEN_SEALED_PING = "050000cf0580e3bae41af2c001896aac02030095c7a1b1fc39ab"
-GOLDEN_SEALED_REPORT = "050102ac0280bcc1960b9f8d0680dc0b649c0380800100bfdc013e1122eb"
+GOLDEN_SEALED_PING = "060000cf0580e3bae41af2c001896aac02031a8a541dedf08fef"
+GOLDEN_SEALED_REPORT = "060102ac0280bcc1960b9f8d0680dc0b649c03808001d889293479d16227"
 
 
 def test_sealed_frames_decode_as_the_frame_and_their_tags_check():

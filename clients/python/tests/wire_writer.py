@@ -3,7 +3,7 @@ messages the Rust golden vectors do not cover, the README's examples). The packa
 
 import struct
 
-VERSION = 5
+VERSION = 6
 
 
 def varint(n: int) -> bytes:

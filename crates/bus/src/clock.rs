@@ -362,9 +362,11 @@ pub struct Member {
     /// two batch periods it was granted steps in, for republishing: what a re-grant may ask for (see
     /// [`Member::republish_for`]).
     history: VecDeque<(u64, u64, Vec<Sent>)>,
-    /// The last Ready sent (its step, next event and digest), to send again when its step is granted
-    /// again.
-    last_ready: Option<(u64, Option<u64>, u64)>,
+    /// The last Ready sent (its step, next event, digest and time), to send again when its step is
+    /// granted again.
+    last_ready: Option<(u64, Option<u64>, u64, u64)>,
+    /// The current step's run-ahead: how far, and what is known of it ([`Member::run_ahead`]).
+    ahead: RunAhead,
     /// The clock master's origin (sender, incarnation), fixed by the first grant: grants and stops from
     /// any other incarnation (an earlier run's, replayed) are refused.
     master: Option<(String, u64)>,
@@ -424,6 +426,7 @@ impl Member {
             published: BTreeMap::new(),
             history: VecDeque::new(),
             last_ready: None,
+            ahead: RunAhead::default(),
             master: None,
             clock_windows: BTreeMap::new(),
             token: None,
@@ -516,7 +519,7 @@ impl Member {
                     "declaring liveliness `{token_key}`"
                 )))?,
         );
-        self.send_ready(Ready::JOINED, None, 0).await
+        self.send_ready(Ready::JOINED, None, 0, 0).await
     }
 
     /// The first step this member could be granted next.
@@ -605,7 +608,7 @@ impl Member {
                     }
                 }
                 _ = join_repeat.tick(), if self.last_step.is_none() => {
-                    self.send_ready(Ready::JOINED, None, 0).await?;
+                    self.send_ready(Ready::JOINED, None, 0, 0).await?;
                 }
                 // Take in data while waiting, so that a flood cannot pile up in the channel.
                 Some(raw) = self.data_rx.recv() => self.receive(raw),
@@ -689,6 +692,7 @@ impl Member {
         }
         self.last_step = Some(grant.step);
         self.last_t_ns = grant.t_ns;
+        self.ahead.begin(&grant);
         self.history.push_back((grant.step, grant.t_ns, Vec::new()));
         retain_last_two_periods(&mut self.history);
         tracing::debug!(member = %self.name, step = grant.step, t_s = s_from_ns(grant.t_ns), "step granted");
@@ -720,10 +724,10 @@ impl Member {
             }
         }
         match self.last_ready {
-            Some((s, next_event_ns, digest)) if s == step => {
-                self.send_ready(s, next_event_ns, digest).await
+            Some((s, next_event_ns, digest, t_ns)) if s == step => {
+                self.send_ready(s, next_event_ns, digest, t_ns).await
             }
-            _ if self.last_step.is_none() => self.send_ready(Ready::JOINED, None, 0).await,
+            _ if self.last_step.is_none() => self.send_ready(Ready::JOINED, None, 0, 0).await,
             _ => Ok(()),
         }
     }
@@ -792,6 +796,7 @@ impl Member {
             )));
         }
         let sent = self.outlet.put(key, payload).await?;
+        self.ahead.published(key);
         *self.published.entry(key.to_owned()).or_insert(0) += 1;
         if let Some((_, _, log)) = self.history.back_mut() {
             log.push(sent);
@@ -810,7 +815,20 @@ impl Member {
         let step = self
             .last_step
             .ok_or_else(|| BusError::Protocol("done() before any grant".into()))?;
-        self.send_ready(step, next_event_ns, digest).await
+        self.send_ready(step, next_event_ns, digest, self.ahead.acted_ns)
+            .await
+    }
+
+    /// After acting in the current step (at its time, or at the time this returned last), with
+    /// `next_event_ns` its next own event: the time to act at again within this step, with no new
+    /// messages, if the grant allows it ([`Grant::horizon_ns`]): the event is before the horizon,
+    /// and nothing it published in the step wakes a member, and it has run ahead fewer than
+    /// [`MAX_RUN_AHEAD`] times. Then act at that time and ask again; else report [`Member::done`].
+    /// Acting only at the grant's time is always correct; this saves the master a step per event.
+    pub fn run_ahead(&mut self, next_event_ns: Option<u64>) -> Option<u64> {
+        let t = self.ahead.next(next_event_ns)?;
+        self.last_t_ns = t;
+        Some(t)
     }
 
     async fn send_ready(
@@ -818,6 +836,7 @@ impl Member {
         step: u64,
         next_event_ns: Option<u64>,
         digest: u64,
+        t_ns: u64,
     ) -> Result<(), BusError> {
         let ready = Ready {
             member: self.name.clone(),
@@ -840,11 +859,12 @@ impl Member {
             } else {
                 Vec::new()
             },
+            t_ns,
         };
         let key = self.ready_key.clone();
         // A new publication each time, repeats included: the master refuses duplicates as replays.
         self.outlet.put(&key, encode(&ready)).await?;
-        self.last_ready = Some((step, next_event_ns, digest));
+        self.last_ready = Some((step, next_event_ns, digest, t_ns));
         Ok(())
     }
 
@@ -865,6 +885,68 @@ impl Member {
 
     fn available(&self, key: &str) -> u64 {
         self.streams.get(key).map_or(0, Stream::available)
+    }
+}
+
+/// The most times a member acts again within one step ([`Member::run_ahead`]), so that a member asking
+/// for the same instant again and again still reports; the master and [`crate::memory`] hold to it.
+pub const MAX_RUN_AHEAD: u32 = 64;
+
+/// What a member knows of its run-ahead in the current step.
+#[derive(Default)]
+struct RunAhead {
+    /// The key expressions whose messages wake a member, from step 0's grant.
+    wakers: Vec<KeyExpr<'static>>,
+    /// Per key published on: whether its messages wake a member.
+    waking: BTreeMap<String, bool>,
+    /// The grant's horizon.
+    horizon_ns: Option<u64>,
+    /// When the member last acted in the step.
+    acted_ns: u64,
+    /// Whether something it published in the step wakes a member.
+    woke: bool,
+    /// Times it ran ahead in the step.
+    times: u32,
+}
+
+impl RunAhead {
+    /// A step granted: `grant`'s horizon, and its wakers if it lists them.
+    fn begin(&mut self, grant: &Grant) {
+        if !grant.wakers.is_empty() {
+            self.wakers = grant
+                .wakers
+                .iter()
+                .filter_map(|k| KeyExpr::new(k.clone()).ok())
+                .collect();
+            self.waking.clear();
+        }
+        self.horizon_ns = grant.horizon_ns;
+        self.acted_ns = grant.t_ns;
+        self.woke = false;
+        self.times = 0;
+    }
+
+    /// The member published on `key`.
+    fn published(&mut self, key: &str) {
+        if self.woke || self.horizon_ns.is_none() {
+            return;
+        }
+        let wakers = &self.wakers;
+        self.woke = *self.waking.entry(key.to_owned()).or_insert_with(|| {
+            KeyExpr::new(key.to_owned()).is_ok_and(|k| wakers.iter().any(|w| w.includes(&k)))
+        });
+    }
+
+    /// [`Member::run_ahead`]'s rule.
+    fn next(&mut self, next_event_ns: Option<u64>) -> Option<u64> {
+        let horizon = self.horizon_ns?;
+        let t = next_event_ns?.max(self.acted_ns);
+        if self.woke || self.times >= MAX_RUN_AHEAD || t >= horizon {
+            return None;
+        }
+        self.times += 1;
+        self.acted_ns = t;
+        Some(t)
     }
 }
 
@@ -937,7 +1019,7 @@ pub(crate) fn advance(
 /// Messages that do not wake their reader (a sink's, passive keys') are handed out at the first step
 /// in each period of this much simulated time, if the reader is not granted a step before: a batch a
 /// simulated second, not one a step (a ten-AUV mission has about four steps a second).
-pub(crate) const BATCH_PERIOD_NS: u64 = 1_000_000_000;
+pub const BATCH_PERIOD_NS: u64 = 1_000_000_000;
 
 /// Whether a step at `t_ns`, after a step at `last_t_ns` (None: it is the first), hands out the
 /// messages waiting for a batch: whether it is the first step of its [`BATCH_PERIOD_NS`]. The rule is
@@ -954,6 +1036,30 @@ pub(crate) fn published_in_last_step(member: &str, key: &str) -> BusError {
         "`{member}` published on `{key}` in the run's last step, given only messages on its passive \
          keys: handling those publishes nothing"
     ))
+}
+
+/// When `ready`'s member last acted in step `step` at `t_ns`, granted with `horizon`: the step's time,
+/// or a later one before the horizon. Any other is a protocol error, naming the member.
+fn checked_time(
+    ready: &Ready,
+    step: u64,
+    t_ns: u64,
+    horizon: Option<u64>,
+) -> Result<u64, BusError> {
+    let ahead_ok = horizon.is_some_and(|h| ready.t_ns < h);
+    if ready.t_ns == t_ns || (ready.t_ns > t_ns && ahead_ok) {
+        return Ok(ready.t_ns);
+    }
+    Err(BusError::Protocol(format!(
+        "`{}` says it acted at {} s in step {step}, granted at {} s{}",
+        ready.member,
+        s_from_ns(ready.t_ns),
+        s_from_ns(t_ns),
+        match horizon {
+            Some(h) => format!(" up to {} s", s_from_ns(h)),
+            None => " with no horizon".into(),
+        }
+    )))
 }
 
 /// Folds a member's digest of a step into the run's, as the master does for every Ready (members in
@@ -1157,9 +1263,13 @@ impl Master {
         loop {
             on_step(step, t_ns);
             let involved = self.involved(step, t_ns, batch_due(last_t_ns, t_ns), &woken);
-            let readies = self.grant(&involved, step, t_ns).await?;
+            let horizon = self.horizon(step, &involved, end_ns);
+            let readies = self.grant(&involved, step, t_ns, horizon).await?;
             let mut published = BTreeSet::new();
+            // When the step's last action was: its time, or later if its member ran ahead.
+            let mut acted_ns = t_ns;
             for (member, ready) in readies {
+                acted_ns = acted_ns.max(checked_time(&ready, step, t_ns, horizon)?);
                 for (key, n) in &ready.published {
                     if self.count(key) < *n {
                         self.set_count(key, *n);
@@ -1185,9 +1295,10 @@ impl Master {
             woken = self.take_in(&published);
             step += 1;
             last_t_ns = Some(t_ns);
-            match advance(t_ns, !woken.is_empty(), next, end_ns, &mut microsteps)? {
+            match advance(acted_ns, !woken.is_empty(), next, end_ns, &mut microsteps)? {
                 Some(t) => t_ns = t,
                 None => {
+                    t_ns = acted_ns;
                     self.flush_batched(step, t_ns).await?;
                     return Ok(RunSummary {
                         steps: step,
@@ -1242,6 +1353,36 @@ impl Master {
         involved
     }
 
+    /// The horizon of step `step`'s grant to `involved` ([`Grant::horizon_ns`]): when it is one member's
+    /// (not a sink's, and not step 0, where everyone acts), the earliest next event of every other
+    /// member, and at most just after `end_ns`: until then nobody else acts unless woken.
+    fn horizon(&self, step: u64, involved: &BTreeSet<String>, end_ns: u64) -> Option<u64> {
+        let mut only = involved.iter();
+        let (Some(member), None) = (only.next(), only.next()) else {
+            return None;
+        };
+        if step == 0 || self.sinks.contains(member) {
+            return None;
+        }
+        let others = self
+            .last
+            .iter()
+            .filter(|(m, _)| *m != member)
+            .filter_map(|(_, (next, _))| *next);
+        Some(others.fold(end_ns.saturating_add(1), u64::min))
+    }
+
+    /// Every member's wakers, for step 0's grants ([`Grant::wakers`]).
+    fn all_wakers(&self) -> Vec<String> {
+        let all: BTreeSet<String> = self
+            .wakers
+            .values()
+            .flatten()
+            .map(|k| k.as_str().to_owned())
+            .collect();
+        all.into_iter().collect()
+    }
+
     /// The run is over: grants the members with messages waiting (sinks, passive keys) a last step
     /// (`step`, at `t_ns`; not counted, not folded) and waits for them. Nothing may be published in
     /// it: nobody would take it.
@@ -1250,7 +1391,7 @@ impl Master {
         if pending.is_empty() {
             return Ok(());
         }
-        let readies = self.grant(&pending, step, t_ns).await?;
+        let readies = self.grant(&pending, step, t_ns, None).await?;
         for (member, ready) in readies {
             if let Some((key, _)) = ready.published.iter().find(|(k, n)| self.count(k) < *n) {
                 return Err(published_in_last_step(&member, key));
@@ -1259,16 +1400,29 @@ impl Master {
         Ok(())
     }
 
-    /// Grants `step` at `t_ns` to `members` and waits for their Readies.
+    /// Grants `step` at `t_ns` to `members`, with `horizon`, and waits for their Readies.
     async fn grant(
         &mut self,
         members: &BTreeSet<String>,
         step: u64,
         t_ns: u64,
+        horizon: Option<u64>,
     ) -> Result<BTreeMap<String, Ready>, BusError> {
+        let wakers = if step == 0 {
+            self.all_wakers()
+        } else {
+            Vec::new()
+        };
         let grants: Vec<(String, Vec<u8>)> = members
             .iter()
-            .map(|m| (m.clone(), encode(&self.grant_for(m, step, t_ns, true))))
+            .map(|m| {
+                let grant = Grant {
+                    horizon_ns: horizon,
+                    wakers: wakers.clone(),
+                    ..self.grant_for(m, step, t_ns, true)
+                };
+                (m.clone(), encode(&grant))
+            })
             .collect();
         for (member, payload) in &grants {
             self.outlet
@@ -1337,6 +1491,8 @@ impl Master {
             t_ns,
             expect,
             act,
+            horizon_ns: None,
+            wakers: Vec::new(),
         }
     }
 
@@ -1489,6 +1645,29 @@ pub use wire::node::Digest;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_ready_may_say_a_later_time_only_before_its_grants_horizon() {
+        let ready = |t_ns| Ready {
+            member: "m".into(),
+            step: 4,
+            next_event_ns: None,
+            published: vec![],
+            digest: 0,
+            subscriptions: vec![],
+            sink: false,
+            passive: vec![],
+            t_ns,
+        };
+        assert_eq!(checked_time(&ready(10), 4, 10, None).unwrap(), 10);
+        assert_eq!(checked_time(&ready(15), 4, 10, Some(20)).unwrap(), 15);
+        for (t, horizon) in [(15, None), (20, Some(20)), (5, Some(20))] {
+            let err = checked_time(&ready(t), 4, 10, horizon)
+                .unwrap_err()
+                .to_string();
+            assert!(err.contains("`m` says it acted at"), "{err}");
+        }
+    }
 
     #[test]
     fn history_keeps_the_last_two_batch_periods() {

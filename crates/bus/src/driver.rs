@@ -381,17 +381,22 @@ async fn lockstep_steps<N: Node>(
             Step::Stop(stop) => return Ok((Some(stop), false)),
             Step::Run { grant, inbox } => (grant, inbox),
         };
-        *t_ns = grant.t_ns;
-        let inputs = inbox
+        let mut inputs: Vec<N::Input> = inbox
             .iter()
             .filter_map(|d| decode_for(node, &d.key, &d.payload, rejections))
             .collect();
-        let mut out = Outbox::default();
-        node.step(grant.t_ns, inputs, &mut out)
-            .map_err(ProcessError::Node)?;
-        count_node_rejections(&out, rejections);
-        for p in out.publications {
-            member.publish(&p.key, p.payload).await?;
+        let mut at = Some(grant.t_ns);
+        // At the grant's time, then at the node's own next events as long as the grant allows.
+        while let Some(t) = at {
+            *t_ns = t;
+            let mut out = Outbox::default();
+            node.step(t, std::mem::take(&mut inputs), &mut out)
+                .map_err(ProcessError::Node)?;
+            count_node_rejections(&out, rejections);
+            for p in out.publications {
+                member.publish(&p.key, p.payload).await?;
+            }
+            at = member.run_ahead(node.next_event_ns());
         }
         member.done(node.next_event_ns(), node.digest()).await?;
         status.tick(*t_ns, rejections).await?;

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use wire::node::{Digest, Node, NodeError, Outbox, Publication};
 use zenoh::key_expr::KeyExpr;
 
-use crate::clock::{advance, batch_due, fold, published_in_last_step};
+use crate::clock::{advance, batch_due, fold, published_in_last_step, MAX_RUN_AHEAD};
 use crate::gate::Rejections;
 use crate::BusError;
 
@@ -102,9 +102,44 @@ impl Slot<'_> {
             .flatten()
             .collect();
         self.woken = false;
+        self.step_on(t_ns, &inbox)
+    }
+
+    /// As [`Slot::step`], then, within `horizon` ([`wire::sim::Grant::horizon_ns`]), at its next
+    /// events with no new messages as a member runs ahead ([`crate::clock::Member::run_ahead`]), until
+    /// it publishes what `wakers` wake. Returns what it published and when it last acted.
+    fn step_ahead(
+        &mut self,
+        t_ns: u64,
+        horizon: Option<u64>,
+        wakers: &[KeyExpr<'static>],
+    ) -> Result<(Vec<Publication>, u64), BusError> {
+        let mut published = self.step(t_ns)?;
+        let mut acted_ns = t_ns;
+        let Some(horizon) = horizon else {
+            return Ok((published, acted_ns));
+        };
+        let wakes = |p: &Publication| {
+            KeyExpr::new(p.key.clone()).is_ok_and(|k| wakers.iter().any(|w| w.includes(&k)))
+        };
+        for _ in 0..MAX_RUN_AHEAD {
+            let Some(t) = self.node.next_event_ns().map(|e| e.max(acted_ns)) else {
+                break;
+            };
+            if t >= horizon || published.iter().any(wakes) {
+                break;
+            }
+            acted_ns = t;
+            published.extend(self.step_on(t, &[])?);
+        }
+        Ok((published, acted_ns))
+    }
+
+    /// Steps the node at `t_ns` on `inbox`; returns what it published.
+    fn step_on(&mut self, t_ns: u64, inbox: &[Publication]) -> Result<Vec<Publication>, BusError> {
         let mut out = Outbox::default();
         self.node
-            .step_raw(t_ns, &inbox, &self.rejections, &mut out)
+            .step_raw(t_ns, inbox, &self.rejections, &mut out)
             .map_err(|e| BusError::Protocol(format!("{}: {e}", self.node.name())))?;
         for r in &out.rejections {
             self.rejections.reject(
@@ -169,22 +204,44 @@ pub fn run(nodes: Vec<&mut dyn AnyNode>, end_ns: u64) -> Result<RunSummary, BusE
     }
     // The master folds readies in member-name order.
     slots.sort_by(|a, b| a.node.name().cmp(b.node.name()));
+    let wakers: Vec<KeyExpr<'static>> = slots.iter().flat_map(|s| s.wakers.clone()).collect();
     let mut digest = Digest::new();
     let (mut step, mut t_ns, mut microsteps) = (0u64, 0u64, 0u32);
     let mut last_t_ns: Option<u64> = None;
     loop {
         let batch = batch_due(last_t_ns, t_ns);
+        // As the master grants: after step 0, only nodes woken by a message or with a due event
+        // step, and, when a batch is due, those with messages that did not wake them; the others'
+        // digests are folded unchanged.
+        let granted: Vec<bool> = slots
+            .iter()
+            .map(|slot| {
+                let batch_due = batch && !slot.pending.is_empty();
+                let event_due = slot.node.next_event_ns().is_some_and(|e| e <= t_ns);
+                step == 0 || slot.woken || batch_due || event_due
+            })
+            .collect();
+        // As the master's horizon: a step of one node (not a sink), up to every other's next event.
+        let stepping: Vec<usize> = (0..slots.len()).filter(|&i| granted[i]).collect();
+        let horizon = match stepping.as_slice() {
+            [only] if step > 0 && !slots[*only].node.sink() => Some(
+                slots
+                    .iter()
+                    .enumerate()
+                    .filter(|(i, _)| i != only)
+                    .filter_map(|(_, s)| s.node.next_event_ns())
+                    .fold(end_ns.saturating_add(1), u64::min),
+            ),
+            _ => None,
+        };
         let mut published = Vec::new();
         let mut next: Option<u64> = None;
-        for slot in slots.iter_mut() {
-            // As the master grants: after step 0, only nodes woken by a message or with a due event
-            // step, and, when a batch is due, those with messages that did not wake them; the
-            // others' digests are folded unchanged.
-            let batch_due = batch && !slot.pending.is_empty();
-            let event_due = slot.node.next_event_ns().is_some_and(|e| e <= t_ns);
-            let idle = step > 0 && !slot.woken && !batch_due && !event_due;
-            if !idle {
-                published.extend(slot.step(t_ns)?);
+        let mut acted_ns = t_ns;
+        for (slot, granted) in slots.iter_mut().zip(granted) {
+            if granted {
+                let (p, acted) = slot.step_ahead(t_ns, horizon, &wakers)?;
+                published.extend(p);
+                acted_ns = acted_ns.max(acted);
             }
             if !slot.node.sink() {
                 fold(&mut digest, slot.node.name(), slot.node.digest());
@@ -209,9 +266,10 @@ pub fn run(nodes: Vec<&mut dyn AnyNode>, end_ns: u64) -> Result<RunSummary, BusE
             }
         }
         let wakes = slots.iter().any(|s| s.woken);
-        match advance(t_ns, wakes, next, end_ns, &mut microsteps)? {
+        match advance(acted_ns, wakes, next, end_ns, &mut microsteps)? {
             Some(t) => t_ns = t,
             None => {
+                t_ns = acted_ns;
                 // As the master's last step: the messages still waiting, not folded.
                 for slot in slots.iter_mut().filter(|s| !s.pending.is_empty()) {
                     if let Some(p) = slot.step(t_ns)?.first() {

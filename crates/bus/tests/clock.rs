@@ -72,6 +72,9 @@ struct Plan {
     b_sink: bool,
     /// Whether b's subscription is passive (its messages do not wake b).
     b_passive: bool,
+    /// Whether the members run ahead when a grant lets them ([`Member::run_ahead`]), as the node
+    /// driver does.
+    run_ahead: bool,
     timing: Timing,
 }
 
@@ -86,6 +89,7 @@ impl Plan {
             unit_ns: NS,
             b_sink: false,
             b_passive: false,
+            run_ahead: false,
             timing: Timing {
                 step_timeout: TIMEOUT,
                 grace: TIMEOUT,
@@ -168,13 +172,15 @@ fn stall(step: u64) -> (Hold, oneshot::Receiver<()>) {
     (hold, reached_rx)
 }
 
-/// A member that acts at the times in `events_s`, publishing an estimate stamped with the step's time
-/// on `out` each time, and records everything it receives (its digest folds in every delivery).
+/// A member that acts at the times in `events_s`, publishing an estimate stamped with the event's time
+/// on `out` each time, and records everything it receives (its digest folds in every delivery). With
+/// `run_ahead`, it acts at its later events within a step as far as the grant lets it.
 async fn run_member(
     mut member: Member,
     out: Option<String>,
     events_s: Vec<u64>,
     unit_ns: u64,
+    run_ahead: bool,
     mut hold: Option<Hold>,
 ) -> Result<Vec<(u64, Delivery)>, BusError> {
     member.join().await?;
@@ -201,11 +207,22 @@ async fn run_member(
                         .bytes(&d.payload);
                 }
                 received.extend(inbox.into_iter().map(|d| (grant.t_ns, d)));
-                while events.peek().is_some_and(|&e| e <= grant.t_ns) {
-                    let e = events.next().expect("peeked");
-                    if let Some(key) = &out {
-                        member.publish(key, estimate(e, seq)).await?;
-                        seq += 1;
+                let mut now = Some(grant.t_ns);
+                while let Some(t) = now {
+                    while events.peek().is_some_and(|&e| e <= t) {
+                        let e = events.next().expect("peeked");
+                        if let Some(key) = &out {
+                            member.publish(key, estimate(e, seq)).await?;
+                            seq += 1;
+                        }
+                    }
+                    now = if run_ahead {
+                        member.run_ahead(events.peek().copied())
+                    } else {
+                        None
+                    };
+                    if let Some(t) = now {
+                        digest.u64(t);
                     }
                 }
                 member.done(events.peek().copied(), digest.value()).await?;
@@ -275,6 +292,7 @@ fn spawn_a(a: Member, plan: &Plan, hold: Option<Hold>) -> MemberTask {
         Some(plan.data_key()),
         plan.a_events_s.clone(),
         plan.unit_ns,
+        plan.run_ahead,
         hold,
     ))
 }
@@ -285,6 +303,7 @@ fn spawn_b(b: Member, plan: &Plan, hold: Option<Hold>) -> MemberTask {
         None,
         plan.b_events_s.clone(),
         plan.unit_ns,
+        plan.run_ahead,
         hold,
     ))
 }
@@ -506,6 +525,7 @@ fn forgeries(mission: &str, step: u64) -> Vec<Captured> {
             subscriptions: vec![],
             sink: false,
             passive: vec![],
+            t_ns: 5 * NS,
         })
     };
     let grant = encode(&Grant {
@@ -513,6 +533,8 @@ fn forgeries(mission: &str, step: u64) -> Vec<Captured> {
         t_ns: 5 * NS + 1,
         expect: vec![],
         act: true,
+        horizon_ns: None,
+        wakers: vec![],
     });
     let streams = [
         (keys::estimate(mission, "a"), estimate(NS + 1, 99), B),
@@ -646,6 +668,45 @@ async fn messages_that_wake_nobody_are_handed_out_once_a_simulated_second() {
     let outcome = clean_run(&sink).await;
     assert_eq!(outcome.times_s, vec![0, 3, 5, 12]);
     assert_eq!(got(&outcome), vec![(12, 0), (12, 3), (12, 5), (12, 12)]);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_member_alone_runs_ahead_through_its_quiet_events() {
+    // b has events at 30, 31 and 32 s, where it publishes nothing; a's next is at 70 s.
+    let plan = |mission: &str, run_ahead: bool| Plan {
+        b_events_s: vec![30, 31, 32],
+        run_ahead,
+        ..Plan::schedule(mission)
+    };
+    let stepwise = clean_run(&plan("t1r", false)).await;
+    assert_eq!(
+        stepwise.times_s,
+        vec![0, 0, 10, 10, 25, 25, 30, 31, 32, 70, 70]
+    );
+    let ahead = clean_run(&plan("t1r", true)).await;
+    // a, alone at 10 and 25 s, publishes what wakes b, so it stops there: b's microsteps follow.
+    // Granted the microstep at 25 s alone, with a's 70 s as the horizon, b acts at 30, 31 and 32 s
+    // in that step.
+    assert_eq!(ahead.times_s, vec![0, 0, 10, 10, 25, 25, 70, 70]);
+    assert_eq!(ahead.summary.steps, 8);
+    assert_eq!(ahead.received_by_b, stepwise.received_by_b);
+    assert_eq!(ahead.summary.final_t_ns, 70 * NS);
+    assert_eq!(clean_run(&plan("t1r", true)).await, ahead);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_member_runs_ahead_through_what_wakes_nobody_up_to_the_run_end() {
+    let stepwise = clean_run(&within_a_second("t1u")).await;
+    let plan = Plan {
+        run_ahead: true,
+        ..within_a_second("t1u")
+    };
+    let ahead = clean_run(&plan).await;
+    // Granted 0.5 s alone (b has no event left), a publishes its estimates of 0.5 and 1.2 s in that
+    // one step: they wake nobody (b's key is passive). b takes them in the run's last step.
+    assert_eq!(ahead.times_s, vec![0, 3, 5]);
+    assert_eq!(ahead.summary.final_t_ns, 12 * NS / 10);
+    assert_eq!(ahead.received_by_b, stepwise.received_by_b);
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

@@ -8,7 +8,7 @@ use serde::de::DeserializeOwned;
 use serde::Serialize;
 
 /// The version of every message layout in this crate.
-pub const WIRE_VERSION: u8 = 5;
+pub const WIRE_VERSION: u8 = 6;
 
 /// A type that crosses the wire. `NAME` appears in decode errors.
 pub trait Message: Serialize + DeserializeOwned {

@@ -26,6 +26,14 @@ pub struct Grant {
     pub expect: Vec<(String, u64)>,
     /// Whether the member acts in this step (else: republish only; see above).
     pub act: bool,
+    /// If given, the member may also act in this step at its own next events before this time (ns),
+    /// with no new messages, one after the other, until it publishes on a key that wakes a member
+    /// (one of `wakers`): no other member acts before then, so each is the step it would have been
+    /// granted alone. Given only when the member is the step's one member; it may ignore it.
+    pub horizon_ns: Option<u64>,
+    /// In step 0's grants: the key expressions whose messages wake a member (every member's
+    /// subscriptions but the passive ones and the sinks'), for `horizon_ns`. Empty after.
+    pub wakers: Vec<String>,
 }
 
 impl Message for Grant {
@@ -56,6 +64,9 @@ pub struct Ready {
     /// In its joining Ready: those of `subscriptions` whose messages do not wake the member
     /// (`wire::node::Node::passive`): the master hands them to it with its next step instead.
     pub passive: Vec<String>,
+    /// When the member last acted in `step` (ns): the grant's time, or later if it acted at its own
+    /// events before the grant's `horizon_ns`. What it published then is handled from this time on.
+    pub t_ns: u64,
 }
 
 impl Ready {

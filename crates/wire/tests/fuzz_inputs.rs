@@ -214,7 +214,7 @@ fn golden_target(name: &str) -> &'static str {
         "ESTIMATE" => "codec_estimate",
         "PLANNER_STATE" => "codec_planner_state",
         "PLANNED_PATH" => "codec_planned_path",
-        "GRANT" => "codec_grant",
+        "GRANT" | "GRANT_AHEAD" => "codec_grant",
         "READY" | "READY_JOINED" | "READY_PASSIVE" => "codec_ready",
         "STOP" => "codec_stop",
         "ORIGIN" => "codec_origin",
@@ -370,6 +370,8 @@ fn extra_seeds() -> Vec<(&'static str, &'static str, Vec<u8>)> {
                 t_ns: 0,
                 expect: vec![("a".into(), 0), ("b".into(), u64::MAX)],
                 act: false,
+                horizon_ns: Some(u64::MAX),
+                wakers: vec!["navstack/m/**".into()],
             }),
         ),
         (

@@ -203,8 +203,21 @@ fn sim_messages() {
             t_ns: 30_000_000_000,
             expect: vec![("acoustic/tx/beacon".into(), 3)],
             act: true,
+            horizon_ns: None,
+            wakers: vec![],
         },
         GOLDEN_GRANT,
+    );
+    check(
+        Grant {
+            step: 0,
+            t_ns: 0,
+            expect: vec![],
+            act: true,
+            horizon_ns: Some(45_000_000_000),
+            wakers: vec!["navstack/m/acoustic/rx/auv1".into()],
+        },
+        GOLDEN_GRANT_AHEAD,
     );
     check(
         Ready {
@@ -216,6 +229,7 @@ fn sim_messages() {
             subscriptions: vec![],
             sink: false,
             passive: vec![],
+            t_ns: 30_000_000_000,
         },
         GOLDEN_READY,
     );
@@ -229,6 +243,7 @@ fn sim_messages() {
             subscriptions: vec!["navstack/m/acoustic/rx/auv1".into()],
             sink: true,
             passive: vec![],
+            t_ns: 0,
         },
         GOLDEN_READY_JOINED,
     );
@@ -242,6 +257,7 @@ fn sim_messages() {
             subscriptions: vec!["a/rx".into(), "a/nav".into()],
             sink: false,
             passive: vec!["a/rx".into()],
+            t_ns: 0,
         },
         GOLDEN_READY_PASSIVE,
     );
@@ -256,36 +272,41 @@ fn sim_messages() {
     );
 }
 
-// Read against postcard's wire format: the version byte 05 (`WIRE_VERSION`; 04 before a joining
-// Ready listed its passive keys), then e.g. for the ping: 00 (variant Ping),
+// Read against postcard's wire format: the version byte 06 (`WIRE_VERSION`; 05 before a grant could
+// let a member run ahead and a Ready said when it last acted, 04 before a joining Ready listed its
+// passive keys), then e.g. for the ping: 00 (variant Ping),
 // 00 (beacon 0), cf05 (seq 719, varint), 80e3bae41a (7 190 000 000 µs, varint), f2c001 (12 345 cm,
 // zigzag varint), 896a (−6 789 cm): 15 bytes of the 32 a Micro-Modem frame holds.
-const GOLDEN_PING: &str = "050000cf0580e3bae41af2c001896aac0203";
-const GOLDEN_RANGE_REQUEST: &str = "05020200cf05";
-const GOLDEN_TWO_WAY_RANGE: &str = "05030200cf05cecacfc401";
-const GOLDEN_REPORT: &str = "050102ac0280bcc1960b9f8d0680dc0b649c03808001";
-const GOLDEN_TRANSMIT: &str = "058080c58bc6d101cf050103010002";
-const GOLDEN_RECEPTION: &str = "058080c58bc6d101cf050080beeddbc5d10103010002";
-const GOLDEN_DR: &str = "058080c58bc6d101cf050000000000002440000000000000f83f000000000000d0bf";
-const GOLDEN_NAVFIX: &str = "058080c58bc6d101cf05000000000000594000000000000004c0000000000000e03f";
-const GOLDEN_COMMAND: &str = "058080c58bc6d101cf05cf05666666666666e6bf000000000000f83f";
+const GOLDEN_PING: &str = "060000cf0580e3bae41af2c001896aac0203";
+const GOLDEN_RANGE_REQUEST: &str = "06020200cf05";
+const GOLDEN_TWO_WAY_RANGE: &str = "06030200cf05cecacfc401";
+const GOLDEN_REPORT: &str = "060102ac0280bcc1960b9f8d0680dc0b649c03808001";
+const GOLDEN_TRANSMIT: &str = "068080c58bc6d101cf050103010002";
+const GOLDEN_RECEPTION: &str = "068080c58bc6d101cf050080beeddbc5d10103010002";
+const GOLDEN_DR: &str = "068080c58bc6d101cf050000000000002440000000000000f83f000000000000d0bf";
+const GOLDEN_NAVFIX: &str = "068080c58bc6d101cf05000000000000594000000000000004c0000000000000e03f";
+const GOLDEN_COMMAND: &str = "068080c58bc6d101cf05cf05666666666666e6bf000000000000f83f";
 const GOLDEN_TRUTH: &str =
-    "058080c58bc6d101cf05000000000000f03f00000000000000400000000000000000000000000000f8bf";
-const GOLDEN_ESTIMATE: &str = "058080c58bc6d101cf0500000000000024400000000000003440000000000000f03f000000000000e03f0000000000001040bc0503";
-const GOLDEN_PLANNER_STATE: &str = "058080c58bc6d101cf05cf05000000000000000001010461757631000000000000f03f0000000000000c40000000000000f0bf";
+    "068080c58bc6d101cf05000000000000f03f00000000000000400000000000000000000000000000f8bf";
+const GOLDEN_ESTIMATE: &str = "068080c58bc6d101cf0500000000000024400000000000003440000000000000f03f000000000000e03f0000000000001040bc0503";
+const GOLDEN_PLANNER_STATE: &str = "068080c58bc6d101cf05cf05000000000000000001010461757631000000000000f03f0000000000000c40000000000000f0bf";
 const GOLDEN_PLANNED_PATH: &str =
-    "058080c58bc6d101cf05000000000000244002000000000000594000000000000059400000000000c05c40000000000000594001666666666666e6bf";
-const GOLDEN_GRANT: &str = "050380d88ee16f011261636f75737469632f74782f626561636f6e0301";
-const GOLDEN_READY: &str = "0509776f726c642d73696d030180a0be81950100edfd03000000";
+    "068080c58bc6d101cf05000000000000244002000000000000594000000000000059400000000000c05c40000000000000594001666666666666e6bf";
+const GOLDEN_GRANT: &str = "060380d88ee16f011261636f75737469632f74782f626561636f6e03010000";
+// A grant letting its member run ahead: step 00, t 00, expect 00 (empty), act 01, horizon 01 (Some)
+// 8084d6d1a701 (45 000 000 000 ns, varint), wakers 01 (one: 1b, 27 bytes of the key).
+const GOLDEN_GRANT_AHEAD: &str =
+    "0600000001018084d6d1a701011b6e6176737461636b2f6d2f61636f75737469632f72782f61757631";
+const GOLDEN_READY: &str = "0609776f726c642d73696d030180a0be81950100edfd0300000080d88ee16f";
 const GOLDEN_READY_JOINED: &str =
-    "050161ffffffffffffffffff01000000011b6e6176737461636b2f6d2f61636f75737469632f72782f617576310100";
+    "060161ffffffffffffffffff01000000011b6e6176737461636b2f6d2f61636f75737469632f72782f61757631010000";
 // A joining Ready with a passive key: subscriptions 02 ("a/rx", "a/nav"), sink 00, passive 01 ("a/rx").
 const GOLDEN_READY_PASSIVE: &str =
-    "050170ffffffffffffffffff010000000204612f727805612f6e6176000104612f7278";
-const GOLDEN_STOP: &str = "050104646f6e65802dedfd03";
+    "060170ffffffffffffffffff010000000204612f727805612f6e6176000104612f727800";
+const GOLDEN_STOP: &str = "060104646f6e65802dedfd03";
 // Origin: 0e and the 14 bytes of "localizer-auv1", the incarnation as a 9-byte varint, 300 as ac02.
-const GOLDEN_ORIGIN: &str = "050e6c6f63616c697a65722d61757631ef9bafcdf8acd19101ac02";
-const GOLDEN_STATUS: &str = "058080c58bc6d101cf05016107e80701016b0301";
+const GOLDEN_ORIGIN: &str = "060e6c6f63616c697a65722d61757631ef9bafcdf8acd19101ac02";
+const GOLDEN_STATUS: &str = "068080c58bc6d101cf05016107e80701016b0301";
 
 /// The authenticated format (`wire::auth`): the golden ping and report sealed under the key 00 01 …
 /// 1f, from addresses 0 and 2. The tags were computed independently, with Python's `hmac` and
@@ -312,5 +333,5 @@ fn sealed_frames() {
     assert!(GOLDEN_SEALED_PING.len() / 2 <= wire::acoustic::MAX_PING_BYTES);
 }
 
-const GOLDEN_SEALED_PING: &str = "050000cf0580e3bae41af2c001896aac02030095c7a1b1fc39ab";
-const GOLDEN_SEALED_REPORT: &str = "050102ac0280bcc1960b9f8d0680dc0b649c0380800100bfdc013e1122eb";
+const GOLDEN_SEALED_PING: &str = "060000cf0580e3bae41af2c001896aac02031a8a541dedf08fef";
+const GOLDEN_SEALED_REPORT: &str = "060102ac0280bcc1960b9f8d0680dc0b649c03808001d889293479d16227";

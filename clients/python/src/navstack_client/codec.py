@@ -19,7 +19,7 @@ __all__ = [
 ]
 
 #: The version of every message layout this package decodes (``wire::WIRE_VERSION``).
-WIRE_VERSION = 5
+WIRE_VERSION = 6
 
 T = TypeVar("T")
 

@@ -663,6 +663,8 @@ class Grant(_Message):
     t_ns: int  # u64
     expect: tuple[tuple[str, int], ...]  # Vec<(String, u64)>
     act: bool
+    horizon_ns: int | None  # Option<u64>: the member may act at its own events before it, in this step
+    wakers: tuple[str, ...]  # in step 0: the key expressions whose messages wake a member
 
     @classmethod
     def read(cls, r: Reader) -> "Grant":
@@ -671,6 +673,8 @@ class Grant(_Message):
             t_ns=r.u64("Grant.t_ns"),
             expect=_counts(r, "Grant.expect"),
             act=r.bool("Grant.act"),
+            horizon_ns=r.option(lambda r: r.u64("Grant.horizon_ns"), "Grant.horizon_ns"),
+            wakers=tuple(r.seq(lambda r: r.string("Grant.wakers"), "Grant.wakers")),
         )
 
 
@@ -688,6 +692,7 @@ class Ready(_Message):
     subscriptions: tuple[str, ...]
     sink: bool
     passive: tuple[str, ...]  # of ``subscriptions``, those whose messages do not wake the member
+    t_ns: int  # u64: when the member last acted in ``step`` (later than the grant's if it ran ahead)
 
     @classmethod
     def read(cls, r: Reader) -> "Ready":
@@ -700,6 +705,7 @@ class Ready(_Message):
             subscriptions=tuple(r.seq(lambda r: r.string("Ready.subscriptions"), "Ready.subscriptions")),
             sink=r.bool("Ready.sink"),
             passive=tuple(r.seq(lambda r: r.string("Ready.passive"), "Ready.passive")),
+            t_ns=r.u64("Ready.t_ns"),
         )
 
 
