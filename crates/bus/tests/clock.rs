@@ -439,6 +439,14 @@ struct Tap {
 }
 
 impl Tap {
+    /// How many times the message with sequence number `seq` on `key` was seen.
+    fn copies(&self, key: &str, seq: u64) -> usize {
+        self.seen
+            .iter()
+            .filter(|c| c.key == key && c.origin().is_some_and(|o| o.seq == seq))
+            .count()
+    }
+
     async fn new(session: &Session, mission: &str) -> Self {
         let (tx, samples) = tokio::sync::mpsc::unbounded_channel();
         let mut subscribers = Vec::new();
@@ -1248,11 +1256,7 @@ async fn a_grant_and_a_message_lost_while_a_member_was_away_are_sent_again() {
     assert_eq!(outcome, clean);
     let grants_5 = tap.seen.iter().filter(|c| c.is_grant(&m, 5)).count();
     assert!(grants_5 > 1, "grant 5 sent {grants_5} times");
-    let copies = tap
-        .seen
-        .iter()
-        .filter(|c| c.key == data_key && c.origin().is_some_and(|o| o.seq == 2))
-        .count();
+    let copies = tap.copies(&data_key, 2);
     assert!(
         copies > 1,
         "the estimate at 25 s was published {copies} times"
@@ -1263,11 +1267,7 @@ async fn a_grant_and_a_message_lost_while_a_member_was_away_are_sent_again() {
     let (outcome, away_for, tap) = run_with_relay_restart(&plan, 7, true).await;
     eprintln!("b away for {away_for:?} (relay restarted, estimate 70 s lost)");
     assert_eq!(outcome, clean);
-    let copies = tap
-        .seen
-        .iter()
-        .filter(|c| c.key == data_key && c.origin().is_some_and(|o| o.seq == 3))
-        .count();
+    let copies = tap.copies(&data_key, 3);
     assert!(
         copies > 1,
         "the estimate at 70 s was published {copies} times"
@@ -1303,11 +1303,7 @@ async fn a_message_lost_for_a_sink_is_sent_again_steps_later() {
     let (outcome, away_for, tap) = run_with_relay_restart(&plan, 1, true).await;
     eprintln!("b away for {away_for:?} (relay restarted, estimate 10 s lost)");
     assert_eq!(outcome, clean);
-    let copies = tap
-        .seen
-        .iter()
-        .filter(|c| c.key == data_key && c.origin().is_some_and(|o| o.seq == 1))
-        .count();
+    let copies = tap.copies(&data_key, 1);
     assert!(
         copies > 1,
         "the estimate at 10 s was published {copies} times"
@@ -1326,11 +1322,7 @@ async fn a_message_lost_for_a_passive_key_is_sent_again_a_second_later() {
     eprintln!("b away for {away_for:?} (relay restarted, estimate 0.3 s lost)");
     assert_eq!(outcome, clean);
     let data_key = plan.data_key();
-    let copies = tap
-        .seen
-        .iter()
-        .filter(|c| c.key == data_key && c.origin().is_some_and(|o| o.seq == 1))
-        .count();
+    let copies = tap.copies(&data_key, 1);
     assert!(
         copies > 1,
         "the estimate at 0.3 s was published {copies} times"
