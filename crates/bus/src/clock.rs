@@ -892,9 +892,10 @@ impl Member {
 /// for the same instant again and again still reports; the master and [`crate::memory`] hold to it.
 pub const MAX_RUN_AHEAD: u32 = 64;
 
-/// What a member knows of its run-ahead in the current step.
+/// What a member knows of its run-ahead in the current step: the rule of [`Member::run_ahead`], which
+/// [`crate::memory`] follows too.
 #[derive(Default)]
-struct RunAhead {
+pub(crate) struct RunAhead {
     /// The key expressions whose messages wake a member, from step 0's grant.
     wakers: Vec<KeyExpr<'static>>,
     /// Per key published on: whether its messages wake a member.
@@ -910,6 +911,14 @@ struct RunAhead {
 }
 
 impl RunAhead {
+    /// With `wakers` known from the start (as in memory).
+    pub(crate) fn with_wakers(wakers: Vec<KeyExpr<'static>>) -> Self {
+        Self {
+            wakers,
+            ..Self::default()
+        }
+    }
+
     /// A step granted: `grant`'s horizon, and its wakers if it lists them.
     fn begin(&mut self, grant: &Grant) {
         if !grant.wakers.is_empty() {
@@ -920,14 +929,24 @@ impl RunAhead {
                 .collect();
             self.waking.clear();
         }
-        self.horizon_ns = grant.horizon_ns;
-        self.acted_ns = grant.t_ns;
+        self.begin_at(grant.t_ns, grant.horizon_ns);
+    }
+
+    /// A step at `t_ns` with `horizon_ns`.
+    pub(crate) fn begin_at(&mut self, t_ns: u64, horizon_ns: Option<u64>) {
+        self.horizon_ns = horizon_ns;
+        self.acted_ns = t_ns;
         self.woke = false;
         self.times = 0;
     }
 
+    /// When the member last acted in the step.
+    pub(crate) fn acted_ns(&self) -> u64 {
+        self.acted_ns
+    }
+
     /// The member published on `key`.
-    fn published(&mut self, key: &str) {
+    pub(crate) fn published(&mut self, key: &str) {
         if self.woke || self.horizon_ns.is_none() {
             return;
         }
@@ -938,7 +957,7 @@ impl RunAhead {
     }
 
     /// [`Member::run_ahead`]'s rule.
-    fn next(&mut self, next_event_ns: Option<u64>) -> Option<u64> {
+    pub(crate) fn next(&mut self, next_event_ns: Option<u64>) -> Option<u64> {
         let horizon = self.horizon_ns?;
         let t = next_event_ns?.max(self.acted_ns);
         if self.woke || self.times >= MAX_RUN_AHEAD || t >= horizon {
@@ -1026,6 +1045,18 @@ pub const BATCH_PERIOD_NS: u64 = 1_000_000_000;
 /// the master's and [`crate::memory`]'s.
 pub(crate) fn batch_due(last_t_ns: Option<u64>, t_ns: u64) -> bool {
     last_t_ns.is_none_or(|last| t_ns / BATCH_PERIOD_NS > last / BATCH_PERIOD_NS)
+}
+
+/// The horizon of step `step` granted to one member alone ([`Grant::horizon_ns`]), shared by the
+/// master and [`crate::memory`]: none in step 0 (where everyone acts) or for a `sink`; else the
+/// earliest of the other members' next events `others_next`, and at most just after `end_ns`.
+pub(crate) fn horizon_of(
+    step: u64,
+    sink: bool,
+    others_next: impl Iterator<Item = u64>,
+    end_ns: u64,
+) -> Option<u64> {
+    (step > 0 && !sink).then(|| others_next.fold(end_ns.saturating_add(1), u64::min))
 }
 
 /// The error for a member that published in the run's last step, which hands it only messages that
@@ -1361,15 +1392,12 @@ impl Master {
         let (Some(member), None) = (only.next(), only.next()) else {
             return None;
         };
-        if step == 0 || self.sinks.contains(member) {
-            return None;
-        }
         let others = self
             .last
             .iter()
             .filter(|(m, _)| *m != member)
             .filter_map(|(_, (next, _))| *next);
-        Some(others.fold(end_ns.saturating_add(1), u64::min))
+        horizon_of(step, self.sinks.contains(member), others, end_ns)
     }
 
     /// Every member's wakers, for step 0's grants ([`Grant::wakers`]).

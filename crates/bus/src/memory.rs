@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use wire::node::{Digest, Node, NodeError, Outbox, Publication};
 use zenoh::key_expr::KeyExpr;
 
-use crate::clock::{advance, batch_due, fold, published_in_last_step, MAX_RUN_AHEAD};
+use crate::clock::{advance, batch_due, fold, horizon_of, published_in_last_step, RunAhead};
 use crate::gate::Rejections;
 use crate::BusError;
 
@@ -106,33 +106,27 @@ impl Slot<'_> {
     }
 
     /// As [`Slot::step`], then, within `horizon` ([`wire::sim::Grant::horizon_ns`]), at its next
-    /// events with no new messages as a member runs ahead ([`crate::clock::Member::run_ahead`]), until
-    /// it publishes what `wakers` wake. Returns what it published and when it last acted.
+    /// events with no new messages as a member runs ahead, by the member's rule (`ahead`,
+    /// [`crate::clock::Member::run_ahead`]). Returns what it published and when it last acted.
     fn step_ahead(
         &mut self,
         t_ns: u64,
         horizon: Option<u64>,
-        wakers: &[KeyExpr<'static>],
+        ahead: &mut RunAhead,
     ) -> Result<(Vec<Publication>, u64), BusError> {
+        ahead.begin_at(t_ns, horizon);
         let mut published = self.step(t_ns)?;
-        let mut acted_ns = t_ns;
-        let Some(horizon) = horizon else {
-            return Ok((published, acted_ns));
-        };
-        let wakes = |p: &Publication| {
-            KeyExpr::new(p.key.clone()).is_ok_and(|k| wakers.iter().any(|w| w.includes(&k)))
-        };
-        for _ in 0..MAX_RUN_AHEAD {
-            let Some(t) = self.node.next_event_ns().map(|e| e.max(acted_ns)) else {
-                break;
-            };
-            if t >= horizon || published.iter().any(wakes) {
-                break;
+        let mut noted = 0;
+        loop {
+            for p in &published[noted..] {
+                ahead.published(&p.key);
             }
-            acted_ns = t;
+            noted = published.len();
+            let Some(t) = ahead.next(self.node.next_event_ns()) else {
+                return Ok((published, ahead.acted_ns()));
+            };
             published.extend(self.step_on(t, &[])?);
         }
-        Ok((published, acted_ns))
     }
 
     /// Steps the node at `t_ns` on `inbox`; returns what it published.
@@ -204,7 +198,7 @@ pub fn run(nodes: Vec<&mut dyn AnyNode>, end_ns: u64) -> Result<RunSummary, BusE
     }
     // The master folds readies in member-name order.
     slots.sort_by(|a, b| a.node.name().cmp(b.node.name()));
-    let wakers: Vec<KeyExpr<'static>> = slots.iter().flat_map(|s| s.wakers.clone()).collect();
+    let mut ahead = RunAhead::with_wakers(slots.iter().flat_map(|s| s.wakers.clone()).collect());
     let mut digest = Digest::new();
     let (mut step, mut t_ns, mut microsteps) = (0u64, 0u64, 0u32);
     let mut last_t_ns: Option<u64> = None;
@@ -224,14 +218,12 @@ pub fn run(nodes: Vec<&mut dyn AnyNode>, end_ns: u64) -> Result<RunSummary, BusE
         // As the master's horizon: a step of one node (not a sink), up to every other's next event.
         let stepping: Vec<usize> = (0..slots.len()).filter(|&i| granted[i]).collect();
         let horizon = match stepping.as_slice() {
-            [only] if step > 0 && !slots[*only].node.sink() => Some(
-                slots
-                    .iter()
-                    .enumerate()
+            [only] => {
+                let others = (slots.iter().enumerate())
                     .filter(|(i, _)| i != only)
-                    .filter_map(|(_, s)| s.node.next_event_ns())
-                    .fold(end_ns.saturating_add(1), u64::min),
-            ),
+                    .filter_map(|(_, s)| s.node.next_event_ns());
+                horizon_of(step, slots[*only].node.sink(), others, end_ns)
+            }
             _ => None,
         };
         let mut published = Vec::new();
@@ -239,7 +231,7 @@ pub fn run(nodes: Vec<&mut dyn AnyNode>, end_ns: u64) -> Result<RunSummary, BusE
         let mut acted_ns = t_ns;
         for (slot, granted) in slots.iter_mut().zip(granted) {
             if granted {
-                let (p, acted) = slot.step_ahead(t_ns, horizon, &wakers)?;
+                let (p, acted) = slot.step_ahead(t_ns, horizon, &mut ahead)?;
                 published.extend(p);
                 acted_ns = acted_ns.max(acted);
             }
