@@ -130,10 +130,6 @@ fn estimate(t_ns: u64, seq: u64) -> Vec<u8> {
     })
 }
 
-fn estimate_time_s(d: &Delivery) -> u64 {
-    estimate_time(d, NS)
-}
-
 /// The time of an estimate, in units of `unit_ns`.
 fn estimate_time(d: &Delivery, unit_ns: u64) -> u64 {
     decode::<Estimate>(&d.payload)
@@ -360,6 +356,16 @@ struct Outcome {
     summary: RunSummary,
     times_s: Vec<u64>,
     received_by_b: Vec<(u64, Delivery)>,
+}
+
+impl Outcome {
+    /// What b received: (the step's time, the estimate's time), in units of `unit_ns`.
+    fn received(&self, unit_ns: u64) -> Vec<(u64, u64)> {
+        self.received_by_b
+            .iter()
+            .map(|(t, d)| (t / unit_ns, estimate_time(d, unit_ns)))
+            .collect()
+    }
 }
 
 async fn finish(run: Running) -> Outcome {
@@ -599,12 +605,10 @@ async fn messages_arrive_in_the_next_step_at_their_time_and_time_jumps_to_events
     assert_eq!(outcome.times_s, vec![0, 0, 10, 10, 25, 25, 30, 70, 70]);
     assert_eq!(outcome.summary.steps, 9);
     assert_eq!(outcome.summary.final_t_ns, 70 * NS);
-    let got: Vec<(u64, u64)> = outcome
-        .received_by_b
-        .iter()
-        .map(|(t, d)| (t / NS, estimate_time_s(d)))
-        .collect();
-    assert_eq!(got, vec![(0, 0), (10, 10), (25, 25), (70, 70)]);
+    assert_eq!(
+        outcome.received(NS),
+        vec![(0, 0), (10, 10), (25, 25), (70, 70)]
+    );
     assert!(outcome
         .received_by_b
         .iter()
@@ -623,12 +627,10 @@ async fn a_passive_key_wakes_nobody_and_its_messages_wait_for_a_later_step() {
     // not counted), where before it took each in a microstep at its time.
     assert_eq!(outcome.times_s, vec![0, 10, 25, 30, 70]);
     assert_eq!(outcome.summary.steps, 5);
-    let got: Vec<(u64, u64)> = outcome
-        .received_by_b
-        .iter()
-        .map(|(t, d)| (t / NS, estimate_time_s(d)))
-        .collect();
-    assert_eq!(got, vec![(10, 0), (25, 10), (30, 25), (70, 70)]);
+    assert_eq!(
+        outcome.received(NS),
+        vec![(10, 0), (25, 10), (30, 25), (70, 70)]
+    );
     assert_eq!(clean_run(&plan).await, outcome);
 }
 
@@ -652,18 +654,15 @@ fn within_a_second(mission: &str) -> Plan {
 async fn messages_that_wake_nobody_are_handed_out_once_a_simulated_second() {
     let plan = within_a_second("t1s");
     let outcome = clean_run(&plan).await;
-    let got = |o: &Outcome| -> Vec<(u64, u64)> {
-        o.received_by_b
-            .iter()
-            .map(|(t, d)| (t / plan.unit_ns, estimate_time(d, plan.unit_ns)))
-            .collect()
-    };
     // b takes the estimate of 0 s in the step of its own event (0.3 s). Those of 0.3 and 0.5 s wait
     // through the step at 0.5 s for the first step of the next second (1.2 s), the last one for the
     // run's last step.
     assert_eq!(outcome.times_s, vec![0, 3, 5, 12]);
     assert_eq!(outcome.summary.steps, 4);
-    assert_eq!(got(&outcome), vec![(3, 0), (12, 3), (12, 5), (12, 12)]);
+    assert_eq!(
+        outcome.received(plan.unit_ns),
+        vec![(3, 0), (12, 3), (12, 5), (12, 12)]
+    );
     assert_eq!(clean_run(&plan).await, outcome);
 
     // A sink, with no events of its own, takes them the same way.
@@ -675,7 +674,10 @@ async fn messages_that_wake_nobody_are_handed_out_once_a_simulated_second() {
     };
     let outcome = clean_run(&sink).await;
     assert_eq!(outcome.times_s, vec![0, 3, 5, 12]);
-    assert_eq!(got(&outcome), vec![(12, 0), (12, 3), (12, 5), (12, 12)]);
+    assert_eq!(
+        outcome.received(plan.unit_ns),
+        vec![(12, 0), (12, 3), (12, 5), (12, 12)]
+    );
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -1290,12 +1292,7 @@ async fn a_message_lost_for_a_sink_is_sent_again_steps_later() {
         ..Plan::schedule("t11")
     };
     let clean = clean_run(&plan).await;
-    let received: Vec<(u64, u64)> = clean
-        .received_by_b
-        .iter()
-        .map(|(t, d)| (*t / NS, estimate_time_s(d)))
-        .collect();
-    assert_eq!(received, [(10, 0), (25, 10), (70, 25), (70, 70)]);
+    assert_eq!(clean.received(NS), [(10, 0), (25, 10), (70, 25), (70, 70)]);
     let m = plan.mission.clone();
     let data_key = plan.data_key();
     // Held at step 1 and released while b is away: the estimate at 10 s is lost for b, and only a's
