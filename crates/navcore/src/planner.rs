@@ -256,6 +256,67 @@ impl Children {
         }
     }
 
+    /// After [`Self::expand`] of a node with `remaining` ≥ 2 steps below it: orders the children for
+    /// search (`first`, the principal variation's turn, ahead) and bounds the `remaining − 1` steps
+    /// below each into `lower_m2`.
+    fn order_and_bound(&mut self, scenario: &Scenario, remaining: usize, first: Option<usize>) {
+        self.order_for_search(first);
+        if scenario.has_children_lower_bounds() {
+            // Every child's bound in one loop, before any is searched: the bounds are chains of
+            // divisions and square roots, which overlap when computed side by side.
+            scenario.children_lower_bounds(
+                self.t,
+                remaining - 1,
+                &self.beacons,
+                &self.ellipses,
+                &self.range_sq_m2,
+                &mut self.lower_m2,
+            );
+        } else {
+            for k in 0..self.allowed.len() {
+                let i = self.allowed[k];
+                self.lower_m2[i] = scenario.future_cost_lower_bound(
+                    self.t,
+                    remaining - 1,
+                    &self.beacons[i],
+                    self.ellipses_of(i),
+                    self.range_sq_of(i),
+                );
+            }
+        }
+    }
+
+    /// Whether child `i` of a node with `remaining` steps below it, reached at cost `reached_child`
+    /// from the root, can be left unsearched against `limit`, by the bound of
+    /// [`Self::order_and_bound`].
+    #[inline]
+    fn prunes(
+        &self,
+        scenario: &Scenario,
+        i: usize,
+        remaining: usize,
+        reached_child: f64,
+        limit: f64,
+    ) -> bool {
+        if exceeds(reached_child + self.lower_m2[i], limit) {
+            return true;
+        }
+        // The batched one-step bounds are the quick ones: the full bound where they do not prune.
+        remaining == 2
+            && scenario.has_children_lower_bounds()
+            && exceeds(
+                reached_child
+                    + scenario.future_cost_lower_bound(
+                        self.t,
+                        1,
+                        &self.beacons[i],
+                        self.ellipses_of(i),
+                        self.range_sq_of(i),
+                    ),
+                limit,
+            )
+    }
+
     fn decision(&self, scenario: &Scenario, (turn_index, value_m2): (usize, f64)) -> Decision {
         Decision {
             turn_index,
@@ -351,12 +412,16 @@ fn exhaustive_value(
 
 /// The exact branch-and-bound planner. It keeps its scratch space and the principal variation of its
 /// last decision between calls, so that each decision starts from a good bound; call
-/// [`Planner::decide`] once per step. Large trees are split across threads at the root.
+/// [`Planner::decide`] once per step. Large trees are split across threads at their second level.
 #[derive(Clone, Debug)]
 pub struct Planner {
     strategy: Strategy,
     /// The children of the root.
     root: Children,
+    /// `firsts[i]`: the children of root child i, when the tree is split at its second level.
+    firsts: Vec<Children>,
+    /// The searches of one decision, in the order they are handed out ([`Job`]).
+    jobs: Vec<Job>,
     /// One search's scratch space per thread; `workers[0]` also serves sequential searches.
     workers: Vec<Worker>,
     /// The best continuation of the last decision: a guess at the start of the next best path.
@@ -365,12 +430,22 @@ pub struct Planner {
     nodes_expanded: u64,
 }
 
+/// One search of a decision: below root child `root`, or when the tree is split at its second
+/// level, below that root child's child `second`.
+#[derive(Clone, Copy, Debug)]
+struct Job {
+    root: usize,
+    second: Option<usize>,
+}
+
 /// The scratch space of one search thread.
 #[derive(Clone, Debug)]
 struct Worker {
-    /// `levels[k]` holds the children of the node being searched at depth k + 1.
+    /// `levels[k]` holds the children of the node being searched at depth k + 1 below a job's node.
     levels: Vec<Children>,
-    /// The root children this worker valued exactly, with the best path below each.
+    /// What this worker found: for job k (an index into `Planner::jobs`) that it searched to the
+    /// end, the least cost it found below the job's root child, and the path of that cost below
+    /// the root child.
     found: Vec<(usize, f64, Vec<usize>)>,
     nodes_expanded: u64,
 }
@@ -390,17 +465,20 @@ impl Planner {
     /// A planner that splits large trees across at most `threads` threads (1: never).
     pub fn with_threads(scenario: &Scenario, strategy: Strategy, threads: usize) -> Self {
         let depth = strategy.depth();
-        let threads = threads.clamp(1, scenario.turns().len());
+        let a = scenario.turns().len();
+        let threads = threads.clamp(1, a * a);
         let worker = Worker {
             levels: (1..depth)
                 .map(|k| Children::new(scenario, depth - k))
                 .collect(),
-            found: Vec::with_capacity(scenario.turns().len()),
+            found: Vec::with_capacity(a * a),
             nodes_expanded: 0,
         };
         Self {
             strategy,
             root: Children::new(scenario, depth),
+            firsts: vec![Children::new(scenario, depth.saturating_sub(1)); a],
+            jobs: Vec::with_capacity(a * a),
             workers: vec![worker; threads],
             pv: Vec::new(),
             nodes_expanded: 0,
@@ -419,6 +497,13 @@ impl Planner {
 
     /// The decision at step `t` (0 ≤ t < T) from the beacon state `beacon` and the AUVs' `ellipses`:
     /// the same as [`decide_exhaustive`] returns.
+    ///
+    /// Trees of three levels or more are split at their second level: each root child that its bound
+    /// does not prune is expanded here, and each of its children is one job. A job's search adds the
+    /// cost of every path it finds to the shared least value as it goes, so that jobs on other
+    /// threads prune against it. Root child i's value is then its cost plus the least that its jobs
+    /// found, the same sum in the same order as a search of the whole subtree makes, and exact
+    /// whenever it is within the tie tolerance of the best: every job's limit was at least that.
     pub fn decide(
         &mut self,
         scenario: &Scenario,
@@ -429,6 +514,8 @@ impl Planner {
         let depth = depth_at(scenario, self.strategy, t);
         let Self {
             root,
+            firsts,
+            jobs,
             workers,
             pv,
             nodes_expanded,
@@ -445,7 +532,7 @@ impl Planner {
             pv.clear();
             return root.decision(scenario, choose(&values));
         }
-        root.order_for_search(pv.first().copied());
+        root.order_and_bound(scenario, depth, pv.first().copied());
 
         // A first upper bound: the value of the path that follows the last principal variation.
         let first = pv
@@ -463,9 +550,36 @@ impl Planner {
                 tail,
             );
 
-        let job = RootJob {
+        let limit = incumbent + TIE_RELATIVE * incumbent.abs();
+        jobs.clear();
+        for &i in &root.order {
+            if root.prunes(scenario, i, depth, root.costs_m2[i], limit) {
+                continue;
+            }
+            if depth < 3 {
+                jobs.push(Job {
+                    root: i,
+                    second: None,
+                });
+                continue;
+            }
+            let here = &mut firsts[i];
+            let node = root.child(i);
+            here.expand(scenario, node.t, node.beacon, node.ellipses);
+            *nodes_expanded += 1;
+            let child_pv = pv_below(pv, i);
+            here.order_and_bound(scenario, depth - 1, child_pv.first().copied());
+            jobs.extend(here.order.iter().map(|&j| Job {
+                root: i,
+                second: Some(j),
+            }));
+        }
+
+        let job = Jobs {
             scenario,
             root,
+            firsts,
+            jobs,
             depth,
             pv,
             next: AtomicUsize::new(0),
@@ -487,15 +601,30 @@ impl Planner {
             job.run(&mut workers[0]);
         }
 
+        // Each root child's least continuation, taking its jobs in the order a search of it would
+        // (the first of equals wins, as in `search`).
         let mut found: Vec<(usize, f64, Vec<usize>)> =
             workers.iter_mut().flat_map(|w| w.found.drain(..)).collect();
         found.sort_by_key(|f| f.0);
-        let values: Vec<(usize, f64)> = found.iter().map(|f| (f.0, f.1)).collect();
+        let mut best: Vec<(usize, f64, Vec<usize>)> = Vec::with_capacity(root.order.len());
+        for (k, rest, path) in found {
+            let i = jobs[k].root;
+            match best.iter_mut().find(|b| b.0 == i) {
+                Some(b) if rest < b.1 => (b.1, b.2) = (rest, path),
+                Some(_) => {}
+                None => best.push((i, rest, path)),
+            }
+        }
+        best.sort_by_key(|b| b.0);
+        let values: Vec<(usize, f64)> = best
+            .iter()
+            .map(|&(i, rest, _)| (i, root.costs_m2[i] + rest))
+            .collect();
         let chosen = choose(&values);
         *pv = std::mem::take(
-            &mut found
+            &mut best
                 .iter_mut()
-                .find(|f| f.0 == chosen.0)
+                .find(|b| b.0 == chosen.0)
                 .expect("chosen from found")
                 .2,
         );
@@ -503,62 +632,88 @@ impl Planner {
     }
 }
 
-/// The root children of one decision, handed out to workers one at a time.
-struct RootJob<'a> {
+/// The principal variation below root child `i`: the rest of `pv` if it starts with `i`.
+fn pv_below(pv: &[usize], i: usize) -> &[usize] {
+    match pv.split_first() {
+        Some((&first, tail)) if first == i => tail,
+        _ => &[],
+    }
+}
+
+/// The searches of one decision, handed out to workers one at a time.
+struct Jobs<'a> {
     scenario: &'a Scenario,
     root: &'a Children,
+    firsts: &'a [Children],
+    jobs: &'a [Job],
     depth: usize,
     pv: &'a [usize],
-    /// Index into `root.order` of the next child to search.
+    /// Index into `jobs` of the next job to search.
     next: AtomicUsize,
-    /// The least root value known so far, as f64 bits (values are non-negative, so their bit patterns
-    /// order like the values and `fetch_min` works on them).
+    /// The least value of a path known so far, as f64 bits (values are non-negative, so their bit
+    /// patterns order like the values and `fetch_min` works on them).
     best: AtomicU64,
 }
 
-impl RootJob<'_> {
+impl Jobs<'_> {
     fn run(&self, worker: &mut Worker) {
         let (scenario, root, depth) = (self.scenario, self.root, self.depth);
-        let t = root.t;
         loop {
             let k = self.next.fetch_add(1, Ordering::Relaxed);
-            let Some(&i) = root.order.get(k) else { break };
+            let Some(&Job { root: i, second }) = self.jobs.get(k) else {
+                break;
+            };
             let best = f64::from_bits(self.best.load(Ordering::Relaxed));
             // Every child within the tie tolerance of the best must be valued exactly.
             let limit = best + TIE_RELATIVE * best.abs();
             let cost = root.costs_m2[i];
-            let lower = cost
-                + scenario.future_cost_lower_bound(
-                    t,
-                    depth - 1,
-                    &root.beacons[i],
-                    root.ellipses_of(i),
-                    root.range_sq_of(i),
-                );
-            if exceeds(lower, limit) {
+            if root.prunes(scenario, i, depth, cost, limit) {
                 continue;
             }
-            let pv = match self.pv.split_first() {
-                Some((&first, tail)) if first == i => tail,
-                _ => &[],
+            let pv = pv_below(self.pv, i);
+            let rest = match second {
+                None => {
+                    let rest = search(
+                        scenario,
+                        &mut worker.levels,
+                        root.child(i),
+                        depth - 1,
+                        cost,
+                        limit,
+                        pv,
+                        &mut worker.nodes_expanded,
+                    );
+                    worker
+                        .found
+                        .push((k, rest, worker.levels[0].pv[..depth - 1].to_vec()));
+                    rest
+                }
+                Some(j) => {
+                    let here = &self.firsts[i];
+                    let reached = cost + here.costs_m2[j];
+                    if here.prunes(scenario, j, depth - 1, reached, limit) {
+                        continue;
+                    }
+                    let rest = here.costs_m2[j]
+                        + search(
+                            scenario,
+                            &mut worker.levels,
+                            here.child(j),
+                            depth - 2,
+                            reached,
+                            limit,
+                            pv_below(pv, j),
+                            &mut worker.nodes_expanded,
+                        );
+                    let mut path = Vec::with_capacity(depth - 1);
+                    path.push(j);
+                    path.extend_from_slice(&worker.levels[0].pv[..depth - 2]);
+                    worker.found.push((k, rest, path));
+                    rest
+                }
             };
-            let value = cost
-                + search(
-                    scenario,
-                    &mut worker.levels,
-                    root.child(i),
-                    depth - 1,
-                    cost,
-                    limit,
-                    pv,
-                    &mut worker.nodes_expanded,
-                );
-            if value <= limit {
-                worker
-                    .found
-                    .push((i, value, worker.levels[0].pv[..depth - 1].to_vec()));
-            }
-            self.best.fetch_min(value.to_bits(), Ordering::Relaxed);
+            self.best
+                .fetch_min((cost + rest).to_bits(), Ordering::Relaxed);
         }
     }
 }
@@ -624,54 +779,15 @@ fn search(
         }
         return best;
     }
-    here.order_for_search(pv.first().copied());
-    // Every child's bound in one loop, before any is searched: the bounds are chains of divisions
-    // and square roots, which overlap when computed side by side.
-    let batched = scenario.has_children_lower_bounds();
-    if batched {
-        scenario.children_lower_bounds(
-            node.t + 1,
-            remaining - 1,
-            &here.beacons,
-            &here.ellipses,
-            &here.range_sq_m2,
-            &mut here.lower_m2,
-        );
-    } else {
-        for k in 0..here.allowed.len() {
-            let i = here.allowed[k];
-            here.lower_m2[i] = scenario.future_cost_lower_bound(
-                node.t + 1,
-                remaining - 1,
-                &here.beacons[i],
-                here.ellipses_of(i),
-                here.range_sq_of(i),
-            );
-        }
-    }
+    here.order_and_bound(scenario, remaining, pv.first().copied());
     let mut best = f64::INFINITY;
     for k in 0..here.order.len() {
         let i = here.order[k];
         let cost = here.costs_m2[i];
         let reached_child = reached + cost;
         let limit = limit.min(reached + best);
-        let lower = reached_child + here.lower_m2[i];
-        if exceeds(lower, limit) {
+        if here.prunes(scenario, i, remaining, reached_child, limit) {
             continue;
-        }
-        // The batched one-step bounds are the quick ones: the full bound where they do not prune.
-        if batched && remaining == 2 {
-            let lower = reached_child
-                + scenario.future_cost_lower_bound(
-                    node.t + 1,
-                    1,
-                    &here.beacons[i],
-                    here.ellipses_of(i),
-                    here.range_sq_of(i),
-                );
-            if exceeds(lower, limit) {
-                continue;
-            }
         }
         let child_pv = match pv.split_first() {
             Some((&first, tail)) if first == i => tail,
