@@ -498,10 +498,11 @@ impl Planner {
     /// The decision at step `t` (0 ≤ t < T) from the beacon state `beacon` and the AUVs' `ellipses`:
     /// the same as [`decide_exhaustive`] returns.
     ///
-    /// Trees of three levels or more are split at their second level: each root child that its bound
-    /// does not prune is expanded here, and each of its children is one job. A job's search adds the
-    /// cost of every path it finds to the shared least value as it goes, so that jobs on other
-    /// threads prune against it. Root child i's value is then its cost plus the least that its jobs
+    /// Trees of three levels or more that are searched on several threads are split at their second
+    /// level: each root child that its bound does not prune is expanded here, and each of its
+    /// children is one job (on one thread, each root child is one job). A job lowers the shared
+    /// least value to the value of each path it finds, so that jobs on other threads prune
+    /// against it. Root child i's value is then its cost plus the least that its jobs
     /// found, the same sum in the same order as a search of the whole subtree makes, and exact
     /// whenever it is within the tie tolerance of the best: every job's limit was at least that.
     pub fn decide(
@@ -550,13 +551,19 @@ impl Planner {
                 tail,
             );
 
+        let leaves =
+            (root.allowed.len() as f64) * (scenario.turns().len() as f64).powi(depth as i32 - 1);
+        let parallel = workers.len() > 1 && leaves >= PARALLEL_MIN_LEAVES;
+        // On one thread a root child is searched whole: pruned against the best value found when
+        // its turn comes, most are never expanded.
+        let split = parallel && depth >= 3;
         let limit = incumbent + TIE_RELATIVE * incumbent.abs();
         jobs.clear();
         for &i in &root.order {
             if root.prunes(scenario, i, depth, root.costs_m2[i], limit) {
                 continue;
             }
-            if depth < 3 {
+            if !split {
                 jobs.push(Job {
                     root: i,
                     second: None,
@@ -585,9 +592,7 @@ impl Planner {
             next: AtomicUsize::new(0),
             best: AtomicU64::new(incumbent.to_bits()),
         };
-        let leaves =
-            (root.allowed.len() as f64) * (scenario.turns().len() as f64).powi(depth as i32 - 1);
-        if workers.len() > 1 && leaves >= PARALLEL_MIN_LEAVES {
+        if parallel {
             // The calling thread searches too, so only the other workers wait for a pool thread.
             let (first, others) = workers.split_first_mut().expect("at least one worker");
             rayon::in_place_scope(|s| {
