@@ -977,6 +977,92 @@ mod tests {
         assert!(checked > 1000, "{checked} checks");
     }
 
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
+
+        /// On random problems (one to three AUVs anywhere within 800 m, each step's move up to
+        /// 25 m in any direction; any beacon state, speed and turn limit up to 1.6 rad a step; any
+        /// ellipses; A = 3, 5 or 7), the bounds the search prunes with, one at a time and batched,
+        /// never exceed the exact cost of the rest, one to four steps on.
+        #[test]
+        fn the_lower_bound_is_admissible_on_random_problems(
+            n in 1usize..=3,
+            actions in proptest::sample::select(vec![3usize, 5, 7]),
+            turn_rate in 0.01f64..0.16,
+            speed in 0.3f64..3.0,
+            starts in proptest::collection::vec((-800.0f64..800.0, -800.0f64..800.0), 3),
+            moves in proptest::collection::vec((0.0f64..25.0, -std::f64::consts::PI..std::f64::consts::PI), 18),
+            beacon in (-300.0f64..300.0, -300.0f64..300.0, -std::f64::consts::PI..std::f64::consts::PI),
+            ellipses in proptest::collection::vec((0.2f64..5.0, 0.2f64..30.0, -std::f64::consts::PI..std::f64::consts::PI), 3),
+            min_range in proptest::sample::select(vec![0.0f64, 50.0]),
+        ) {
+            use crate::geometry::{unit, Vec2};
+            use crate::scenario::ScenarioParams;
+            let steps = 5;
+            let params = ScenarioParams {
+                tau_s: 10.0,
+                steps,
+                range_sigma_m: 1.0,
+                alpha_m2_per_s: 0.1,
+                beacon_speed_mps: speed,
+                max_turn_rate_rad_per_s: turn_rate,
+                actions,
+                min_range_m: min_range,
+                max_range_m: 10_000.0,
+            };
+            let mut at: Vec<Vec2> = starts[..n].iter().map(|&(x, y)| Vec2::new(x, y)).collect();
+            let mut positions = at.clone();
+            for t in 0..steps {
+                for (j, p) in at.iter_mut().enumerate() {
+                    let (len, angle) = moves[t * 3 + j];
+                    *p += unit(angle) * len;
+                }
+                positions.extend_from_slice(&at);
+            }
+            let scenario = Scenario::from_positions(params, n, positions);
+            let beacon = BeaconState::new(Vec2::new(beacon.0, beacon.1), beacon.2);
+            let ellipses: Vec<ErrorEllipse> = ellipses[..n]
+                .iter()
+                .map(|&(e, eb, theta)| ErrorEllipse::from_parts(e, eb, theta))
+                .collect();
+            let mut root = Children::new(&scenario, 0);
+            root.expand(&scenario, 0, &beacon, &ellipses);
+            for remaining in 1..=4 {
+                let mut batched = vec![0.0; scenario.turns().len()];
+                scenario.children_lower_bounds(
+                    1,
+                    remaining,
+                    &root.beacons,
+                    &root.ellipses,
+                    &root.range_sq_m2,
+                    &mut batched,
+                );
+                for &i in &root.allowed {
+                    let exact = exhaustive_value(
+                        &scenario,
+                        1,
+                        remaining,
+                        &root.beacons[i],
+                        root.ellipses_of(i),
+                    );
+                    let lower = scenario.future_cost_lower_bound(
+                        1,
+                        remaining,
+                        &root.beacons[i],
+                        root.ellipses_of(i),
+                        root.range_sq_of(i),
+                    );
+                    for bound in [lower, batched[i]] {
+                        proptest::prop_assert!(
+                            bound <= exact * (1.0 + 1e-12),
+                            "child {i}, {remaining} steps: bound {bound} > exact {exact}"
+                        );
+                    }
+                }
+            }
+        }
+    }
+
     /// A child right on top of an AUV keeps the AUV's old axis at a zero range, so its axis is not
     /// its bearing: the bounds must take the bearing as unknown and stay admissible.
     #[test]

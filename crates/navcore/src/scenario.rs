@@ -818,9 +818,12 @@ impl Scenario {
     /// from a is largest at one of its ends unless a perpendicular to a lies inside it, where it is
     /// 1 ([`first_turn_sin_sq_ratio`]).
     ///
-    /// At a later step k the bearing is no longer known, but the AUV's positions are, and the
-    /// beacon has run at most k s since the node: [`later_turn_sin_sq_ratio`] bounds the turn from
-    /// them alone, so that no step's bound waits on the one before it.
+    /// At the second step (k = 1) the beacon is at one of the A places its turns take it to, and
+    /// the turn of the bearing over the step is bounded from each for any heading
+    /// ([`Self::second_turn_sin_sq_ratio`]). At a later step k the bearing is no longer known, but
+    /// the AUV's positions are, and the beacon has run at most k s since the node:
+    /// [`later_turn_sin_sq_ratio`] bounds the turn from them alone. No step's bound waits on the
+    /// one before it.
     #[inline(always)]
     #[allow(clippy::too_many_arguments)]
     fn ellipse_lower_bound_into(
@@ -874,13 +877,46 @@ impl Scenario {
         let mut c = node_to_auv(axis, range_sq) + first.m;
         for k in 1..remaining {
             let step = step(k);
-            let reach = T::splat(k as f64 * self.beacon_step_m);
-            let (num, den) = later_turn_sin_sq_ratio(c, reach, &step, limits.s);
+            let (num, den) = if k == 1 {
+                self.second_turn_sin_sq_ratio(runs.heading, c, &step, limits.s)
+            } else {
+                let reach = T::splat(k as f64 * self.beacon_step_m);
+                later_turn_sin_sq_ratio(c, reach, &step, limits.s)
+            };
             epsbar_sq = epsbar_sq_lower_bound_ratio(sigma_sq, epsbar_sq, num, den) + alpha_tau;
             total = total + (sigma_sq + epsbar_sq);
             c = c + step.m;
         }
         total
+    }
+
+    /// The bound on sin²γ at the second step (k = 1) of [`Self::ellipse_chain`], as a ratio num /
+    /// den: the beacon is then at one of A known places, the node's position plus its run s u_i for
+    /// each turn i from `heading`, so the bearing before the step is c − s u_i (`c` = c_1, the
+    /// AUV at step t + 1 less the beacon at the node), and from each the turn of the bearing over
+    /// the step is bounded for any heading ([`any_heading_turn_sin_sq_ratio`], with the AUV's
+    /// move `step`); the largest of the A bounds holds whichever turn the beacon took.
+    #[inline(always)]
+    fn second_turn_sin_sq_ratio<T: Real>(
+        &self,
+        heading: V2<T>,
+        c: V2<T>,
+        step: &StepOf<T>,
+        s: T,
+    ) -> (T, T) {
+        let (mut num, mut den) = (T::splat(0.0), T::splat(1.0));
+        for turn in self.turns.turns() {
+            let (x, y) = (T::splat(turn.rotation.x), T::splat(turn.rotation.y));
+            // As `next_runs`.
+            let run =
+                V2::new(heading.x * x - heading.y * y, heading.x * y + heading.y * x).scale(s);
+            let bearing = c - run;
+            let (n, d) = any_heading_turn_sin_sq_ratio(bearing, bearing.norm_squared(), step.m, s);
+            let larger = (n * den).gt(num * d);
+            num = T::select(larger, n, num);
+            den = T::select(larger, d, den);
+        }
+        (num, den)
     }
 
     /// The constants of [`first_turn_sin_sq_ratio`].
