@@ -418,10 +418,6 @@ pub struct Planner {
     strategy: Strategy,
     /// The children of the root.
     root: Children,
-    /// `firsts[i]`: the children of root child i, when the tree is split at its second level.
-    firsts: Vec<Children>,
-    /// The searches of one decision, in the order they are handed out ([`Job`]).
-    jobs: Vec<Job>,
     /// One search's scratch space per thread; `workers[0]` also serves sequential searches.
     workers: Vec<Worker>,
     /// The best continuation of the last decision: a guess at the start of the next best path.
@@ -430,23 +426,19 @@ pub struct Planner {
     nodes_expanded: u64,
 }
 
-/// One search of a decision: below root child `root`, or when the tree is split at its second
-/// level, below that root child's child `second`.
-#[derive(Clone, Copy, Debug)]
-struct Job {
-    root: usize,
-    second: Option<usize>,
-}
-
 /// The scratch space of one search thread.
 #[derive(Clone, Debug)]
 struct Worker {
     /// `levels[k]` holds the children of the node being searched at depth k + 1 below a job's node.
     levels: Vec<Children>,
-    /// What this worker found: for job k (an index into `Planner::jobs`) that it searched to the
-    /// end, the least cost it found below the job's root child, and the path of that cost below
-    /// the root child.
+    /// What this worker found: for job k ([`Jobs`]) that it searched to the end, the least cost it
+    /// found below the job's root child, and the path of that cost below the root child.
     found: Vec<(usize, f64, Vec<usize>)>,
+    /// `firsts[i]`: the children of root child i, when the tree is split at its second level and
+    /// this worker has searched below root child i in this decision (`expanded[i]`). Each worker
+    /// expands the root children it needs itself: a few nodes more, and no worker waits on another.
+    firsts: Vec<Children>,
+    expanded: Vec<bool>,
     nodes_expanded: u64,
 }
 
@@ -472,13 +464,13 @@ impl Planner {
                 .map(|k| Children::new(scenario, depth - k))
                 .collect(),
             found: Vec::with_capacity(a * a),
+            firsts: vec![Children::new(scenario, depth.saturating_sub(1)); a],
+            expanded: vec![false; a],
             nodes_expanded: 0,
         };
         Self {
             strategy,
             root: Children::new(scenario, depth),
-            firsts: vec![Children::new(scenario, depth.saturating_sub(1)); a],
-            jobs: Vec::with_capacity(a * a),
             workers: vec![worker; threads],
             pv: Vec::new(),
             nodes_expanded: 0,
@@ -499,8 +491,8 @@ impl Planner {
     /// the same as [`decide_exhaustive`] returns.
     ///
     /// Trees of three levels or more that are searched on several threads are split at their second
-    /// level: each root child that its bound does not prune is expanded here, and each of its
-    /// children is one job (on one thread, each root child is one job). A job lowers the shared
+    /// level: each child of a root child is one job, and each worker expands the root children it
+    /// searches below (on one thread, each root child is one job). A job lowers the shared
     /// least value to the value of each path it finds, so that jobs on other threads prune
     /// against it. Root child i's value is then its cost plus the least that its jobs
     /// found, the same sum in the same order as a search of the whole subtree makes, and exact
@@ -515,8 +507,6 @@ impl Planner {
         let depth = depth_at(scenario, self.strategy, t);
         let Self {
             root,
-            firsts,
-            jobs,
             workers,
             pv,
             nodes_expanded,
@@ -556,37 +546,15 @@ impl Planner {
         let parallel = workers.len() > 1 && leaves >= PARALLEL_MIN_LEAVES;
         // On one thread a root child is searched whole: pruned against the best value found when
         // its turn comes, most are never expanded.
-        let split = parallel && depth >= 3;
-        let limit = incumbent + TIE_RELATIVE * incumbent.abs();
-        jobs.clear();
-        for &i in &root.order {
-            if root.prunes(scenario, i, depth, root.costs_m2[i], limit) {
-                continue;
-            }
-            if !split {
-                jobs.push(Job {
-                    root: i,
-                    second: None,
-                });
-                continue;
-            }
-            let here = &mut firsts[i];
-            let node = root.child(i);
-            here.expand(scenario, node.t, node.beacon, node.ellipses);
-            *nodes_expanded += 1;
-            let child_pv = pv_below(pv, i);
-            here.order_and_bound(scenario, depth - 1, child_pv.first().copied());
-            jobs.extend(here.order.iter().map(|&j| Job {
-                root: i,
-                second: Some(j),
-            }));
-        }
-
+        let width = if parallel && depth >= 3 {
+            scenario.turns().len()
+        } else {
+            1
+        };
         let job = Jobs {
             scenario,
             root,
-            firsts,
-            jobs,
+            width,
             depth,
             pv,
             next: AtomicUsize::new(0),
@@ -613,7 +581,7 @@ impl Planner {
         found.sort_by_key(|f| f.0);
         let mut best: Vec<(usize, f64, Vec<usize>)> = Vec::with_capacity(root.order.len());
         for (k, rest, path) in found {
-            let i = jobs[k].root;
+            let i = root.order[k / width];
             match best.iter_mut().find(|b| b.0 == i) {
                 Some(b) if rest < b.1 => (b.1, b.2) = (rest, path),
                 Some(_) => {}
@@ -645,15 +613,17 @@ fn pv_below(pv: &[usize], i: usize) -> &[usize] {
     }
 }
 
-/// The searches of one decision, handed out to workers one at a time.
+/// The searches of one decision, handed out to workers one at a time. Job k searches below root
+/// child `root.order[k / width]`, whole when `width` is 1; otherwise (the tree split at its
+/// second level, `width` = A) below that root child's (k mod A)-th child in search order, if it
+/// has one.
 struct Jobs<'a> {
     scenario: &'a Scenario,
     root: &'a Children,
-    firsts: &'a [Children],
-    jobs: &'a [Job],
+    width: usize,
     depth: usize,
     pv: &'a [usize],
-    /// Index into `jobs` of the next job to search.
+    /// The next job to search.
     next: AtomicUsize,
     /// The least value of a path known so far, as f64 bits (values are non-negative, so their bit
     /// patterns order like the values and `fetch_min` works on them).
@@ -663,9 +633,13 @@ struct Jobs<'a> {
 impl Jobs<'_> {
     fn run(&self, worker: &mut Worker) {
         let (scenario, root, depth) = (self.scenario, self.root, self.depth);
+        // Counted on this thread's stack: a count in `worker`, written at every node, could share
+        // a cache line with another worker's.
+        let mut nodes_expanded = 0;
+        worker.expanded.fill(false);
         loop {
             let k = self.next.fetch_add(1, Ordering::Relaxed);
-            let Some(&Job { root: i, second }) = self.jobs.get(k) else {
+            let Some(&i) = root.order.get(k / self.width) else {
                 break;
             };
             let best = f64::from_bits(self.best.load(Ordering::Relaxed));
@@ -676,50 +650,59 @@ impl Jobs<'_> {
                 continue;
             }
             let pv = pv_below(self.pv, i);
-            let rest = match second {
-                None => {
-                    let rest = search(
+            let rest = if self.width == 1 {
+                let rest = search(
+                    scenario,
+                    &mut worker.levels,
+                    root.child(i),
+                    depth - 1,
+                    cost,
+                    limit,
+                    pv,
+                    &mut nodes_expanded,
+                );
+                worker
+                    .found
+                    .push((k, rest, worker.levels[0].pv[..depth - 1].to_vec()));
+                rest
+            } else {
+                if !worker.expanded[i] {
+                    let node = root.child(i);
+                    let here = &mut worker.firsts[i];
+                    here.expand(scenario, node.t, node.beacon, node.ellipses);
+                    nodes_expanded += 1;
+                    here.order_and_bound(scenario, depth - 1, pv.first().copied());
+                    worker.expanded[i] = true;
+                }
+                let here = &worker.firsts[i];
+                let Some(&j) = here.order.get(k % self.width) else {
+                    continue;
+                };
+                let reached = cost + here.costs_m2[j];
+                if here.prunes(scenario, j, depth - 1, reached, limit) {
+                    continue;
+                }
+                let rest = here.costs_m2[j]
+                    + search(
                         scenario,
                         &mut worker.levels,
-                        root.child(i),
-                        depth - 1,
-                        cost,
+                        here.child(j),
+                        depth - 2,
+                        reached,
                         limit,
-                        pv,
-                        &mut worker.nodes_expanded,
+                        pv_below(pv, j),
+                        &mut nodes_expanded,
                     );
-                    worker
-                        .found
-                        .push((k, rest, worker.levels[0].pv[..depth - 1].to_vec()));
-                    rest
-                }
-                Some(j) => {
-                    let here = &self.firsts[i];
-                    let reached = cost + here.costs_m2[j];
-                    if here.prunes(scenario, j, depth - 1, reached, limit) {
-                        continue;
-                    }
-                    let rest = here.costs_m2[j]
-                        + search(
-                            scenario,
-                            &mut worker.levels,
-                            here.child(j),
-                            depth - 2,
-                            reached,
-                            limit,
-                            pv_below(pv, j),
-                            &mut worker.nodes_expanded,
-                        );
-                    let mut path = Vec::with_capacity(depth - 1);
-                    path.push(j);
-                    path.extend_from_slice(&worker.levels[0].pv[..depth - 2]);
-                    worker.found.push((k, rest, path));
-                    rest
-                }
+                let mut path = Vec::with_capacity(depth - 1);
+                path.push(j);
+                path.extend_from_slice(&worker.levels[0].pv[..depth - 2]);
+                worker.found.push((k, rest, path));
+                rest
             };
             self.best
                 .fetch_min((cost + rest).to_bits(), Ordering::Relaxed);
         }
+        worker.nodes_expanded += nodes_expanded;
     }
 }
 
