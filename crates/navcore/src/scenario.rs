@@ -57,6 +57,11 @@ pub struct Scenario {
     /// cos δ for δ the largest turn, and whether δ ≥ π (any heading can be reached), for the bound.
     max_turn_cos: f64,
     turns_all_round: bool,
+    /// A disc holding every place the beacon's turns take it to over one step, as (how far ahead
+    /// of the node along its heading its centre lies, its radius): (s cos δ, s sin δ) for δ the
+    /// largest turn, when δ ≤ π/2 (the places lie on an arc of half-angle δ, whose chord's
+    /// middle is nearer to every one of them than s sin δ); (0, s) otherwise.
+    first_places_disc: (f64, f64),
     /// AUV j receives the range of step t only when t ≡ j (mod this): 1 is every AUV at every step.
     range_turns: usize,
     /// The options beyond the paper (its defaults are the paper).
@@ -114,6 +119,14 @@ impl Scenario {
         Self {
             params,
             max_turn_cos: largest_turn.rotation.x,
+            first_places_disc: if largest_turn.angle_rad <= std::f64::consts::FRAC_PI_2 {
+                (
+                    beacon_step_m * largest_turn.rotation.x,
+                    beacon_step_m * largest_turn.rotation.y,
+                )
+            } else {
+                (0.0, beacon_step_m)
+            },
             turns_all_round: largest_turn.angle_rad >= std::f64::consts::PI,
             turns,
             n_auvs,
@@ -821,7 +834,8 @@ impl Scenario {
     /// At the second step (k = 1) the beacon is at one of the A places its turns take it to, and
     /// the turn of the bearing over the step is bounded from each for any heading
     /// ([`Self::second_turn_sin_sq_ratio`]). At a later step k the bearing is no longer known, but
-    /// the AUV's positions are, and the beacon has run at most k s since the node:
+    /// the AUV's positions are, and the beacon is within (k − 1) s of one of those places, so
+    /// within (k − 1) s + s sin δ of the centre of the disc that holds them (`first_places_disc`):
     /// [`later_turn_sin_sq_ratio`] bounds the turn from them alone. No step's bound waits on the
     /// one before it.
     #[inline(always)]
@@ -880,8 +894,12 @@ impl Scenario {
             let (num, den) = if k == 1 {
                 self.second_turn_sin_sq_ratio(runs.heading, c, &step, limits.s)
             } else {
-                let reach = T::splat(k as f64 * self.beacon_step_m);
-                later_turn_sin_sq_ratio(c, reach, &step, limits.s)
+                // The beacon is within (k − 1) s of one of those places, so within
+                // (k − 1) s + s sin δ of their centre.
+                let (ahead, radius) = self.first_places_disc;
+                let reach = T::splat((k - 1) as f64 * self.beacon_step_m + radius);
+                let from_centre = c - runs.heading.scale(T::splat(ahead));
+                later_turn_sin_sq_ratio(from_centre, reach, &step, limits.s)
             };
             epsbar_sq = epsbar_sq_lower_bound_ratio(sigma_sq, epsbar_sq, num, den) + alpha_tau;
             total = total + (sigma_sq + epsbar_sq);
@@ -1284,5 +1302,55 @@ impl RolloutModel for Covariance {
     #[inline]
     fn cost_m2(&self) -> f64 {
         self.0 .0 + self.0 .2
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Every place the beacon's turns take it to over one step lies in `first_places_disc`, for
+    /// decision sets of 1 to 9 turns up to ±π, whatever the heading; and for turns within ±π/2
+    /// the disc is no larger than the arc needs (a place at each end lies on its edge).
+    #[test]
+    fn the_first_places_disc_holds_every_place_of_the_decision_set() {
+        for actions in 1..=9 {
+            for max_turn_rad in [0.0, 0.1, 0.7, 1.2, std::f64::consts::FRAC_PI_2, 2.0, 3.1] {
+                let params = ScenarioParams {
+                    tau_s: 10.0,
+                    steps: 1,
+                    range_sigma_m: 1.0,
+                    alpha_m2_per_s: 0.1,
+                    beacon_speed_mps: 2.0,
+                    max_turn_rate_rad_per_s: max_turn_rad / 10.0,
+                    actions,
+                    min_range_m: 0.0,
+                    max_range_m: 1000.0,
+                };
+                let scenario = Scenario::from_positions(params, 1, vec![Vec2::zeros(); 2]);
+                let (ahead, radius) = scenario.first_places_disc;
+                let mut farthest: f64 = 0.0;
+                for heading_rad in [0.0, 0.4, -2.5, 3.0] {
+                    let beacon = BeaconState::new(Vec2::new(30.0, -40.0), heading_rad);
+                    let centre = beacon.position_m + beacon.heading * ahead;
+                    for turn in scenario.turns().turns() {
+                        let place = beacon.after(turn, scenario.beacon_step_m).position_m;
+                        let distance = (place - centre).norm();
+                        assert!(
+                            distance <= radius * (1.0 + 1e-12) + 1e-12,
+                            "A = {actions}, δ = {max_turn_rad}: a place {distance} m from the \
+                             centre, radius {radius} m"
+                        );
+                        farthest = farthest.max(distance);
+                    }
+                }
+                if actions >= 2 && max_turn_rad <= std::f64::consts::FRAC_PI_2 {
+                    assert!(
+                        farthest >= radius * (1.0 - 1e-9),
+                        "A = {actions}, δ = {max_turn_rad}: radius {radius} m, farthest {farthest}"
+                    );
+                }
+            }
+        }
     }
 }
