@@ -960,6 +960,44 @@ mod tests {
         assert!(checked > 1000, "{checked} checks");
     }
 
+    /// For each allowed child of `root`: the exact cost of the `remaining` steps below it, and its
+    /// bound one at a time and batched.
+    fn exact_and_bounds(
+        scenario: &Scenario,
+        root: &Children,
+        remaining: usize,
+    ) -> Vec<(usize, f64, f64, f64)> {
+        let mut batched = vec![0.0; scenario.turns().len()];
+        scenario.children_lower_bounds(
+            root.t,
+            remaining,
+            &root.beacons,
+            &root.ellipses,
+            &root.range_sq_m2,
+            &mut batched,
+        );
+        root.allowed
+            .iter()
+            .map(|&i| {
+                let exact = exhaustive_value(
+                    scenario,
+                    root.t,
+                    remaining,
+                    &root.beacons[i],
+                    root.ellipses_of(i),
+                );
+                let lower = scenario.future_cost_lower_bound(
+                    root.t,
+                    remaining,
+                    &root.beacons[i],
+                    root.ellipses_of(i),
+                    root.range_sq_of(i),
+                );
+                (i, exact, lower, batched[i])
+            })
+            .collect()
+    }
+
     proptest::proptest! {
         #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
 
@@ -1011,31 +1049,8 @@ mod tests {
             let mut root = Children::new(&scenario, 0);
             root.expand(&scenario, 0, &beacon, &ellipses);
             for remaining in 1..=4 {
-                let mut batched = vec![0.0; scenario.turns().len()];
-                scenario.children_lower_bounds(
-                    1,
-                    remaining,
-                    &root.beacons,
-                    &root.ellipses,
-                    &root.range_sq_m2,
-                    &mut batched,
-                );
-                for &i in &root.allowed {
-                    let exact = exhaustive_value(
-                        &scenario,
-                        1,
-                        remaining,
-                        &root.beacons[i],
-                        root.ellipses_of(i),
-                    );
-                    let lower = scenario.future_cost_lower_bound(
-                        1,
-                        remaining,
-                        &root.beacons[i],
-                        root.ellipses_of(i),
-                        root.range_sq_of(i),
-                    );
-                    for bound in [lower, batched[i]] {
+                for (i, exact, lower, batched) in exact_and_bounds(&scenario, &root, remaining) {
+                    for bound in [lower, batched] {
                         proptest::prop_assert!(
                             bound <= exact * (1.0 + 1e-12),
                             "child {i}, {remaining} steps: bound {bound} > exact {exact}"
@@ -1076,30 +1091,11 @@ mod tests {
         let straight = 1;
         assert_eq!(root.range_sq_m2[straight], 0.0);
         for remaining in 1..=4 {
-            let exact = exhaustive_value(
-                &scenario,
-                1,
-                remaining,
-                &root.beacons[straight],
-                root.ellipses_of(straight),
-            );
-            let lower = scenario.future_cost_lower_bound(
-                1,
-                remaining,
-                &root.beacons[straight],
-                root.ellipses_of(straight),
-                root.range_sq_of(straight),
-            );
-            let mut batched = vec![0.0; scenario.turns().len()];
-            scenario.children_lower_bounds(
-                1,
-                remaining,
-                &root.beacons,
-                &root.ellipses,
-                &root.range_sq_m2,
-                &mut batched,
-            );
-            for bound in [lower, batched[straight]] {
+            let (_, exact, lower, batched) = exact_and_bounds(&scenario, &root, remaining)
+                .into_iter()
+                .find(|b| b.0 == straight)
+                .expect("the straight child is allowed");
+            for bound in [lower, batched] {
                 assert!(
                     bound <= exact * (1.0 + 1e-12),
                     "{remaining} steps: bound {bound} > exact {exact}"
