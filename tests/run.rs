@@ -484,9 +484,53 @@ fn on_the_wall_clock_a_killed_localizer_is_restarted_and_the_mission_completes()
         .clone();
     assert_eq!(localizer["restarts"], 1, "{localizer}");
     assert_eq!(localizer["exit_code"], 0, "{localizer}");
+    // While the localizer is down (and whenever an estimate comes after its step on a loaded
+    // machine) the evaluator scores the last estimate it has, which falls behind the AUV by its speed
+    // times the gap: how many steps that is depends on the machine, not on the stack. So judge the
+    // error over the steps that had a fresh estimate, and check that the report counts the others.
     let auv = &r["auvs"][0];
-    assert!(f(&auv["true_error_m"]["rms"]) < 8.0, "{auv}");
-    assert!(f(&auv["true_error_m"]["max"]) < 25.0, "{auv}");
+    let (fresh, stale) = fresh_and_stale_errors(&out.join("track-auv1.csv"));
+    // (A first step without an estimate would hold the start, which no later row repeats, so the
+    // track cannot show it: the count may be one more than the track's.)
+    let counted = auv["steps_without_estimate"].as_u64().unwrap() as usize;
+    assert!(
+        (stale.len()..=stale.len() + 1).contains(&counted),
+        "the report counts every step the track shows without a new estimate ({}): {auv}",
+        stale.len()
+    );
+    assert!(
+        stale.len() < 100,
+        "the restarted localizer took {} steps to publish again: {auv}",
+        stale.len()
+    );
+    let rms = (fresh.iter().map(|e| e * e).sum::<f64>() / fresh.len() as f64).sqrt();
+    let max = fresh.iter().copied().fold(0.0, f64::max);
+    assert!(rms < 8.0, "rms {rms} m over the fresh steps: {auv}");
+    assert!(max < 25.0, "max {max} m over the fresh steps: {auv}");
+}
+
+/// The true error of each step in a track CSV, split by whether the step's estimate is new or the
+/// same as the step before's (the localizer published nothing for it).
+fn fresh_and_stale_errors(track: &Path) -> (Vec<f64>, Vec<f64>) {
+    let text = std::fs::read_to_string(track).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (x, y, e) = (col("est_x_m"), col("est_y_m"), col("true_error_m"));
+    let (mut fresh, mut stale) = (Vec::new(), Vec::new());
+    let mut last: Option<(String, String)> = None;
+    for line in lines {
+        let v: Vec<&str> = line.split(',').collect();
+        let est = (v[x].to_string(), v[y].to_string());
+        let error: f64 = v[e].parse().unwrap();
+        if last.as_ref() == Some(&est) {
+            stale.push(error);
+        } else {
+            fresh.push(error);
+        }
+        last = Some(est);
+    }
+    (fresh, stale)
 }
 
 #[test]
