@@ -1018,18 +1018,16 @@ mod tests {
             min_range in proptest::sample::select(vec![0.0f64, 50.0]),
         ) {
             use crate::geometry::{unit, Vec2};
-            use crate::scenario::ScenarioParams;
+            use crate::scenario::{test_params, ScenarioParams};
             let steps = 5;
             let params = ScenarioParams {
-                tau_s: 10.0,
                 steps,
-                range_sigma_m: 1.0,
-                alpha_m2_per_s: 0.1,
                 beacon_speed_mps: speed,
                 max_turn_rate_rad_per_s: turn_rate,
                 actions,
                 min_range_m: min_range,
                 max_range_m: 10_000.0,
+                ..test_params()
             };
             let mut at: Vec<Vec2> = starts[..n].iter().map(|&(x, y)| Vec2::new(x, y)).collect();
             let mut positions = at.clone();
@@ -1066,20 +1064,9 @@ mod tests {
     #[test]
     fn a_beacon_on_an_auv_is_bounded_admissibly() {
         use crate::geometry::Vec2;
-        use crate::scenario::ScenarioParams;
-        let params = ScenarioParams {
-            tau_s: 10.0,
-            steps: 6,
-            range_sigma_m: 1.0,
-            alpha_m2_per_s: 0.1,
-            beacon_speed_mps: 2.0,
-            max_turn_rate_rad_per_s: 0.07,
-            actions: 3,
-            min_range_m: 0.0,
-            max_range_m: 1000.0,
-        };
         // One AUV holding still at the origin; the beacon runs straight onto it.
-        let scenario = Scenario::from_positions(params, 1, vec![Vec2::zeros(); 7]);
+        let scenario =
+            Scenario::from_positions(crate::scenario::test_params(), 1, vec![Vec2::zeros(); 7]);
         let beacon = BeaconState::new(Vec2::new(-20.0, 0.0), 0.0);
         let ellipses = [ErrorEllipse {
             eps_sq_m2: 1.0,

@@ -626,15 +626,10 @@ impl Scenario {
     fn next_runs<T: Real>(&self, heading: V2<T>) -> NextRuns<T> {
         let turns = self.turns.turns();
         let s = T::splat(self.beacon_step_m);
-        // As `geometry::rotate`, then times s.
-        let run = |turn: &Turn| {
-            let (x, y) = (T::splat(turn.rotation.x), T::splat(turn.rotation.y));
-            V2::new(heading.x * x - heading.y * y, heading.x * y + heading.y * x).scale(s)
-        };
         NextRuns {
             heading,
-            clockwise: run(&turns[0]),
-            anticlockwise: run(&turns[turns.len() - 1]),
+            clockwise: run_after(heading, &turns[0], s),
+            anticlockwise: run_after(heading, &turns[turns.len() - 1], s),
         }
     }
 
@@ -924,11 +919,7 @@ impl Scenario {
     ) -> (T, T) {
         let (mut num, mut den) = (T::splat(0.0), T::splat(1.0));
         for turn in self.turns.turns() {
-            let (x, y) = (T::splat(turn.rotation.x), T::splat(turn.rotation.y));
-            // As `next_runs`.
-            let run =
-                V2::new(heading.x * x - heading.y * y, heading.x * y + heading.y * x).scale(s);
-            let bearing = c - run;
+            let bearing = c - run_after(heading, turn, s);
             let (n, d) = any_heading_turn_sin_sq_ratio(bearing, bearing.norm_squared(), step.m, s);
             let larger = (n * den).gt(num * d);
             num = T::select(larger, n, num);
@@ -1075,6 +1066,14 @@ struct TurnLimits<T: Real> {
     s: T,
     max_turn_cos: T,
     all_round: T::Mask,
+}
+
+/// The beacon's run over one step of length `s` from `heading` after `turn`: the heading rotated
+/// by the turn (as `geometry::rotate`), times s.
+#[inline(always)]
+fn run_after<T: Real>(heading: V2<T>, turn: &Turn, s: T) -> V2<T> {
+    let (x, y) = (T::splat(turn.rotation.x), T::splat(turn.rotation.y));
+    V2::new(heading.x * x - heading.y * y, heading.x * y + heading.y * x).scale(s)
 }
 
 /// The first step's bound on sin²γ of [`Scenario::ellipse_lower_bound_into`] for a beacon that may
@@ -1305,6 +1304,23 @@ impl RolloutModel for Covariance {
     }
 }
 
+/// The paper's Table I numbers with a 2 m/s beacon, A = 3, no minimum range and a 1 km maximum, over
+/// 6 steps: a base for unit tests' problems, which change what they test.
+#[cfg(test)]
+pub(crate) fn test_params() -> ScenarioParams {
+    ScenarioParams {
+        tau_s: 10.0,
+        steps: 6,
+        range_sigma_m: 1.0,
+        alpha_m2_per_s: 0.1,
+        beacon_speed_mps: 2.0,
+        max_turn_rate_rad_per_s: 0.07,
+        actions: 3,
+        min_range_m: 0.0,
+        max_range_m: 1000.0,
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1317,15 +1333,10 @@ mod tests {
         for actions in 1..=9 {
             for max_turn_rad in [0.0, 0.1, 0.7, 1.2, std::f64::consts::FRAC_PI_2, 2.0, 3.1] {
                 let params = ScenarioParams {
-                    tau_s: 10.0,
                     steps: 1,
-                    range_sigma_m: 1.0,
-                    alpha_m2_per_s: 0.1,
-                    beacon_speed_mps: 2.0,
                     max_turn_rate_rad_per_s: max_turn_rad / 10.0,
                     actions,
-                    min_range_m: 0.0,
-                    max_range_m: 1000.0,
+                    ..test_params()
                 };
                 let scenario = Scenario::from_positions(params, 1, vec![Vec2::zeros(); 2]);
                 let (ahead, radius) = scenario.first_places_disc;
