@@ -97,6 +97,21 @@ fn main() -> ExitCode {
             libc::signal(libc::SIGPIPE, libc::SIG_DFL);
         }
     }
+    if !matches!(
+        cli.command,
+        cli::Command::Plan(_)
+            | cli::Command::Sweep(_)
+            | cli::Command::Experiment(_)
+            | cli::Command::Report(_)
+            | cli::Command::Keygen(_)
+            | cli::Command::FieldConfig(_)
+            | cli::Command::FieldCerts(_)
+    ) {
+        // The commands on a bus log as the processes do (warnings, or `NAVSTACK_LOG`): the
+        // launcher's own and its embedded router's. (The processes set this up for themselves.)
+        // The others stay quiet: a sweep's in-process nodes would repeat one warning per run.
+        bus::process::init_logging();
+    }
     let result = match cli.command {
         // The processes of `navstack run`: the launcher starts this same executable once per process.
         cli::Command::WorldSim(args) => return processes::world_sim(args),

@@ -54,6 +54,7 @@ fn a_run_records_every_message_of_its_mission_and_record_from_outside_gets_the_s
         out.to_str().unwrap(),
         "--json",
     ])
+    .env("NAVSTACK_LOG", "warn,navstack=info")
     .stdout(Stdio::piped())
     .stderr(Stdio::piped())
     .spawn()
@@ -80,10 +81,12 @@ fn a_run_records_every_message_of_its_mission_and_record_from_outside_gets_the_s
     .spawn()
     .unwrap();
     let run = output_within(run, Duration::from_secs(120), "the run");
+    let run_stderr = String::from_utf8_lossy(&run.stderr);
+    assert!(run.status.success(), "{run_stderr}");
+    // The launcher logs too, under the same filter as its processes.
     assert!(
-        run.status.success(),
-        "{}",
-        String::from_utf8_lossy(&run.stderr)
+        run_stderr.contains("INFO") && run_stderr.contains("run.mcap"),
+        "the launcher's log line on its recording: {run_stderr}"
     );
     // `record` ends by itself once the mission's stop has come.
     let record = output_within(record, Duration::from_secs(30), "record");
