@@ -97,19 +97,22 @@ fn main() -> ExitCode {
             libc::signal(libc::SIGPIPE, libc::SIG_DFL);
         }
     }
-    if !matches!(
+    if matches!(
         cli.command,
-        cli::Command::Plan(_)
-            | cli::Command::Sweep(_)
-            | cli::Command::Experiment(_)
-            | cli::Command::Report(_)
-            | cli::Command::Keygen(_)
-            | cli::Command::FieldConfig(_)
-            | cli::Command::FieldCerts(_)
+        cli::Command::Run(_)
+            | cli::Command::Rehearse(_)
+            | cli::Command::Router(_)
+            | cli::Command::VehicleBus(_)
+            | cli::Command::Echo(_)
+            | cli::Command::Record(_)
+            | cli::Command::Replay(_)
+            | cli::Command::View(_)
+            | cli::Command::Evaluate(_)
     ) {
         // The commands on a bus log as the processes do (warnings, or `NAVSTACK_LOG`): the
-        // launcher's own and its embedded router's. (The processes set this up for themselves.)
-        // The others stay quiet: a sweep's in-process nodes would repeat one warning per run.
+        // launcher's own and its embedded router's. The processes (and modem-sim) set this up for
+        // themselves in `process::main`. The others stay quiet: a sweep's in-process nodes would
+        // repeat one warning per run.
         bus::process::init_logging();
     }
     let result = match cli.command {
