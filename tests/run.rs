@@ -518,12 +518,12 @@ fn fresh_and_stale_errors(track: &Path) -> (Vec<f64>, Vec<f64>) {
     let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
     let (x, y, e) = (col("est_x_m"), col("est_y_m"), col("true_error_m"));
     let (mut fresh, mut stale) = (Vec::new(), Vec::new());
-    let mut last: Option<(String, String)> = None;
+    let mut last = None;
     for line in lines {
         let v: Vec<&str> = line.split(',').collect();
-        let est = (v[x].to_string(), v[y].to_string());
+        let est = (v[x], v[y]);
         let error: f64 = v[e].parse().unwrap();
-        if last.as_ref() == Some(&est) {
+        if last == Some(est) {
             stale.push(error);
         } else {
             fresh.push(error);
