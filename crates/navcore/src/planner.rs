@@ -169,11 +169,7 @@ impl Children {
             .zip(&mut self.violations_m)
             .enumerate();
         for (i, (((((turn, to), range_sq), next), cost), violation)) in children {
-            let child = if plain {
-                scenario.transition_plain(t, beacon, turn, ellipses, to, range_sq)
-            } else {
-                scenario.transition(t, beacon, turn, ellipses, to, range_sq)
-            };
+            let child = transition(scenario, plain, t, beacon, turn, ellipses, to, range_sq);
             (*next, *cost, *violation) = child;
             if child.2 == 0.0 {
                 self.allowed.push(i);
@@ -195,6 +191,28 @@ impl Children {
                 .expect("A ≥ 1");
             self.allowed.push(i);
         }
+    }
+
+    /// Computes child `i` of the node (`beacon`, `ellipses`) at step `t` alone, as
+    /// [`Self::expand`] would, and whether it satisfies the constraint: then it is in the decision
+    /// set whatever the other children are. Leaves `allowed` as it was.
+    fn expand_one(
+        &mut self,
+        scenario: &Scenario,
+        t: usize,
+        beacon: &BeaconState,
+        ellipses: &[ErrorEllipse],
+        i: usize,
+    ) -> bool {
+        let n = self.n_auvs;
+        self.t = t + 1;
+        let turn = &scenario.turns().turns()[i];
+        let to = &mut self.ellipses[i * n..(i + 1) * n];
+        let range_sq = &mut self.range_sq_m2[i * n..(i + 1) * n];
+        let plain = scenario.is_plain_paper();
+        let child = transition(scenario, plain, t, beacon, turn, ellipses, to, range_sq);
+        (self.beacons[i], self.costs_m2[i], self.violations_m[i]) = child;
+        child.2 == 0.0
     }
 
     /// Child `i`'s value as a leaf: its cost plus the scenario's cost-to-go from it.
@@ -324,6 +342,27 @@ impl Children {
             value_m2,
             feasible: self.feasible,
         }
+    }
+}
+
+/// A child's state, cost and violation: [`Scenario::transition_plain`] when `plain` (the scenario
+/// [`Scenario::is_plain_paper`]), else [`Scenario::transition`].
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+fn transition(
+    scenario: &Scenario,
+    plain: bool,
+    t: usize,
+    beacon: &BeaconState,
+    turn: &crate::beacon::Turn,
+    from: &[ErrorEllipse],
+    to: &mut [ErrorEllipse],
+    range_sq_m2: &mut [f64],
+) -> (BeaconState, f64, f64) {
+    if plain {
+        scenario.transition_plain(t, beacon, turn, from, to, range_sq_m2)
+    } else {
+        scenario.transition(t, beacon, turn, from, to, range_sq_m2)
     }
 }
 
@@ -803,6 +842,10 @@ fn search(
 
 /// The value of one path of `remaining` steps below `node`: the principal variation `pv` where it is
 /// allowed, the cheapest child where it is not or has run out. Summed bottom-up, like a node's value.
+/// Where the principal variation's turn satisfies the constraint only that child is computed, not
+/// its siblings. The rollout runs before the threads share the tree, so its time is not divided
+/// (LA-5 A=5 two AUVs: 2.5 % of a whole mission's instructions saved, about 3.5 % of its time on two
+/// threads).
 fn rollout(
     scenario: &Scenario,
     worker: &mut Worker,
@@ -824,6 +867,30 @@ fn rollout(
         let (here, below) = levels
             .split_first_mut()
             .expect("one level per remaining step");
+        // Along the principal variation only its turn need be computed, while it satisfies the
+        // constraint; where it does not, whether it is the fallback depends on its siblings.
+        if let Some(&i) = pv.first() {
+            if here.expand_one(scenario, node.t, node.beacon, node.ellipses, i) {
+                return here.costs_m2[i]
+                    + go(
+                        scenario,
+                        below,
+                        here.child(i),
+                        remaining - 1,
+                        &pv[1..],
+                        nodes,
+                    );
+            }
+        } else if remaining == 1 && scenario.is_plain_paper() {
+            *nodes += 1;
+            let (_, cost) = scenario.least_transition_cost(
+                node.t,
+                node.beacon,
+                node.ellipses,
+                &mut here.violations_m,
+            );
+            return cost;
+        }
         here.expand(scenario, node.t, node.beacon, node.ellipses);
         *nodes += 1;
         let i = pv
