@@ -144,11 +144,11 @@ pub fn inputs(target: &str, max_random: usize) -> impl Strategy<Value = Vec<u8>>
     ]
 }
 
-/// `cases` cases, and no regression files written into the crate under test.
+/// `cases` cases (unless `PROPTEST_CASES` says otherwise: `test_support::proptest_config`), and no
+/// regression files written into the crate under test.
 pub fn config(cases: u32) -> ProptestConfig {
     ProptestConfig {
-        cases,
         failure_persistence: None,
-        ..ProptestConfig::default()
+        ..test_support::proptest_config(cases)
     }
 }

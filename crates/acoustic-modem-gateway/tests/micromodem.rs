@@ -1422,7 +1422,7 @@ fn near_nmea_line() -> impl Strategy<Value = Vec<u8>> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(256))]
+    #![proptest_config(test_support::proptest_config(256))]
 
     #[test]
     fn no_input_panics_and_the_driver_still_works(

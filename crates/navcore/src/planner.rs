@@ -1066,7 +1066,7 @@ mod tests {
     }
 
     proptest::proptest! {
-        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
+        #![proptest_config(test_support::proptest_config(256))]
 
         /// On random problems (one to three AUVs anywhere within 800 m, each step's move up to
         /// 25 m in any direction; any beacon state, speed and turn limit up to 1.6 rad a step; any

@@ -440,7 +440,7 @@ fn dead_reckoning_alone_reaches_27_m_per_axis_after_two_hours() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(256))]
+    #![proptest_config(test_support::proptest_config(256))]
 
     /// Eq. 4 against its own trigonometric form, for any ellipse and any new bearing.
     #[test]
@@ -1221,7 +1221,7 @@ fn planned_missions_are_the_specs_decisions_step_by_step() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(256))]
+    #![proptest_config(test_support::proptest_config(256))]
 
     /// Single decisions on random small scenarios, against the reference.
     #[test]

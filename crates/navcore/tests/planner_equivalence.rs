@@ -25,7 +25,7 @@ impl Case {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(1024))]
+    #![proptest_config(test_support::proptest_config(1024))]
 
     /// One decision from a fresh planner, at any step of a short mission (so the look-ahead is often cut
     /// off), A in 1..=7 and L in 0..=4.
@@ -44,7 +44,7 @@ proptest! {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(512))]
+    #![proptest_config(test_support::proptest_config(512))]
 
     /// The AUVs taking turns to range (two-way travel time): an AUV dead-reckons through the others'
     /// turns, its ellipse's axis left behind by the bearing, and the pruning bound must allow for it.
@@ -65,7 +65,7 @@ proptest! {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(256))]
+    #![proptest_config(test_support::proptest_config(256))]
 
     /// One planner reused for several unrelated decisions of the same scenario: whatever it carries over
     /// from one decision (its principal variation) must not change the next.
@@ -118,7 +118,7 @@ proptest! {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(48))]
+    #![proptest_config(test_support::proptest_config(48))]
 
     /// Trees of over 10^4 leaves, which the planner splits across threads: the same decisions whatever
     /// the number of threads and however they interleave. The range constraint is relaxed in half the
@@ -155,7 +155,7 @@ proptest! {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(128))]
+    #![proptest_config(test_support::proptest_config(128))]
 
     /// Whole missions of 20–60 steps: every decision, and therefore every state, is the same.
     #[test]

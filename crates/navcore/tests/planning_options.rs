@@ -330,7 +330,7 @@ fn fence_violation(g: &Geofence, p: Vec2) -> f64 {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(768))]
+    #![proptest_config(test_support::proptest_config(768))]
 
     /// One decision with any options: the brute force's least root value is the planner's value, its
     /// chosen turn is one of the brute force's best, and the branch and bound chooses exactly what the
@@ -368,7 +368,7 @@ proptest! {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+    #![proptest_config(test_support::proptest_config(64))]
 
     /// Whole missions with any options: the branch and bound and the exhaustive search plan the same.
     #[test]

@@ -61,7 +61,7 @@ fn header() -> impl Strategy<Value = Header> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(512))]
+    #![proptest_config(test_support::proptest_config(512))]
 
     #[test]
     fn pings_round_trip_within_a_micro_modem_frame(p in ping()) {

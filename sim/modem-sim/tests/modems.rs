@@ -1260,7 +1260,7 @@ fn chunks(bytes: &[u8], cuts: &[usize]) -> Vec<Vec<u8>> {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(128))]
+    #![proptest_config(test_support::proptest_config(128))]
 
     #[test]
     fn micromodem_survives_any_host_input(

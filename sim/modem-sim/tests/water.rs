@@ -530,7 +530,7 @@ fn equal_inputs_give_equal_digests_whatever_the_order_within_an_instant() {
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig::with_cases(64))]
+    #![proptest_config(test_support::proptest_config(64))]
 
     /// Random emissions, some in the past, from any address, with random pauses: never a panic, and
     /// the counters always add up to what was emitted and handed out.
