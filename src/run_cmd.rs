@@ -809,19 +809,7 @@ async fn launch(
     // A lockstep run's peer mesh (see `common_args`), over Unix sockets where their paths fit.
     let mesh = peer_mesh(args, rehearsal);
     let sockets = if mesh {
-        let names: Vec<String> = mission
-            .auvs
-            .iter()
-            .map(|a| members::localizer(&a.id))
-            .chain(
-                [
-                    members::WORLD_SIM,
-                    members::BEACON_PLANNER,
-                    members::CHANNEL,
-                ]
-                .map(String::from),
-            )
-            .collect();
+        let names = members::of_simulation(mission.auvs.iter().map(|a| a.id.as_str()));
         // A `TMPDIR` that cannot be written costs the run its sockets, not the run.
         bus::session::UnixSockets::new(names.iter().map(String::as_str)).unwrap_or_else(|e| {
             eprintln!("navstack: {e}; the processes use loopback TCP instead");

@@ -38,15 +38,10 @@ pub fn run_users(mission: &Mission, lockstep: bool) -> anyhow::Result<Vec<User>>
             false,
         ));
     }
-    let names = [
-        members::WORLD_SIM,
-        members::BEACON_PLANNER,
-        members::CHANNEL,
-    ]
-    .into_iter()
-    .map(str::to_owned)
-    .chain(mission.auvs.iter().map(|a| members::localizer(&a.id)));
+    // The grants above are in this order.
+    let names = members::of_simulation(mission.auvs.iter().map(|a| a.id.as_str()));
     let mut users = names
+        .into_iter()
         .zip(grants)
         .map(|(name, grants)| User::new(&name, grants))
         .collect::<Result<Vec<_>, _>>()?;

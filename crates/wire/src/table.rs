@@ -25,6 +25,17 @@ pub mod members {
     /// The prefix of a node's modem gateway (the field's stand-in for the emulator).
     pub const GATEWAY_PREFIX: &str = "acoustic-modem-gateway-";
 
+    /// The processes of a simulated run (`navstack run`, not a rehearsal), in the order it starts
+    /// them: world-sim, the beacon's planner, the channel emulator, then the localizer of each of
+    /// `auvs` in turn.
+    pub fn of_simulation<'a>(auvs: impl IntoIterator<Item = &'a str>) -> Vec<String> {
+        [WORLD_SIM, BEACON_PLANNER, CHANNEL]
+            .into_iter()
+            .map(str::to_owned)
+            .chain(auvs.into_iter().map(localizer))
+            .collect()
+    }
+
     /// The localizer of the AUV `auv`.
     pub fn localizer(auv: &str) -> String {
         format!("{LOCALIZER_PREFIX}{auv}")
@@ -167,6 +178,22 @@ pub fn publisher_allowed(key: &Key<'_>, sender: &str) -> bool {
 mod tests {
     use super::*;
     use crate::keys;
+
+    /// `navstack run` starts its processes, and gives a secure run's users their grants, in this
+    /// order.
+    #[test]
+    fn a_simulation_is_world_sim_the_planner_the_channel_and_a_localizer_per_auv() {
+        assert_eq!(
+            members::of_simulation(["auv2", "auv1"]),
+            [
+                "world-sim",
+                "beacon-planner",
+                "acoustic-channel-emulator",
+                "localizer-auv2",
+                "localizer-auv1",
+            ]
+        );
+    }
 
     #[test]
     fn addresses_follow_mission_order_and_bad_ids_are_named() {
