@@ -25,6 +25,7 @@
 
 pub mod beacon;
 pub mod channel;
+mod crew;
 pub mod ekf;
 pub mod ellipse;
 pub mod geometry;

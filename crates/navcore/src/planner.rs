@@ -15,11 +15,13 @@
 //! first bound. A subtree's value is only pruned when it cannot be the best or tied for the best, so it
 //! chooses exactly what [`decide_exhaustive`] chooses; the property tests hold it to that.
 
+use std::cell::UnsafeCell;
 use std::fmt;
 use std::str::FromStr;
-use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicU64, AtomicU8, AtomicUsize, Ordering};
 
 use crate::beacon::BeaconState;
+use crate::crew::Crew;
 use crate::ellipse::ErrorEllipse;
 use crate::scenario::Scenario;
 
@@ -459,36 +461,60 @@ pub struct Planner {
     root: Children,
     /// One search's scratch space per thread; `workers[0]` also serves sequential searches.
     workers: Vec<Worker>,
+    /// The threads besides the caller's that search with `workers[1..]`.
+    crew: Crew,
+    /// `firsts[i]`: the children of root child i, when a decision's tree is split at its second
+    /// level.
+    firsts: Vec<RootChild>,
+    /// Scratch for [`Planner::decide`]: each root child's least continuation found, by turn index.
+    best: Vec<Option<Found>>,
+    /// Scratch for [`Planner::decide`]: the root children's values, in ascending turn order.
+    values: Vec<(usize, f64)>,
     /// The best continuation of the last decision: a guess at the start of the next best path.
     pv: Vec<usize>,
     /// Nodes expanded since the planner was made, for benchmarks and tuning.
     nodes_expanded: u64,
 }
 
-/// The scratch space of one search thread.
+/// The least continuation a decision's jobs found below one root child.
+#[derive(Clone, Copy, Debug)]
+struct Found {
+    /// Its cost.
+    rest: f64,
+    /// The job that found it.
+    job: usize,
+    /// The worker that searched the job, and where in its `paths` the continuation begins.
+    worker: usize,
+    at: usize,
+}
+
+/// The scratch space of one search thread, aligned so that no two workers share a cache line
+/// (two adjacent workers did: each thread's writes to its own fields evicted the other's).
 #[derive(Clone, Debug)]
+#[repr(align(128))]
 struct Worker {
     /// `levels[k]` holds the children of the node being searched at depth k + 1 below a job's node.
     levels: Vec<Children>,
-    /// What this worker found: for job k ([`Jobs`]) that it searched to the end, the least cost it
-    /// found below the job's root child, and the path of that cost below the root child.
-    found: Vec<(usize, f64, Vec<usize>)>,
-    /// `firsts[i]`: the children of root child i, when the tree is split at its second level and
-    /// this worker has searched below root child i in this decision (`expanded[i]`). Each worker
-    /// expands the root children it needs itself: a few nodes more, and no worker waits on another.
-    firsts: Vec<Children>,
-    expanded: Vec<bool>,
+    /// What this worker found: for each job k ([`Jobs`]) that it searched to the end, (k, the least
+    /// cost it found below the job's root child, where in `paths` the path of that cost begins).
+    found: Vec<(usize, f64, usize)>,
+    /// The paths of `found`, below their root child, each `depth − 1` turns long, end to end (so
+    /// that a decision allocates nothing once the vectors have grown).
+    paths: Vec<usize>,
+    /// Nodes this worker expanded, added at the end of each decision's jobs.
     nodes_expanded: u64,
 }
 
-/// Trees with fewer leaves than this are searched on one thread: waking a second thread costs more than
-/// it saves (measured: LA-6 A = 3, 2187 leaves, runs 1.7× slower split; LA-5 A = 5, 15625 leaves, 1.2×
-/// faster).
-const PARALLEL_MIN_LEAVES: f64 = 10_000.0;
+/// Trees with fewer leaves times AUVs than this are searched on one thread: sharing them costs more
+/// than it saves. Measured on two threads, whole missions (2026-12-22): two AUVs LA-3 A = 5 (1250)
+/// 1.2× faster split, LA-4 A = 3 (486) no faster; one AUV LA-6 A = 3 (2187) 1.1× faster, LA-3 A =
+/// 5 (625) no faster, LA-4 A = 3 (243) 1.5× slower; LA-2 A = 5 (two AUVs, 250) 1.9× slower.
+const PARALLEL_MIN_LEAF_AUVS: f64 = 1000.0;
 
 impl Planner {
     /// A planner for decisions in `scenario` (or any scenario with the same A and N), using as many
-    /// threads as rayon's pool has.
+    /// threads as rayon's pool has (its helpers are tasks of the pool it decides in, so they only
+    /// run on pool threads that have nothing else to do).
     pub fn new(scenario: &Scenario, strategy: Strategy) -> Self {
         Self::with_threads(scenario, strategy, rayon::current_num_threads())
     }
@@ -503,14 +529,19 @@ impl Planner {
                 .map(|k| Children::new(scenario, depth - k))
                 .collect(),
             found: Vec::with_capacity(a * a),
-            firsts: vec![Children::new(scenario, depth.saturating_sub(1)); a],
-            expanded: vec![false; a],
+            paths: Vec::with_capacity(a * a * depth),
             nodes_expanded: 0,
         };
         Self {
             strategy,
             root: Children::new(scenario, depth),
             workers: vec![worker; threads],
+            crew: Crew::new(threads - 1),
+            firsts: (0..a)
+                .map(|_| RootChild::new(Children::new(scenario, depth.saturating_sub(1))))
+                .collect(),
+            best: Vec::with_capacity(a),
+            values: Vec::with_capacity(a),
             pv: Vec::new(),
             nodes_expanded: 0,
         }
@@ -530,8 +561,11 @@ impl Planner {
     /// the same as [`decide_exhaustive`] returns.
     ///
     /// Trees of three levels or more that are searched on several threads are split at their second
-    /// level: each child of a root child is one job, and each worker expands the root children it
-    /// searches below (on one thread, each root child is one job). A job lowers the shared
+    /// level: the first jobs expand one root child each, for all the workers to read, and then
+    /// each child of a root child is one job (on one thread, each root child is one job; trees
+    /// with fewer than 1000 leaves times AUVs stay on one thread). The
+    /// other threads are the planner's helpers, which stay awake between decisions that come
+    /// one after the other. A job lowers the shared
     /// least value to the value of each path it finds, so that jobs on other threads prune
     /// against it. Root child i's value is then its cost plus the least that its jobs
     /// found, the same sum in the same order as a search of the whole subtree makes, and exact
@@ -547,7 +581,11 @@ impl Planner {
         let Self {
             root,
             workers,
+            crew,
+            firsts,
             pv,
+            best,
+            values,
             nodes_expanded,
             ..
         } = self;
@@ -580,9 +618,10 @@ impl Planner {
                 tail,
             );
 
-        let leaves =
-            (root.allowed.len() as f64) * (scenario.turns().len() as f64).powi(depth as i32 - 1);
-        let parallel = workers.len() > 1 && leaves >= PARALLEL_MIN_LEAVES;
+        let leaf_auvs = (root.allowed.len() as f64)
+            * (scenario.turns().len() as f64).powi(depth as i32 - 1)
+            * scenario.n_auvs() as f64;
+        let parallel = workers.len() > 1 && leaf_auvs >= PARALLEL_MIN_LEAF_AUVS;
         // On one thread a root child is searched whole: pruned against the best value found when
         // its turn comes, most are never expanded.
         let width = if parallel && depth >= 3 {
@@ -590,59 +629,68 @@ impl Planner {
         } else {
             1
         };
+        if width > 1 {
+            firsts.iter_mut().for_each(RootChild::reset);
+        }
         let job = Jobs {
             scenario,
             root,
+            firsts,
             width,
             depth,
             pv,
-            next: AtomicUsize::new(0),
-            best: AtomicU64::new(incumbent.to_bits()),
+            next: CacheLine(AtomicUsize::new(0)),
+            best: CacheLine(AtomicU64::new(incumbent.to_bits())),
         };
         if parallel {
-            // The calling thread searches too, so only the other workers wait for a pool thread.
-            let (first, others) = workers.split_first_mut().expect("at least one worker");
-            rayon::in_place_scope(|s| {
-                for worker in others {
-                    let job = &job;
-                    s.spawn(move |_| job.run(worker));
-                }
-                job.run(first);
-            });
+            // The calling thread searches too, beside the crew's helpers that are awake.
+            crew.run(workers, &|worker: &mut Worker| job.run(worker));
         } else {
             job.run(&mut workers[0]);
         }
 
-        // Each root child's least continuation, taking its jobs in the order a search of it would
-        // (the first of equals wins, as in `search`).
-        let mut found: Vec<(usize, f64, Vec<usize>)> =
-            workers.iter_mut().flat_map(|w| w.found.drain(..)).collect();
-        found.sort_by_key(|f| f.0);
-        let mut best: Vec<(usize, f64, Vec<usize>)> = Vec::with_capacity(root.order.len());
-        for (k, rest, path) in found {
-            let i = root.order[k / width];
-            match best.iter_mut().find(|b| b.0 == i) {
-                Some(b) if rest < b.1 => (b.1, b.2) = (rest, path),
-                Some(_) => {}
-                None => best.push((i, rest, path)),
+        // Each root child's least continuation: the least its jobs found, the first job of equals
+        // winning (as a search of the whole subtree takes them, in `search`).
+        best.clear();
+        best.resize(root.costs_m2.len(), None);
+        for (w, worker) in workers.iter().enumerate() {
+            for &(k, rest, at) in &worker.found {
+                let i = root.order[k / width];
+                match best[i] {
+                    Some(b) if b.rest < rest || (b.rest == rest && b.job < k) => {}
+                    _ => {
+                        best[i] = Some(Found {
+                            rest,
+                            job: k,
+                            worker: w,
+                            at,
+                        })
+                    }
+                }
             }
         }
-        best.sort_by_key(|b| b.0);
-        let values: Vec<(usize, f64)> = best
-            .iter()
-            .map(|&(i, rest, _)| (i, root.costs_m2[i] + rest))
-            .collect();
-        let chosen = choose(&values);
-        *pv = std::mem::take(
-            &mut best
-                .iter_mut()
-                .find(|b| b.0 == chosen.0)
-                .expect("chosen from found")
-                .2,
+        values.clear();
+        values.extend(
+            best.iter()
+                .enumerate()
+                .filter_map(|(i, b)| b.map(|b| (i, root.costs_m2[i] + b.rest))),
         );
+        let chosen = choose(values);
+        let path = best[chosen.0].expect("chosen from found");
+        pv.clear();
+        pv.extend_from_slice(&workers[path.worker].paths[path.at..path.at + depth - 1]);
+        for worker in workers.iter_mut() {
+            worker.found.clear();
+            worker.paths.clear();
+        }
         root.decision(scenario, chosen)
     }
 }
+
+/// A value alone in its cache line (128 bytes: two lines, for processors that fetch them in
+/// pairs), so that the threads' updates of one shared atomic do not evict what they read nearby.
+#[repr(align(128))]
+struct CacheLine<T>(T);
 
 /// The principal variation below root child `i`: the rest of `pv` if it starts with `i`.
 fn pv_below(pv: &[usize], i: usize) -> &[usize] {
@@ -659,31 +707,55 @@ fn pv_below(pv: &[usize], i: usize) -> &[usize] {
 struct Jobs<'a> {
     scenario: &'a Scenario,
     root: &'a Children,
+    /// The root children's children, when the tree is split.
+    firsts: &'a [RootChild],
     width: usize,
     depth: usize,
     pv: &'a [usize],
     /// The next job to search.
-    next: AtomicUsize,
+    next: CacheLine<AtomicUsize>,
     /// The least value of a path known so far, as f64 bits (values are non-negative, so their bit
     /// patterns order like the values and `fetch_min` works on them).
-    best: AtomicU64,
+    best: CacheLine<AtomicU64>,
 }
 
 impl Jobs<'_> {
     fn run(&self, worker: &mut Worker) {
         let (scenario, root, depth) = (self.scenario, self.root, self.depth);
-        // Counted on this thread's stack: a count in `worker`, written at every node, could share
-        // a cache line with another worker's.
+        // Counted on this thread's stack, not at every node in `worker`.
         let mut nodes_expanded = 0;
-        worker.expanded.fill(false);
+        // When the tree is split, the first jobs expand the root children, one each, for every
+        // worker to read.
+        let expansions = if self.width == 1 { 0 } else { root.order.len() };
         loop {
-            let k = self.next.fetch_add(1, Ordering::Relaxed);
+            let k = self.next.0.fetch_add(1, Ordering::Relaxed);
+            let best = f64::from_bits(self.best.0.load(Ordering::Relaxed));
+            // Every child within the tie tolerance of the best must be valued exactly.
+            let limit = best + TIE_RELATIVE * best.abs();
+            if k < expansions {
+                let i = root.order[k];
+                let expand = |here: &mut Children| {
+                    if root.prunes(scenario, i, depth, root.costs_m2[i], limit) {
+                        return false;
+                    }
+                    let node = root.child(i);
+                    here.expand(scenario, node.t, node.beacon, node.ellipses);
+                    nodes_expanded += 1;
+                    here.order_and_bound(
+                        scenario,
+                        depth - 1,
+                        pv_below(self.pv, i).first().copied(),
+                    );
+                    true
+                };
+                // SAFETY: job k, and so root child i's expansion, is this worker's alone.
+                unsafe { self.firsts[i].fill(expand) };
+                continue;
+            }
+            let k = k - expansions;
             let Some(&i) = root.order.get(k / self.width) else {
                 break;
             };
-            let best = f64::from_bits(self.best.load(Ordering::Relaxed));
-            // Every child within the tie tolerance of the best must be valued exactly.
-            let limit = best + TIE_RELATIVE * best.abs();
             let cost = root.costs_m2[i];
             if root.prunes(scenario, i, depth, cost, limit) {
                 continue;
@@ -700,20 +772,15 @@ impl Jobs<'_> {
                     pv,
                     &mut nodes_expanded,
                 );
+                worker.found.push((k, rest, worker.paths.len()));
                 worker
-                    .found
-                    .push((k, rest, worker.levels[0].pv[..depth - 1].to_vec()));
+                    .paths
+                    .extend_from_slice(&worker.levels[0].pv[..depth - 1]);
                 rest
             } else {
-                if !worker.expanded[i] {
-                    let node = root.child(i);
-                    let here = &mut worker.firsts[i];
-                    here.expand(scenario, node.t, node.beacon, node.ellipses);
-                    nodes_expanded += 1;
-                    here.order_and_bound(scenario, depth - 1, pv.first().copied());
-                    worker.expanded[i] = true;
-                }
-                let here = &worker.firsts[i];
+                let Some(here) = self.firsts[i].wait() else {
+                    continue;
+                };
                 let Some(&j) = here.order.get(k % self.width) else {
                     continue;
                 };
@@ -732,16 +799,100 @@ impl Jobs<'_> {
                         pv_below(pv, j),
                         &mut nodes_expanded,
                     );
-                let mut path = Vec::with_capacity(depth - 1);
-                path.push(j);
-                path.extend_from_slice(&worker.levels[0].pv[..depth - 2]);
-                worker.found.push((k, rest, path));
+                worker.found.push((k, rest, worker.paths.len()));
+                worker.paths.push(j);
+                worker
+                    .paths
+                    .extend_from_slice(&worker.levels[0].pv[..depth - 2]);
                 rest
             };
             self.best
+                .0
                 .fetch_min((cost + rest).to_bits(), Ordering::Relaxed);
         }
         worker.nodes_expanded += nodes_expanded;
+    }
+}
+
+/// A root child's children in a decision whose tree is split at its second level: expanded by the
+/// worker that takes the root child's expansion job, then read by every worker that searches
+/// below it.
+struct RootChild {
+    /// [`EMPTY`], [`READY`], [`PRUNED`] (pruned at the root, so not expanded) or [`FAILED`].
+    state: AtomicU8,
+    children: UnsafeCell<Children>,
+}
+
+const EMPTY: u8 = 0;
+const READY: u8 = 1;
+const PRUNED: u8 = 2;
+const FAILED: u8 = 3;
+
+// SAFETY: `children` is written only by the one `fill` of a decision, before `state` says READY
+// (release), and read only after (acquire), until `reset`, which takes `&mut self`.
+unsafe impl Sync for RootChild {}
+
+impl RootChild {
+    fn new(children: Children) -> Self {
+        Self {
+            state: AtomicU8::new(EMPTY),
+            children: UnsafeCell::new(children),
+        }
+    }
+
+    /// Makes ready for the next decision.
+    fn reset(&mut self) {
+        *self.state.get_mut() = EMPTY;
+    }
+
+    /// Expands the children by `expand`, which returns false when the root child needs none.
+    ///
+    /// # Safety
+    /// At most one call between two resets, and none by two threads at once.
+    unsafe fn fill(&self, expand: impl FnOnce(&mut Children) -> bool) {
+        /// Tells the waiting workers if `expand` panics, so that they do not wait for ever.
+        struct Failed<'a>(&'a AtomicU8);
+        impl Drop for Failed<'_> {
+            fn drop(&mut self) {
+                self.0.store(FAILED, Ordering::Release);
+            }
+        }
+        let failed = Failed(&self.state);
+        // SAFETY: no other thread reads the children before `state` says READY.
+        let expanded = expand(unsafe { &mut *self.children.get() });
+        std::mem::forget(failed);
+        self.state
+            .store(if expanded { READY } else { PRUNED }, Ordering::Release);
+    }
+
+    /// The children once expanded (the job that expands them has been taken), or `None` when
+    /// the root child was pruned instead.
+    fn wait(&self) -> Option<&Children> {
+        loop {
+            match self.state.load(Ordering::Acquire) {
+                EMPTY => std::hint::spin_loop(),
+                // SAFETY: expanded, and not written again until `reset`.
+                READY => return Some(unsafe { &*self.children.get() }),
+                PRUNED => return None,
+                _ => panic!("a worker failed while expanding a root child"),
+            }
+        }
+    }
+}
+
+/// A new root child with the same scratch space, not expanded.
+impl Clone for RootChild {
+    fn clone(&self) -> Self {
+        // SAFETY: cloned only through `&Planner`, outside any decision, so nothing writes it.
+        Self::new(unsafe { &*self.children.get() }.clone())
+    }
+}
+
+impl fmt::Debug for RootChild {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.debug_struct("RootChild")
+            .field("state", &self.state.load(Ordering::Relaxed))
+            .finish_non_exhaustive()
     }
 }
 
