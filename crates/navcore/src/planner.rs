@@ -306,35 +306,11 @@ impl Children {
         }
     }
 
-    /// Whether child `i` of a node with `remaining` steps below it, reached at cost `reached_child`
-    /// from the root, can be left unsearched against `limit`, by the bound of
-    /// [`Self::order_and_bound`].
+    /// Whether child `i`, reached at cost `reached_child` from the root, can be left unsearched
+    /// against `limit`, by the bound of [`Self::order_and_bound`].
     #[inline]
-    fn prunes(
-        &self,
-        scenario: &Scenario,
-        i: usize,
-        remaining: usize,
-        reached_child: f64,
-        limit: f64,
-    ) -> bool {
-        if exceeds(reached_child + self.lower_m2[i], limit) {
-            return true;
-        }
-        // The batched one-step bounds are the quick ones: the full bound where they do not prune.
-        remaining == 2
-            && scenario.has_children_lower_bounds()
-            && exceeds(
-                reached_child
-                    + scenario.future_cost_lower_bound(
-                        self.t,
-                        1,
-                        &self.beacons[i],
-                        self.ellipses_of(i),
-                        self.range_sq_of(i),
-                    ),
-                limit,
-            )
+    fn prunes(&self, i: usize, reached_child: f64, limit: f64) -> bool {
+        exceeds(reached_child + self.lower_m2[i], limit)
     }
 
     fn decision(&self, scenario: &Scenario, (turn_index, value_m2): (usize, f64)) -> Decision {
@@ -735,7 +711,7 @@ impl Jobs<'_> {
             if k < expansions {
                 let i = root.order[k];
                 let expand = |here: &mut Children| {
-                    if root.prunes(scenario, i, depth, root.costs_m2[i], limit) {
+                    if root.prunes(i, root.costs_m2[i], limit) {
                         return false;
                     }
                     let node = root.child(i);
@@ -757,7 +733,7 @@ impl Jobs<'_> {
                 break;
             };
             let cost = root.costs_m2[i];
-            if root.prunes(scenario, i, depth, cost, limit) {
+            if root.prunes(i, cost, limit) {
                 continue;
             }
             let pv = pv_below(self.pv, i);
@@ -785,7 +761,7 @@ impl Jobs<'_> {
                     continue;
                 };
                 let reached = cost + here.costs_m2[j];
-                if here.prunes(scenario, j, depth - 1, reached, limit) {
+                if here.prunes(j, reached, limit) {
                     continue;
                 }
                 let rest = here.costs_m2[j]
@@ -964,7 +940,7 @@ fn search(
         let cost = here.costs_m2[i];
         let reached_child = reached + cost;
         let limit = limit.min(reached + best);
-        if here.prunes(scenario, i, remaining, reached_child, limit) {
+        if here.prunes(i, reached_child, limit) {
             continue;
         }
         let child_pv = match pv.split_first() {
@@ -1075,8 +1051,8 @@ mod tests {
     use crate::mission::Mission;
     use crate::plan::{plan_mission, SearchMethod};
 
-    /// The bounds the search prunes with (and the bounds of a node's children at once: the same for
-    /// two steps or more, a looser one for one) never exceed the exact cost of the rest,
+    /// The bounds the search prunes with (and the bounds of a node's children at once, the same bit
+    /// for bit) never exceed the exact cost of the rest,
     /// on states of both paper missions (and the same states with their ellipses stretched), 1–4
     /// steps on, A = 5.
     #[test]
@@ -1158,13 +1134,11 @@ mod tests {
                                 lower <= exact * (1.0 + 1e-12),
                                 "t {t}, child {i}, {remaining} steps: bound {lower} > exact {exact}"
                             );
-                            // The batched bound is the same for two steps or more, a looser one
-                            // for one.
+                            // The batched bound is the same.
                             if let Some(batched) = batched.get(remaining - 1) {
-                                let same = batched[i].to_bits() == lower.to_bits();
-                                let looser = batched[i] <= lower * (1.0 + 1e-12);
-                                assert!(
-                                    if remaining >= 2 { same } else { looser },
+                                assert_eq!(
+                                    batched[i].to_bits(),
+                                    lower.to_bits(),
                                     "t {t}, child {i}, {remaining} steps: batched bound {} vs {lower}",
                                     batched[i]
                                 );

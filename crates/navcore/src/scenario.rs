@@ -642,11 +642,11 @@ impl Scenario {
 
     /// [`Self::future_cost_lower_bound`] for `remaining` ≥ 1 steps of each of the children of a
     /// node at once (child i's beacon `beacons[i]`, its ellipses `ellipses[i * N..(i + 1) * N]`,
-    /// likewise its squared ranges, at step `t`), into `out[i]`: the same bound, bit for bit, for two
-    /// steps or more, and for one a looser and cheaper one, which takes the beacon's next heading
-    /// as free (both tangents of [`first_turn_sin_sq_ratio`] reachable: sin²γ ≤ sin²(α' + β)), for
-    /// the search to refine where it does not prune (it prunes most children of a node two steps
-    /// from the leaves). Only when [`Self::has_children_lower_bounds`].
+    /// likewise its squared ranges, at step `t`), into `out[i]`: the same bound, bit for bit. Only
+    /// when [`Self::has_children_lower_bounds`]. (For one step it used to take a looser and
+    /// cheaper bound, the beacon's next heading free, which the search refined one child at a
+    /// time where it did not prune: the exact one in lanes took 2.8 % fewer instructions for a
+    /// whole LA-5 mission, and 1.045–1.06× less time.)
     ///
     /// The children's (child, AUV) pairs are taken [`WIDTH`] at a time in [`Lanes`], so that one
     /// vector division or square root serves several chains (they are most of the search's time),
@@ -713,10 +713,6 @@ impl Scenario {
         // `ellipses`; lanes past the end repeat the last pair, and their results are dropped.
         let pairs = beacons.len() * n;
         let limits = self.turn_limits::<Lanes>();
-        let (sigma_sq, alpha_tau) = (
-            Lanes::splat(self.sigma_sq_m2),
-            Lanes::splat(self.alpha_tau_m2),
-        );
         out[..beacons.len()].fill(0.0);
         for first in (0..pairs).step_by(WIDTH) {
             let mut child = [0; WIDTH];
@@ -752,15 +748,10 @@ impl Scenario {
                     delta_m,
                 }
             };
-            let totals = if remaining == 1 {
-                let (num, den) = any_heading_turn_sin_sq_ratio(axis, range_sq, step(0).m, limits.s);
-                sigma_sq + epsbar_sq_lower_bound_ratio(eps_sq, epsbar_sq, num, den) + alpha_tau
-            } else {
-                let runs = self.next_runs(V2::new(hx, hy));
-                self.ellipse_chain(
-                    remaining, &limits, &runs, eps_sq, epsbar_sq, axis, range_sq, step,
-                )
-            };
+            let runs = self.next_runs(V2::new(hx, hy));
+            let totals = self.ellipse_chain(
+                remaining, &limits, &runs, eps_sq, epsbar_sq, axis, range_sq, step,
+            );
             for (l, total) in totals.to_array().into_iter().enumerate() {
                 if first + l < pairs {
                     out[child[l]] += total;
