@@ -7,25 +7,30 @@
 //! its helpers spinning for a while after each decision instead, so that a whole mission's
 //! decisions, which come one after the other, find them awake (0.2–0.3 µs to start).
 //!
-//! The helpers are rayon tasks ([`rayon::spawn`]), so they run only on pool threads that have
-//! nothing else to do: inside a busy pool (a sweep's runs, each on its own thread) a helper is never
-//! picked up and the calling thread does all of a decision's work itself, as it would on one thread.
-//! A helper that has had no work for [`LINGER_SPINS`] spins ends its task; the next decision
-//! spawns another.
+//! The helpers are rayon tasks ([`rayon::spawn`]), so they start only when a pool thread looks
+//! for work: an idle one, or the calling thread itself when it next waits inside rayon (by then
+//! the crew has usually been dropped, and the task ends at once). A decision never waits for a
+//! helper to start: the calling thread takes every job that no helper takes. In a busy pool (a
+//! sweep's runs, each on its own thread) helpers start only when a thread runs out of other work,
+//! which rayon takes first when it steals (the oldest first); once started, a helper stays as long
+//! as decisions keep coming within about a millisecond, spinning in between. A helper that has had
+//! no work for [`LINGER_SPINS`] spins ends its task; the next decision spawns another.
 
 use std::panic::{self, AssertUnwindSafe};
 use std::sync::atomic::{AtomicBool, AtomicPtr, AtomicU64, AtomicUsize, Ordering};
 use std::sync::Arc;
 
 /// How many times a helper with nothing to do waits a spin-loop hint (plus a load of the posted
-/// work) before it ends: about a millisecond on this VM. Long enough to span the gap between two
+/// work) before it ends: 1.0–1.15 ms on this VM's processor (measured; the hint's length
+/// depends on the processor). Long enough to span the gap between two
 /// decisions of a mission planned at once; short enough that a planner deciding once per ping
 /// burns next to nothing.
 const LINGER_SPINS: u32 = 1 << 15;
 
 /// One unit of posted work: `call(work, workers, id)` runs the work on worker `id` of the
-/// `len` workers.
+/// `len` workers; `epoch` is the post's.
 struct Task {
+    epoch: u64,
     work: *const (),
     workers: *mut (),
     len: usize,
@@ -39,7 +44,8 @@ struct Shared {
     /// before it bumps `epoch` and clears it when its own part is done; a helper touches the work
     /// only while it is counted in `active` and has seen this non-null after counting itself.
     task: AtomicPtr<Task>,
-    /// Bumped once per posted decision, so that a helper joins each at most once.
+    /// Bumped once per posted decision. A helper joins a post only while it is the task's, and
+    /// at most once.
     epoch: AtomicU64,
     /// Helpers inside the posted work.
     active: AtomicUsize,
@@ -72,12 +78,14 @@ impl Crew {
     /// when every call has returned. `work` must share out what is to be done itself (the calls
     /// run at the same time, and a helper may not join at all). Panics, after every call has
     /// returned, if one panicked.
-    pub(crate) fn run<W: Send, F: Fn(&mut W) + Sync>(&self, workers: &mut [W], work: &F) {
+    pub(crate) fn run<W: Send, F: Fn(&mut W) + Sync>(&mut self, workers: &mut [W], work: &F) {
+        assert!(!workers.is_empty(), "the calling thread needs a worker");
         let shared = &self.shared;
         let helpers = shared.alive.len().min(workers.len().saturating_sub(1));
         // A panic of a round whose calling thread panicked too has been reported with it.
         shared.panicked.store(false, Ordering::Release);
-        let seen = shared.epoch.load(Ordering::Acquire);
+        // Only this thread (`&mut self`) posts, so the epoch is its own to count.
+        let seen = shared.epoch.load(Ordering::Relaxed);
         for id in 1..=helpers {
             if !shared.alive[id - 1].swap(true, Ordering::AcqRel) {
                 let shared = Arc::clone(shared);
@@ -87,6 +95,7 @@ impl Crew {
         let len = workers.len();
         let workers = workers.as_mut_ptr();
         let task = Task {
+            epoch: seen + 1,
             work: work as *const F as *const (),
             workers: workers as *mut (),
             len,
@@ -95,7 +104,7 @@ impl Crew {
         shared
             .task
             .store(&task as *const Task as *mut Task, Ordering::SeqCst);
-        shared.epoch.fetch_add(1, Ordering::Release);
+        shared.epoch.store(seen + 1, Ordering::Release);
         {
             // Closes the work and waits for the helpers inside it, even if this thread's part
             // panics: until then they may hold pointers into `workers` and `work`.
@@ -170,8 +179,12 @@ fn help(shared: &Shared, id: usize, mut seen: u64) {
         // to have closed the work (both sequentially consistent).
         shared.active.fetch_add(1, Ordering::SeqCst);
         let task = shared.task.load(Ordering::SeqCst);
-        // SAFETY: the work is posted, and cannot be closed while this helper is active.
-        if let Some(task) = unsafe { task.as_ref() }.filter(|task| id < task.len) {
+        // SAFETY: the work is posted, and cannot be closed while this helper is active. A task of
+        // a later post than the one seen is left for the next turn of the loop, which sees its
+        // epoch: so a helper joins each post at most once.
+        if let Some(task) =
+            unsafe { task.as_ref() }.filter(|task| task.epoch == seen && id < task.len)
+        {
             // SAFETY: worker `id` is this helper's alone: one task per id is alive at a time,
             // and the calling thread takes worker 0.
             let ran = panic::catch_unwind(AssertUnwindSafe(|| unsafe {
@@ -203,7 +216,7 @@ mod tests {
     #[test]
     fn every_round_does_all_its_work_once_with_the_helpers_that_join() {
         pool(2).install(|| {
-            let crew = Crew::new(1);
+            let mut crew = Crew::new(1);
             let mut workers = vec![(0u64, 0u64); 2];
             let mut helped = 0;
             for round in 0..2000u64 {
@@ -240,7 +253,7 @@ mod tests {
     #[test]
     fn a_crew_in_a_busy_pool_works_alone() {
         pool(1).install(|| {
-            let crew = Crew::new(1);
+            let mut crew = Crew::new(1);
             let mut workers = vec![0usize; 2];
             let next = AtomicUsize::new(0);
             crew.run(&mut workers, &|w: &mut usize| {
@@ -256,7 +269,7 @@ mod tests {
     #[test]
     fn a_helpers_panic_is_reported_by_the_caller() {
         pool(2).install(|| {
-            let crew = Crew::new(1);
+            let mut crew = Crew::new(1);
             let mut workers = vec![0usize, 1];
             let mut reported = false;
             for _ in 0..2000 {

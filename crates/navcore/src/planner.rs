@@ -489,8 +489,8 @@ const PARALLEL_MIN_LEAF_AUVS: f64 = 1000.0;
 
 impl Planner {
     /// A planner for decisions in `scenario` (or any scenario with the same A and N), using as many
-    /// threads as rayon's pool has (its helpers are tasks of the pool it decides in, so they only
-    /// run on pool threads that have nothing else to do).
+    /// threads as the rayon pool it is made in has (its helpers are tasks of the pool it decides
+    /// in, which start only when a pool thread looks for work: see `crew`).
     pub fn new(scenario: &Scenario, strategy: Strategy) -> Self {
         Self::with_threads(scenario, strategy, rayon::current_num_threads())
     }
@@ -608,6 +608,12 @@ impl Planner {
         if width > 1 {
             firsts.iter_mut().for_each(RootChild::reset);
         }
+        // Cleared here, not after the decision, so that a decision that panicked and was caught
+        // leaves nothing behind for the next.
+        for worker in workers.iter_mut() {
+            worker.found.clear();
+            worker.paths.clear();
+        }
         let job = Jobs {
             scenario,
             root,
@@ -655,10 +661,6 @@ impl Planner {
         let path = best[chosen.0].expect("chosen from found");
         pv.clear();
         pv.extend_from_slice(&workers[path.worker].paths[path.at..path.at + depth - 1]);
-        for worker in workers.iter_mut() {
-            worker.found.clear();
-            worker.paths.clear();
-        }
         root.decision(scenario, chosen)
     }
 }
@@ -805,8 +807,13 @@ const PRUNED: u8 = 2;
 const FAILED: u8 = 3;
 
 // SAFETY: `children` is written only by the one `fill` of a decision, before `state` says READY
-// (release), and read only after (acquire), until `reset`, which takes `&mut self`.
+// (release), and read only after (acquire), until `reset`, which takes `&mut self`; and
+// `Children` may be sent and shared (asserted below).
 unsafe impl Sync for RootChild {}
+const _: () = {
+    const fn send_and_sync<T: Send + Sync>() {}
+    send_and_sync::<Children>()
+};
 
 impl RootChild {
     fn new(children: Children) -> Self {
