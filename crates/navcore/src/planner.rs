@@ -465,7 +465,7 @@ struct Found {
 }
 
 /// The scratch space of one search thread, aligned so that no two workers share a cache line
-/// (two adjacent workers did: each thread's writes to its own fields evicted the other's).
+/// (adjacent ones could: each thread's writes to its own fields would evict what the other reads).
 #[derive(Clone, Debug)]
 #[repr(align(128))]
 struct Worker {
