@@ -41,7 +41,7 @@ struct Task {
 #[derive(Default)]
 struct Shared {
     /// The work of the decision in progress, or null between decisions. The calling thread sets it
-    /// before it bumps `epoch` and clears it when its own part is done; a helper touches the work
+    /// before it advances `epoch` and clears it when its own part is done; a helper touches the work
     /// only while it is counted in `active` and has seen this non-null after counting itself.
     task: AtomicPtr<Task>,
     /// Bumped once per posted decision. A helper joins a post only while it is the task's, and

@@ -539,11 +539,10 @@ impl Planner {
     /// Trees of three levels or more that are searched on several threads are split at their second
     /// level: the first jobs expand one root child each, for all the workers to read, and then
     /// each child of a root child is one job (on one thread, each root child is one job; trees
-    /// with fewer than 1000 leaves times AUVs stay on one thread). The
-    /// other threads are the planner's helpers, which stay awake between decisions that come
-    /// one after the other. A job lowers the shared
-    /// least value to the value of each path it finds, so that jobs on other threads prune
-    /// against it. Root child i's value is then its cost plus the least that its jobs
+    /// with fewer than 1000 leaves times AUVs stay on one thread). The other threads are the
+    /// planner's helpers, which stay awake between decisions that come one after the other. A job
+    /// lowers the shared least value to the value of each path it finds, so that jobs on other
+    /// threads prune against it. Root child i's value is then its cost plus the least that its jobs
     /// found, the same sum in the same order as a search of the whole subtree makes, and exact
     /// whenever it is within the tie tolerance of the best: every job's limit was at least that.
     pub fn decide(
